@@ -203,3 +203,29 @@ def simulate_batch(out: Path, schemes: list[SchemeSpec], repetitions: int = 3, s
 def with_layout(layout: Layout, **changes) -> Layout:
     """A copy of ``layout`` with some fields changed (None values are ignored)."""
     return replace(layout, **{k: v for k, v in changes.items() if v is not None})
+
+
+def discharge_intervals_m2(test: SimulatedTest, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
+    """Each marker's discharge interval (lo, hi) [m**2] as ingest derives it from the files.
+
+    Drawn in step k: cumulative mass after steps k-1 and k; undrawn: (total, NaN).
+    """
+    cum = np.concatenate([[0.0], np.cumsum(test.mass_kg)])
+    k = test.step
+    per_kg = 1.0 / (layout.bulk_density_kg_m3 * layout.model_thickness_mm * 1e-3)
+    lo = np.where(k > 0, cum[np.maximum(k - 1, 0)], cum[-1]) * per_kg
+    hi = np.where(k > 0, cum[k], np.nan) * per_kg
+    return lo, hi
+
+
+def simulated_observations(spec: SchemeSpec, layout: Layout, seeds, unit: str = "dm"):
+    """Pooled MarkerObservations of one repetition per seed (for recovery tests and benchmarks)."""
+    from pipeline.fits.observations import MarkerObservations
+
+    parts = []
+    for i, seed in enumerate(seeds):
+        test = simulate_test(spec, i + 1, layout, np.random.default_rng(seed))
+        lo, hi = discharge_intervals_m2(test, layout)
+        parts.append((test.x0_mm * 1e-3, test.z0_mm * 1e-3, lo, hi, np.full(lo.size, i)))
+    x, z, lo, hi, idx = (np.concatenate(v) for v in zip(*parts))
+    return MarkerObservations.from_si(x, z, lo, hi, idx, spec.dip_deg, unit)

@@ -1,0 +1,56 @@
+"""Fits of the two-zone model to marker observations, per scheme or per test.
+
+``paper`` reproduces the paper's Levenberg-Marquardt route; ``censored`` is maximum
+likelihood that respects what a draw step tells (an interval) and what an undrawn marker
+tells (a lower bound). ``fit_scheme`` runs one method with z_L given or estimated.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pipeline.fits.censored import fit_censored
+from pipeline.fits.demarcation import estimate_z_l
+from pipeline.fits.observations import LENGTH_UNITS_M, MarkerObservations
+from pipeline.fits.paper import fit_paper
+from pipeline.fits.result import FLOW_PARAMETERS, FitResult, failed
+
+METHODS = ("censored", "paper")
+DEFAULT_METHOD = "censored"  # the winner of benchmarks/bench_recovery.py (README)
+
+
+def _paper(obs, z_l, start=None):
+    return fit_paper(obs, z_l)
+
+
+def _censored(obs, z_l, start=None):
+    if start is None:  # the paper's estimates are a good starting point
+        first = fit_paper(obs, z_l)
+        start = first.estimate if first.ok else None
+    return fit_censored(obs, z_l, start=start)
+
+
+FITTERS = {"paper": _paper, "censored": _censored}
+
+
+def fit_scheme(obs: MarkerObservations, method: str, z_l: float | None = None) -> FitResult:
+    """Fit ``method`` to pooled observations; z_L [U] as given, or estimated when None/NaN.
+
+    Never raises for bad data: a failed fit comes back with ``status = "failed"``.
+    """
+    if method not in FITTERS:
+        raise ValueError(f"unknown fit method {method!r}; known: {', '.join(METHODS)}")
+    try:
+        if z_l is None or not math.isfinite(z_l):
+            return estimate_z_l(obs, FITTERS[method])[0]
+        return FITTERS[method](obs, float(z_l))
+    except Exception as exc:  # a numerical failure is a result to store, not a crash
+        res = failed(method, f"{type(exc).__name__}: {exc}", obs.unit, obs.dip_deg,
+                     n_tests=obs.n_tests, n_markers=int(obs.x.size), n_drawn=int(obs.drawn.sum()))
+        res.z_l = math.nan if z_l is None else float(z_l)
+        res.z_l_source = "given" if z_l is not None and math.isfinite(z_l) else "estimated"
+        return res
+
+
+__all__ = ["DEFAULT_METHOD", "FLOW_PARAMETERS", "FitResult", "LENGTH_UNITS_M", "METHODS",
+           "MarkerObservations", "fit_censored", "fit_paper", "fit_scheme"]

@@ -1,0 +1,111 @@
+"""Maximum likelihood with censoring: both zones and the scatter sigma at once.
+
+ln(observed discharge) = ln Q0(x, z; theta) + N(0, sigma**2), observed only as the
+interval of the marker's draw step (or, for an undrawn marker, as exceeding all that was
+drawn): ``stats.censored``. theta = (alpha, beta, alpha1, beta1, f) and sigma are fitted
+as logs with BFGS, preconditioned by the observed information at the start, from the
+paper fit's estimates when that succeeded; an estimate outside generous bounds is a
+failure. Standard errors come from the inverse of the observed information (the
+Hessian of -ln L, by central differences of the analytic gradient).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.optimize import minimize
+
+from pipeline.fits.observations import MarkerObservations
+from pipeline.fits.result import (FLOW_PARAMETERS, PLAUSIBLE, FitResult, correlation_r, failed, log_scale_intervals,
+                                  outside_plausible)
+from pipeline.stats.censored import censored_normal_loglik
+from pipeline.theory import TwoZoneParams
+from pipeline.theory.sensitivity import log_discharge_gradient
+
+NAMES = (*FLOW_PARAMETERS, "sigma")
+_LOWER, _UPPER = np.log([PLAUSIBLE[k] for k in NAMES]).T
+DEFAULT_START = dict(alpha=1.0, beta=1.0, alpha1=0.5, beta1=1.0, f=2.0, sigma=0.3)
+
+
+def negative_loglik(log_theta, obs: MarkerObservations, z_l: float):
+    """-ln L and its gradient with respect to the log parameters (NAMES order)."""
+    if not np.all((log_theta > _LOWER) & (log_theta < _UPPER)):
+        return 1e300, np.zeros(6)  # outside the plausible box: a wall the line search backs off
+    theta = np.exp(log_theta)
+    p = TwoZoneParams(*theta[:5], z_l=z_l, dip_deg=obs.dip_deg)
+    with np.errstate(all="ignore"):
+        mu, g = log_discharge_gradient(obs.x, obs.z, p)
+        ll, d_mu, d_ln_sigma = censored_normal_loglik(mu, theta[5], obs.ln_lo, obs.ln_hi)
+    used = d_mu != 0.0  # far-off markers: certain, and their gradient may have overflowed
+    grad = np.empty(6)
+    grad[:5] = (d_mu[used] @ g[used]) * theta[:5]
+    grad[5] = d_ln_sigma
+    if not (np.isfinite(ll) and np.all(np.isfinite(grad))):
+        return 1e300, np.zeros(6)  # outside the region where the model is representable
+    return -ll, -grad
+
+
+def _hessian(log_theta, obs, z_l, h=1e-5):
+    n = log_theta.size
+    hess = np.empty((n, n))
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = h
+        hess[:, j] = (negative_loglik(log_theta + e, obs, z_l)[1] - negative_loglik(log_theta - e, obs, z_l)[1]) / (2 * h)
+    return 0.5 * (hess + hess.T)
+
+
+def fit_censored(obs: MarkerObservations, z_l: float, *, start: dict | None = None,
+                 z_l_source: str = "given") -> FitResult:
+    """Fit both zones and sigma by censored maximum likelihood; failures are returned."""
+    t0 = time.perf_counter()
+    counts = dict(n_tests=obs.n_tests, n_markers=obs.x.size, n_drawn=int(obs.drawn.sum()))
+    n_a = int((obs.drawn & (obs.z <= z_l)).sum())
+    n_b = int((obs.drawn & (obs.z > z_l)).sum())
+    if n_a < 3 or n_b < 4:
+        res = failed("censored", f"too few drawn markers: {n_a} in zone A (need 3), {n_b} in zone B "
+                     "(need 4)", obs.unit, obs.dip_deg, **counts)
+        res.z_l, res.z_l_source = z_l, z_l_source
+        return res
+    values = {**DEFAULT_START, **{k: v for k, v in (start or {}).items() if np.isfinite(v) and v > 0}}
+    x0 = np.clip(np.log([values[k] for k in NAMES]), _LOWER + 1e-3, _UPPER - 1e-3)
+    # BFGS preconditioned by the observed information at the start: the parameters' scales
+    # differ by orders of magnitude, and an unscaled first step leaves the model's range
+    options = dict(maxiter=500, gtol=1e-6)
+    h0 = _hessian(x0, obs, z_l)
+    if np.all(np.isfinite(h0)):
+        lam, vec = np.linalg.eigh(h0)
+        if lam.max() > 0:  # invert with the curvature floored: a flat direction gets a finite step
+            lam = np.maximum(lam, 1e-8 * lam.max())
+            inv = (vec / lam) @ vec.T
+            options["hess_inv0"] = 0.5 * (inv + inv.T)  # scipy checks exact symmetry
+    sol = minimize(negative_loglik, x0, args=(obs, z_l), jac=True, method="BFGS", options=options)
+    hess = _hessian(sol.x, obs, z_l)
+    try:
+        eig = np.linalg.eigvalsh(hess)
+        cov = np.linalg.inv(hess) if eig.min() > 0 else np.full_like(hess, np.nan)
+    except np.linalg.LinAlgError:
+        cov = np.full_like(hess, np.nan)
+    est, se, lo, hi = log_scale_intervals(NAMES, sol.x, cov)
+    messages = [str(sol.message)]
+    at_bound = outside_plausible(est)
+    if at_bound:
+        messages.append(f"at the edge of the plausible range: {', '.join(at_bound)}")
+    if not np.all(np.isfinite(np.diag(cov))):
+        messages.append("observed information not positive definite: no standard errors")
+    # BFGS's "precision loss" at a point with a vanishing gradient is convergence in practice
+    converged = bool(sol.success) or np.max(np.abs(sol.jac)) < 1e-3
+    status = "failed" if not converged else ("boundary" if at_bound else "ok")
+    p = TwoZoneParams(*(est[k] for k in FLOW_PARAMETERS), z_l=z_l, dip_deg=obs.dip_deg)
+    from pipeline.theory import log_discharge  # local: only for r
+
+    y = obs.ln_midpoint()
+    fitted = log_discharge(obs.x, obs.z, p)
+    in_a, in_b = obs.drawn & (obs.z <= z_l), obs.drawn & (obs.z > z_l)
+    return FitResult(
+        "censored", status, "; ".join(messages), obs.unit, obs.dip_deg,
+        z_l=z_l, z_l_source=z_l_source, estimate=est, se=se, ci_low=lo, ci_high=hi,
+        r_a=correlation_r(y[in_a], fitted[in_a]), r_b=correlation_r(y[in_b], fitted[in_b]),
+        objective=float(sol.fun), n_evaluations=int(sol.nfev), seconds=time.perf_counter() - t0, **counts,
+    )
