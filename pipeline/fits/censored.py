@@ -20,7 +20,7 @@ from pipeline.fits.observations import MarkerObservations
 from pipeline.fits.result import (FLOW_PARAMETERS, PLAUSIBLE, FitResult, correlation_r, failed, log_scale_intervals,
                                   outside_plausible)
 from pipeline.stats.censored import censored_normal_loglik
-from pipeline.theory import TwoZoneParams
+from pipeline.theory import TwoZoneParams, log_discharge
 from pipeline.theory.sensitivity import log_discharge_gradient
 
 NAMES = (*FLOW_PARAMETERS, "sigma")
@@ -56,6 +56,32 @@ def _hessian(log_theta, obs, z_l, h=1e-5):
     return 0.5 * (hess + hess.T)
 
 
+_RESTARTS = 4
+
+
+def _bfgs(x0, obs, z_l):
+    """BFGS preconditioned by the observed information at the start.
+
+    The parameters' scales differ by orders of magnitude; an unscaled first step leaves
+    the range where the model is representable.
+    """
+    options = dict(maxiter=500, gtol=1e-6)
+    h0 = _hessian(x0, obs, z_l)
+    if np.all(np.isfinite(h0)):
+        lam, vec = np.linalg.eigh(h0)
+        lam = np.abs(lam)  # |curvature|: a saddle direction still gets a step of its own scale
+        if lam.max() > 0:  # floored, so a flat direction gets a finite step
+            lam = np.maximum(lam, 1e-8 * lam.max())
+            inv = (vec / lam) @ vec.T
+            options["hess_inv0"] = 0.5 * (inv + inv.T)  # scipy checks exact symmetry
+    return minimize(negative_loglik, x0, args=(obs, z_l), jac=True, method="BFGS", options=options)
+
+
+def _converged(sol) -> bool:
+    # BFGS's "precision loss" at a point with a vanishing gradient is convergence in practice
+    return bool(sol.success) or (np.all(np.isfinite(sol.jac)) and np.max(np.abs(sol.jac)) < 1e-3)
+
+
 def fit_censored(obs: MarkerObservations, z_l: float, *, start: dict | None = None,
                  z_l_source: str = "given") -> FitResult:
     """Fit both zones and sigma by censored maximum likelihood; failures are returned."""
@@ -70,17 +96,13 @@ def fit_censored(obs: MarkerObservations, z_l: float, *, start: dict | None = No
         return res
     values = {**DEFAULT_START, **{k: v for k, v in (start or {}).items() if np.isfinite(v) and v > 0}}
     x0 = np.clip(np.log([values[k] for k in NAMES]), _LOWER + 1e-3, _UPPER - 1e-3)
-    # BFGS preconditioned by the observed information at the start: the parameters' scales
-    # differ by orders of magnitude, and an unscaled first step leaves the model's range
-    options = dict(maxiter=500, gtol=1e-6)
-    h0 = _hessian(x0, obs, z_l)
-    if np.all(np.isfinite(h0)):
-        lam, vec = np.linalg.eigh(h0)
-        if lam.max() > 0:  # invert with the curvature floored: a flat direction gets a finite step
-            lam = np.maximum(lam, 1e-8 * lam.max())
-            inv = (vec / lam) @ vec.T
-            options["hess_inv0"] = 0.5 * (inv + inv.T)  # scipy checks exact symmetry
-    sol = minimize(negative_loglik, x0, args=(obs, z_l), jac=True, method="BFGS", options=options)
+    sol, n_eval = None, 0
+    for _ in range(_RESTARTS):  # a restart re-measures the curvature where the last run stopped
+        sol = _bfgs(x0, obs, z_l)
+        n_eval += int(sol.nfev)
+        if _converged(sol):
+            break
+        x0 = sol.x
     hess = _hessian(sol.x, obs, z_l)
     try:
         eig = np.linalg.eigvalsh(hess)
@@ -94,12 +116,8 @@ def fit_censored(obs: MarkerObservations, z_l: float, *, start: dict | None = No
         messages.append(f"at the edge of the plausible range: {', '.join(at_bound)}")
     if not np.all(np.isfinite(np.diag(cov))):
         messages.append("observed information not positive definite: no standard errors")
-    # BFGS's "precision loss" at a point with a vanishing gradient is convergence in practice
-    converged = bool(sol.success) or np.max(np.abs(sol.jac)) < 1e-3
-    status = "failed" if not converged else ("boundary" if at_bound else "ok")
+    status = "failed" if not _converged(sol) else ("boundary" if at_bound else "ok")
     p = TwoZoneParams(*(est[k] for k in FLOW_PARAMETERS), z_l=z_l, dip_deg=obs.dip_deg)
-    from pipeline.theory import log_discharge  # local: only for r
-
     y = obs.ln_midpoint()
     fitted = log_discharge(obs.x, obs.z, p)
     in_a, in_b = obs.drawn & (obs.z <= z_l), obs.drawn & (obs.z > z_l)
@@ -107,5 +125,5 @@ def fit_censored(obs: MarkerObservations, z_l: float, *, start: dict | None = No
         "censored", status, "; ".join(messages), obs.unit, obs.dip_deg,
         z_l=z_l, z_l_source=z_l_source, estimate=est, se=se, ci_low=lo, ci_high=hi,
         r_a=correlation_r(y[in_a], fitted[in_a]), r_b=correlation_r(y[in_b], fitted[in_b]),
-        objective=float(sol.fun), n_evaluations=int(sol.nfev), seconds=time.perf_counter() - t0, **counts,
+        objective=float(sol.fun), n_evaluations=n_eval, seconds=time.perf_counter() - t0, **counts,
     )
