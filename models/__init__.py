@@ -1,0 +1,35 @@
+"""drawlab's database schema: tables (ORM) and views. Lengths in m, masses in kg."""
+
+from models.analysis import FitResult, IEZBoundaryPoint, IEZComparison
+from models.base import NAMING_CONVENTION, Base
+from models.tables import (
+    ID_MAX_LENGTH,
+    RUN_STEP_STATUSES,
+    DrawStep,
+    Marker,
+    PipelineRun,
+    RefusedInput,
+    RunStep,
+    Scheme,
+    Test,
+)
+from models.views import MARKER_DISCHARGE, TEST_SUMMARY
+
+__all__ = [
+    "Base",
+    "FitResult",
+    "IEZBoundaryPoint",
+    "IEZComparison",
+    "DrawStep",
+    "ID_MAX_LENGTH",
+    "MARKER_DISCHARGE",
+    "Marker",
+    "NAMING_CONVENTION",
+    "PipelineRun",
+    "RUN_STEP_STATUSES",
+    "RefusedInput",
+    "RunStep",
+    "Scheme",
+    "TEST_SUMMARY",
+    "Test",
+]

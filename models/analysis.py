@@ -1,0 +1,113 @@
+"""Tables of derived results: fits, IEZ boundary points and their agreement.
+
+Every row belongs to a scheme and is replaced as a whole when its scheme is re-analysed
+(``inputs_sha256`` says from which test contents it was made). Fitted parameters are in
+``length_unit`` (``fit_result.length_unit``); positions in m. NaN is never stored: a
+missing estimate is NULL.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+
+from sqlalchemy import Boolean, CheckConstraint, DateTime, Float, ForeignKey, Integer, String, Text, false
+from sqlalchemy.orm import Mapped, mapped_column
+
+from models.base import Base
+from models.tables import utc_now
+
+FIT_STATUSES = ("ok", "boundary", "failed")
+FITTED = ("alpha", "beta", "alpha1", "beta1", "f", "sigma")
+
+
+class FitResult(Base):
+    """One fit of the two-zone model: pooled over a scheme's tests, or of one repetition."""
+
+    __tablename__ = "fit_result"
+    __table_args__ = (
+        CheckConstraint("status IN ('ok', 'boundary', 'failed')", name="status_valid"),
+        CheckConstraint("z_l_source IN ('given', 'estimated')", name="z_l_source_valid"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    scheme_id: Mapped[int] = mapped_column(ForeignKey("scheme.id", ondelete="CASCADE"), index=True)
+    test_pk: Mapped[int | None] = mapped_column(ForeignKey("test.id", ondelete="CASCADE"))  # NULL: pooled
+    method: Mapped[str] = mapped_column(String(16))  # censored | paper
+    is_default: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false())
+    length_unit: Mapped[str] = mapped_column(String(8))  # unit of every length parameter below
+    status: Mapped[str] = mapped_column(String(16))
+    message: Mapped[str] = mapped_column(Text)
+    n_tests: Mapped[int] = mapped_column(Integer)
+    n_markers: Mapped[int] = mapped_column(Integer)
+    n_drawn: Mapped[int] = mapped_column(Integer)
+    z_l: Mapped[float | None] = mapped_column(Float)  # length_unit
+    z_l_source: Mapped[str] = mapped_column(String(16))
+    z_l_low: Mapped[float | None] = mapped_column(Float)  # 95 % profile bracket, length_unit
+    z_l_high: Mapped[float | None] = mapped_column(Float)
+    alpha: Mapped[float | None] = mapped_column(Float)
+    alpha_se: Mapped[float | None] = mapped_column(Float)
+    alpha_ci_low: Mapped[float | None] = mapped_column(Float)
+    alpha_ci_high: Mapped[float | None] = mapped_column(Float)
+    beta: Mapped[float | None] = mapped_column(Float)  # length_unit ** (2 - alpha)
+    beta_se: Mapped[float | None] = mapped_column(Float)
+    beta_ci_low: Mapped[float | None] = mapped_column(Float)
+    beta_ci_high: Mapped[float | None] = mapped_column(Float)
+    alpha1: Mapped[float | None] = mapped_column(Float)
+    alpha1_se: Mapped[float | None] = mapped_column(Float)
+    alpha1_ci_low: Mapped[float | None] = mapped_column(Float)
+    alpha1_ci_high: Mapped[float | None] = mapped_column(Float)
+    beta1: Mapped[float | None] = mapped_column(Float)  # length_unit ** (2 - alpha1)
+    beta1_se: Mapped[float | None] = mapped_column(Float)
+    beta1_ci_low: Mapped[float | None] = mapped_column(Float)
+    beta1_ci_high: Mapped[float | None] = mapped_column(Float)
+    f: Mapped[float | None] = mapped_column(Float)  # pure number
+    f_se: Mapped[float | None] = mapped_column(Float)
+    f_ci_low: Mapped[float | None] = mapped_column(Float)
+    f_ci_high: Mapped[float | None] = mapped_column(Float)
+    sigma: Mapped[float | None] = mapped_column(Float)  # scatter of ln discharge
+    sigma_se: Mapped[float | None] = mapped_column(Float)
+    sigma_ci_low: Mapped[float | None] = mapped_column(Float)
+    sigma_ci_high: Mapped[float | None] = mapped_column(Float)
+    r_a: Mapped[float | None] = mapped_column(Float)  # correlation coefficient, zone A
+    r_b: Mapped[float | None] = mapped_column(Float)  # correlation coefficient, zone B
+    objective: Mapped[float | None] = mapped_column(Float)  # -ln L (censored) or SSE (paper)
+    n_evaluations: Mapped[int] = mapped_column(Integer)
+    seconds: Mapped[float] = mapped_column(Float)
+    inputs_sha256: Mapped[str] = mapped_column(String(64))  # the tests' contents and settings
+    code_version: Mapped[str] = mapped_column(String(64))
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utc_now)
+
+
+class IEZBoundaryPoint(Base):
+    """A left/right pair of the IEZ boundary on one level for one draw height (m)."""
+
+    __tablename__ = "iez_boundary_point"
+    __table_args__ = (
+        CheckConstraint("source IN ('experimental', 'theoretical')", name="source_valid"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    scheme_id: Mapped[int] = mapped_column(ForeignKey("scheme.id", ondelete="CASCADE"), index=True)
+    test_pk: Mapped[int | None] = mapped_column(ForeignKey("test.id", ondelete="CASCADE"))  # NULL: pooled
+    source: Mapped[str] = mapped_column(String(16))
+    method: Mapped[str | None] = mapped_column(String(16))  # the fit behind a theoretical point
+    height_m: Mapped[float] = mapped_column(Float)  # draw height
+    z_m: Mapped[float] = mapped_column(Float)  # level
+    x_left_m: Mapped[float] = mapped_column(Float)
+    x_right_m: Mapped[float] = mapped_column(Float)
+    q_f_m2: Mapped[float | None] = mapped_column(Float)  # drawn amount when the apex was drawn
+
+
+class IEZComparison(Base):
+    """Experimental (pooled) against theoretical IEZ for one scheme, method and draw height."""
+
+    __tablename__ = "iez_comparison"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    scheme_id: Mapped[int] = mapped_column(ForeignKey("scheme.id", ondelete="CASCADE"), index=True)
+    method: Mapped[str] = mapped_column(String(16))
+    height_m: Mapped[float] = mapped_column(Float)
+    n_levels: Mapped[int] = mapped_column(Integer)
+    mean_distance_m: Mapped[float | None] = mapped_column(Float)
+    max_distance_m: Mapped[float | None] = mapped_column(Float)
+    overlap: Mapped[float | None] = mapped_column(Float)  # intersection / union of the areas

@@ -1,0 +1,88 @@
+"""SQL views over the analysis tables (portable SQL); columns documented in docs/views.md.
+
+``scheme_fit_all``: every fit, pooled (``test_id`` NULL, ``repetition`` NULL) or of one
+repetition, every method. ``scheme_fit``: one row per scheme, the default method's pooled
+fit. ``iez_point``: experimental and theoretical IEZ boundary points. ``iez_agreement``:
+experimental against theoretical IEZ per scheme, method and draw height.
+"""
+
+from __future__ import annotations
+
+_FIT_COLUMNS = """
+    s.dip_deg AS dip_deg,
+    s.ore_width_m AS ore_width_m,
+    fr.method AS method,
+    t.test_id AS test_id,
+    t.repetition AS repetition,
+    fr.length_unit AS length_unit,
+    fr.n_tests AS n_tests,
+    fr.n_markers AS n_markers,
+    fr.n_drawn AS n_drawn,
+    fr.z_l AS z_l,
+    fr.z_l_source AS z_l_source,
+    fr.z_l_low AS z_l_low,
+    fr.z_l_high AS z_l_high,
+    fr.alpha AS alpha, fr.alpha_se AS alpha_se, fr.alpha_ci_low AS alpha_ci_low, fr.alpha_ci_high AS alpha_ci_high,
+    fr.beta AS beta, fr.beta_se AS beta_se, fr.beta_ci_low AS beta_ci_low, fr.beta_ci_high AS beta_ci_high,
+    fr.r_a AS r_a,
+    fr.alpha1 AS alpha1, fr.alpha1_se AS alpha1_se, fr.alpha1_ci_low AS alpha1_ci_low,
+    fr.alpha1_ci_high AS alpha1_ci_high,
+    fr.beta1 AS beta1, fr.beta1_se AS beta1_se, fr.beta1_ci_low AS beta1_ci_low, fr.beta1_ci_high AS beta1_ci_high,
+    fr.f AS f, fr.f_se AS f_se, fr.f_ci_low AS f_ci_low, fr.f_ci_high AS f_ci_high,
+    fr.r_b AS r_b,
+    fr.sigma AS sigma, fr.sigma_se AS sigma_se, fr.sigma_ci_low AS sigma_ci_low, fr.sigma_ci_high AS sigma_ci_high,
+    fr.status AS status,
+    EXISTS (SELECT 1 FROM test ts WHERE ts.scheme_id = fr.scheme_id AND ts.stale = TRUE) AS stale,
+    fr.message AS message,
+    fr.is_default AS is_default,
+    fr.seconds AS seconds,
+    fr.code_version AS code_version,
+    fr.created_at AS created_at
+FROM fit_result fr
+JOIN scheme s ON s.id = fr.scheme_id
+LEFT JOIN test t ON t.id = fr.test_pk"""
+
+SCHEME_FIT_ALL_V1 = "CREATE VIEW scheme_fit_all AS\nSELECT" + _FIT_COLUMNS + "\n"
+
+SCHEME_FIT_V1 = ("CREATE VIEW scheme_fit AS\nSELECT" + _FIT_COLUMNS
+                 + "\nWHERE fr.test_pk IS NULL AND fr.is_default = TRUE\n")
+
+IEZ_POINT_V1 = """
+CREATE VIEW iez_point AS
+SELECT
+    s.dip_deg AS dip_deg,
+    s.ore_width_m AS ore_width_m,
+    p.source AS source,
+    p.method AS method,
+    t.test_id AS test_id,
+    p.height_m AS height_m,
+    p.z_m AS z_m,
+    p.x_left_m AS x_left_m,
+    p.x_right_m AS x_right_m,
+    p.q_f_m2 AS q_f_m2
+FROM iez_boundary_point p
+JOIN scheme s ON s.id = p.scheme_id
+LEFT JOIN test t ON t.id = p.test_pk
+"""
+
+IEZ_AGREEMENT_V1 = """
+CREATE VIEW iez_agreement AS
+SELECT
+    s.dip_deg AS dip_deg,
+    s.ore_width_m AS ore_width_m,
+    c.method AS method,
+    c.height_m AS height_m,
+    c.n_levels AS n_levels,
+    c.mean_distance_m AS mean_distance_m,
+    c.max_distance_m AS max_distance_m,
+    c.overlap AS overlap
+FROM iez_comparison c
+JOIN scheme s ON s.id = c.scheme_id
+"""
+
+ANALYSIS_VIEWS_V1 = (
+    ("scheme_fit_all", SCHEME_FIT_ALL_V1),
+    ("scheme_fit", SCHEME_FIT_V1),
+    ("iez_point", IEZ_POINT_V1),
+    ("iez_agreement", IEZ_AGREEMENT_V1),
+)

@@ -1,0 +1,273 @@
+"""Analysis of a scheme: fits, experimental and theoretical IEZ, their agreement.
+
+``analyse_scheme`` is pure (observations in, results out). ``load_scheme`` and
+``store_analysis`` move data between it and the database; they take a session and
+never commit. ``analyse_database`` runs every scheme whose inputs changed, one
+transaction each. Positions are stored in m; parameters in the fit's length unit.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from sqlalchemy import Engine, delete, select, update
+from sqlalchemy.orm import Session
+
+from models import MARKER_DISCHARGE, Scheme, Test
+from models.analysis import FitResult as FitRow
+from models.analysis import IEZBoundaryPoint, IEZComparison
+from pipeline.contours import agreement, experimental_iez, level_contours
+from pipeline.fits import DEFAULT_METHOD, METHODS, FitResult, MarkerObservations, fit_scheme
+from pipeline.fits.observations import LENGTH_UNITS_M
+from pipeline.provenance import code_version, combined_sha256
+from pipeline.theory import iez_outline, log_apex_discharge
+
+
+@dataclass(frozen=True)
+class TestInfo:
+    pk: int
+    test_id: str
+    repetition: int
+    content_sha256: str
+    z_demarcation_m: float | None
+
+
+@dataclass(frozen=True)
+class SchemeData:
+    """A scheme's tests and pooled observations, as loaded from the database."""
+
+    scheme_id: int
+    dip_deg: float
+    ore_width_m: float
+    tests: tuple[TestInfo, ...]
+    observations: MarkerObservations  # test_index = position in ``tests``
+
+    @property
+    def label(self) -> str:
+        return f"D{self.dip_deg:g}-W{self.ore_width_m * 100:g}"
+
+    def inputs_sha256(self, unit: str) -> str:
+        return combined_sha256(unit, code_version(), *sorted(t.content_sha256 for t in self.tests))
+
+    def z_l_given(self, unit: str) -> float | None:
+        """Mean of the tests' recorded z_demarcation [unit], None when no test records one."""
+        given = [t.z_demarcation_m for t in self.tests if t.z_demarcation_m is not None]
+        return float(np.mean(given)) / LENGTH_UNITS_M[unit] if given else None
+
+
+@dataclass
+class IEZSet:
+    """Boundary points (arrays in the fit unit) from one source."""
+
+    source: str
+    method: str | None
+    test_index: int | None  # None: pooled
+    height: np.ndarray
+    z: np.ndarray
+    x_left: np.ndarray
+    x_right: np.ndarray
+    ln_q_f: np.ndarray
+
+
+@dataclass
+class SchemeAnalysis:
+    fits: list[tuple[int | None, FitResult]] = field(default_factory=list)  # (test index or None, fit)
+    iez: list[IEZSet] = field(default_factory=list)
+    agreement: list[tuple[str, object]] = field(default_factory=list)  # (method, contours.Agreement)
+    notes: list[str] = field(default_factory=list)
+
+    def pooled(self, method: str) -> FitResult | None:
+        return next((f for i, f in self.fits if i is None and f.method == method), None)
+
+
+def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS) -> SchemeAnalysis:
+    """Fit every method pooled and per repetition; contours; theoretical IEZ; agreement."""
+    obs = data.observations
+    out = SchemeAnalysis()
+    z_l = data.z_l_given(unit)
+    for method in methods:
+        pooled = fit_scheme(obs, method, z_l)
+        out.fits.append((None, pooled))
+        for i, test in enumerate(data.tests):
+            own = test.z_demarcation_m / LENGTH_UNITS_M[unit] if test.z_demarcation_m is not None else None
+            rep = fit_scheme(obs.subset(obs.test_index == i), method, own if own is not None else pooled.z_l)
+            if own is None:
+                rep.z_l_source = "estimated" if pooled.z_l_source == "estimated" else "given"
+            out.fits.append((i, rep))
+
+    reference = out.pooled(DEFAULT_METHOD) if DEFAULT_METHOD in methods else out.pooled(methods[0])
+    if reference is None or not reference.usable:
+        reference = next((f for i, f in out.fits if i is None and f.usable), None)
+    if reference is None:
+        out.notes.append("no usable fit: no contours")
+        return out
+    sigma, z_l_fit = reference.estimate["sigma"], reference.z_l
+    for index in [None, *range(len(data.tests))]:
+        part = obs if index is None else obs.subset(obs.test_index == index)
+        pts = experimental_iez(level_contours(part, z_l_fit, sigma))
+        out.iez.append(IEZSet("experimental", None, index, pts.height, pts.z, pts.x_left, pts.x_right, pts.ln_q_f))
+
+    exp = out.iez[0]
+    heights = np.unique(exp.height)
+    levels = obs.levels()
+    for method in methods:
+        fit = out.pooled(method)
+        if fit is None or not fit.usable:
+            continue
+        p = fit.params()
+        hh, zz = np.meshgrid(heights, levels, indexing="ij")
+        keep = zz <= hh
+        left, right = iez_outline(hh[keep], zz[keep], p)
+        ok = np.isfinite(left)
+        h_k, z_k = hh[keep][ok], zz[keep][ok]
+        out.iez.append(IEZSet("theoretical", method, None, h_k, z_k, left[ok], right[ok],
+                              log_apex_discharge(h_k, p)))
+        for h in heights:
+            sel_e = exp.height == h
+            zs = exp.z[sel_e]
+            t_left, t_right = iez_outline(h, zs, p)
+            out.agreement.append((method, agreement(h, zs, exp.x_left[sel_e], exp.x_right[sel_e], t_left, t_right)))
+    return out
+
+
+def load_scheme(session: Session, scheme_id: int, unit: str = "dm") -> SchemeData:
+    """A scheme's tests and their markers' discharge intervals (from ``marker_discharge``)."""
+    scheme = session.get(Scheme, scheme_id)
+    tests = session.execute(
+        select(Test.id, Test.test_id, Test.repetition, Test.content_sha256, Test.z_demarcation_m)
+        .where(Test.scheme_id == scheme_id).order_by(Test.repetition, Test.test_id)
+    ).all()
+    infos = tuple(TestInfo(*row) for row in tests)
+    index = {t.test_id: i for i, t in enumerate(infos)}
+    md = MARKER_DISCHARGE.c
+    rows = session.execute(
+        select(md.test_id, md.x0_m, md.z0_m, md.q_lo_m2, md.q_hi_m2)
+        .where(md.test_id.in_(list(index)))
+    ).all()
+    cols = list(zip(*rows)) if rows else [[]] * 5
+    q_hi = np.array([np.nan if v is None else v for v in cols[4]], float)
+    obs = MarkerObservations.from_si(
+        np.array(cols[1], float), np.array(cols[2], float), np.array(cols[3], float), q_hi,
+        np.array([index[t] for t in cols[0]], int), scheme.dip_deg, unit,
+    )
+    return SchemeData(scheme.id, scheme.dip_deg, scheme.ore_width_m, infos, obs)
+
+
+def _none_if_nan(value):
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _fit_row(data: SchemeData, index: int | None, fit: FitResult, unit: str, inputs: str) -> dict:
+    row = dict(
+        scheme_id=data.scheme_id, test_pk=None if index is None else data.tests[index].pk,
+        method=fit.method, is_default=index is None and fit.method == DEFAULT_METHOD,
+        length_unit=unit, status=fit.status, message=fit.message or "",
+        n_tests=fit.n_tests, n_markers=fit.n_markers, n_drawn=fit.n_drawn,
+        z_l=_none_if_nan(fit.z_l), z_l_source=fit.z_l_source,
+        z_l_low=_none_if_nan(fit.z_l_low), z_l_high=_none_if_nan(fit.z_l_high),
+        r_a=_none_if_nan(fit.r_a), r_b=_none_if_nan(fit.r_b), objective=_none_if_nan(fit.objective),
+        n_evaluations=fit.n_evaluations, seconds=fit.seconds, inputs_sha256=inputs, code_version=code_version(),
+    )
+    for name in ("alpha", "beta", "alpha1", "beta1", "f", "sigma"):
+        row[name] = _none_if_nan(fit.estimate.get(name))
+        row[f"{name}_se"] = _none_if_nan(fit.se.get(name))
+        row[f"{name}_ci_low"] = _none_if_nan(fit.ci_low.get(name))
+        row[f"{name}_ci_high"] = _none_if_nan(fit.ci_high.get(name))
+    return row
+
+
+def store_analysis(session: Session, data: SchemeData, result: SchemeAnalysis, unit: str) -> None:
+    """Replace the scheme's derived rows with ``result`` (no commit)."""
+    for table in (FitRow, IEZBoundaryPoint, IEZComparison):
+        session.execute(delete(table).where(table.scheme_id == data.scheme_id))
+    inputs = data.inputs_sha256(unit)
+    fit_rows = [_fit_row(data, i, f, unit, inputs) for i, f in result.fits]
+    if fit_rows:
+        session.execute(FitRow.__table__.insert(), fit_rows)
+    m = LENGTH_UNITS_M[unit]
+    points = []
+    for s in result.iez:
+        pk = None if s.test_index is None else data.tests[s.test_index].pk
+        for h, z, xl, xr, lq in zip(s.height, s.z, s.x_left, s.x_right, s.ln_q_f):
+            points.append(dict(scheme_id=data.scheme_id, test_pk=pk, source=s.source, method=s.method,
+                               height_m=h * m, z_m=z * m, x_left_m=xl * m, x_right_m=xr * m,
+                               q_f_m2=_none_if_nan(np.exp(lq) * m * m)))
+    if points:
+        session.execute(IEZBoundaryPoint.__table__.insert(), points)
+    comparisons = [dict(scheme_id=data.scheme_id, method=method, height_m=a.height * m, n_levels=a.n_levels,
+                        mean_distance_m=_none_if_nan(a.mean_distance * m),
+                        max_distance_m=_none_if_nan(a.max_distance * m), overlap=_none_if_nan(a.overlap))
+                   for method, a in result.agreement]
+    if comparisons:
+        session.execute(IEZComparison.__table__.insert(), comparisons)
+    session.execute(update(Test).where(Test.scheme_id == data.scheme_id).values(stale=False))
+
+
+def stored_inputs_sha256(session: Session, scheme_id: int) -> str | None:
+    """The inputs hash the scheme's stored results were made from (None: nothing stored)."""
+    return session.execute(
+        select(FitRow.inputs_sha256).where(FitRow.scheme_id == scheme_id).limit(1)
+    ).scalar_one_or_none()
+
+
+def scheme_ids(session: Session) -> list[int]:
+    return list(session.execute(select(Scheme.id).order_by(Scheme.dip_deg.desc(), Scheme.ore_width_m.desc())).scalars())
+
+
+@dataclass(frozen=True)
+class SchemeOutcome:
+    """What the analysis did with one scheme."""
+
+    scheme_id: int
+    label: str
+    status: str  # ran | skipped | failed
+    reason: str
+    seconds: float
+    default_fit: FitResult | None = None
+
+
+def analyse_database(engine: Engine, *, unit: str = "dm", force: bool = False,
+                     echo: Callable[[str], object] = print) -> list[SchemeOutcome]:
+    """Analyse every scheme whose inputs changed, each in its own transaction.
+
+    A scheme whose stored results were made from the same test contents, unit and code is
+    skipped (unless ``force``). A scheme whose analysis raises is reported as failed and
+    the others go on.
+    """
+    from pipeline.db import session_factory
+
+    sessions = session_factory(engine)
+    with sessions() as session:
+        ids = scheme_ids(session)
+    outcomes = []
+    for number, scheme_id in enumerate(ids, start=1):
+        t0 = time.perf_counter()
+        label = f"scheme {scheme_id}"
+        try:
+            with sessions.begin() as session:
+                data = load_scheme(session, scheme_id, unit)
+                label = data.label
+                if not force and stored_inputs_sha256(session, scheme_id) == data.inputs_sha256(unit):
+                    outcomes.append(SchemeOutcome(scheme_id, label, "skipped", "inputs and code unchanged",
+                                                  time.perf_counter() - t0))
+                    echo(f"[{number}/{len(ids)}] {label}: skipped (inputs and code unchanged)")
+                    continue
+                result = analyse_scheme(data, unit)
+                store_analysis(session, data, result, unit)
+            fit = result.pooled(DEFAULT_METHOD)
+            outcomes.append(SchemeOutcome(scheme_id, label, "ran", "; ".join(result.notes) or "analysed",
+                                          time.perf_counter() - t0, fit))
+            echo(f"[{number}/{len(ids)}] {label}: fitted {len(data.tests)} tests in {time.perf_counter() - t0:.1f} s"
+                 + (f" ({fit.status})" if fit else ""))
+        except Exception as exc:  # one scheme's failure must not stop the others
+            outcomes.append(SchemeOutcome(scheme_id, label, "failed", f"{type(exc).__name__}: {exc}",
+                                          time.perf_counter() - t0))
+            echo(f"[{number}/{len(ids)}] {label}: FAILED: {type(exc).__name__}: {exc}")
+    return outcomes

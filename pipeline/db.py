@@ -1,0 +1,144 @@
+"""Database access: URL resolution, engines, the schema migration, sessions.
+
+SQLite engines are set up for several processes writing one file: foreign keys on,
+WAL journal (synchronous=NORMAL), a 30 s busy timeout, and every transaction opened
+with ``BEGIN IMMEDIATE`` (so a read-then-write transaction never dies with "database
+is locked"). Storage functions take a ``Session`` and never commit; their caller owns
+the transaction.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+from alembic import command
+from alembic.config import Config
+from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
+from sqlalchemy import Connection, Engine, create_engine, event
+from sqlalchemy.engine import make_url
+from sqlalchemy.orm import Session, sessionmaker
+
+import migrations
+
+DEFAULT_DB_URL = "sqlite:///drawlab.db"
+DB_URL_ENV = "DRAWLAB_DB"
+SQLITE_BUSY_TIMEOUT_S = 30.0
+MIGRATIONS_DIR = Path(migrations.__file__).parent
+_PG_MIGRATION_LOCK = 0x64726177  # "draw": advisory lock key held while migrating
+
+
+def resolve_url(url: str | None = None) -> str:
+    """The database URL to use: ``url`` if given, else ``$DRAWLAB_DB``, else the default."""
+    return url or os.environ.get(DB_URL_ENV) or DEFAULT_DB_URL
+
+
+def display_url(url: str) -> str:
+    """``url`` with any password replaced by ``***``, for messages."""
+    return make_url(url).render_as_string(hide_password=True)
+
+
+def make_engine(url: str, **engine_kwargs) -> Engine:
+    """An engine for ``url``; SQLite gets the pragmas and ``BEGIN IMMEDIATE`` described above."""
+    sa_url = make_url(url)
+    if sa_url.get_backend_name() != "sqlite":
+        return create_engine(sa_url, **engine_kwargs)
+
+    read_only = "mode=ro" in str(sa_url)
+    engine_kwargs.setdefault("connect_args", {}).setdefault("timeout", SQLITE_BUSY_TIMEOUT_S)
+    engine = create_engine(sa_url, **engine_kwargs)
+
+    @event.listens_for(engine, "connect")
+    def _set_sqlite_pragmas(dbapi_connection, _connection_record) -> None:
+        dbapi_connection.isolation_level = None  # SQLAlchemy emits BEGIN itself (below)
+        cursor = dbapi_connection.cursor()
+        cursor.execute(f"PRAGMA busy_timeout = {int(SQLITE_BUSY_TIMEOUT_S * 1000)}")
+        cursor.execute("PRAGMA foreign_keys = ON")
+        if not read_only:
+            cursor.execute("PRAGMA journal_mode = WAL")
+            # Safe from corruption under WAL; a power cut may lose the last commits,
+            # which re-running the (idempotent) ingest restores.
+            cursor.execute("PRAGMA synchronous = NORMAL")
+        cursor.close()
+
+    @event.listens_for(engine, "begin")
+    def _begin_immediate(connection: Connection) -> None:
+        connection.exec_driver_sql("BEGIN" if read_only else "BEGIN IMMEDIATE")
+
+    return engine
+
+
+def session_factory(engine: Engine) -> sessionmaker[Session]:
+    """A session factory bound to ``engine``; objects stay readable after commit."""
+    return sessionmaker(bind=engine, expire_on_commit=False)
+
+
+# --- schema migrations ------------------------------------------------------------
+
+
+def alembic_config(connection: Connection | None = None) -> Config:
+    """An Alembic config for drawlab's migrations, with no alembic.ini needed."""
+    config = Config()
+    config.set_main_option("script_location", str(MIGRATIONS_DIR))
+    if connection is not None:
+        config.attributes["connection"] = connection
+    return config
+
+
+@functools.cache
+def head_revision() -> str:
+    """The revision id of the newest migration (there is exactly one head)."""
+    return ScriptDirectory.from_config(alembic_config()).get_current_head()
+
+
+def current_revision(engine: Engine) -> str | None:
+    """The revision the database is at, or None for an empty database."""
+    with engine.connect() as connection:
+        return MigrationContext.configure(connection).get_current_revision()
+
+
+@contextlib.contextmanager
+def migration_connection(engine: Engine) -> Iterator[Connection]:
+    """A connection in one transaction for schema changes, committed on success.
+
+    Concurrent callers wait for each other (SQLite: BEGIN IMMEDIATE; PostgreSQL: an
+    advisory lock), so two processes may upgrade the same database at once.
+
+    On SQLite, foreign keys are switched off for it (a batch migration rebuilds
+    referenced tables) and ``PRAGMA foreign_key_check`` must come back empty before
+    the commit; the pragma is restored before the connection returns to the pool.
+    """
+    with engine.connect() as connection:
+        sqlite = connection.dialect.name == "sqlite"
+        if sqlite:  # outside any transaction, or the pragma is a no-op
+            connection.connection.dbapi_connection.execute("PRAGMA foreign_keys = OFF")
+        try:
+            with connection.begin():
+                if connection.dialect.name == "postgresql":  # one migrating process at a time
+                    connection.exec_driver_sql(f"SELECT pg_advisory_xact_lock({_PG_MIGRATION_LOCK})")
+                yield connection
+                if sqlite:
+                    violations = connection.exec_driver_sql("PRAGMA foreign_key_check").all()
+                    if violations:
+                        raise RuntimeError(f"migration broke foreign keys: {violations[:5]}")
+        finally:
+            if sqlite:
+                connection.connection.dbapi_connection.execute("PRAGMA foreign_keys = ON")
+
+
+def upgrade_to_head(engine: Engine) -> None:
+    """Bring the database to the newest schema; a cheap no-op when it is there already."""
+    if current_revision(engine) == head_revision():
+        return
+    with migration_connection(engine) as connection:
+        command.upgrade(alembic_config(connection), "head")
+
+
+def downgrade_to(engine: Engine, revision: str = "base") -> None:
+    """Take the database back to ``revision`` ("base" drops every table and view)."""
+    with migration_connection(engine) as connection:
+        command.downgrade(alembic_config(connection), revision)

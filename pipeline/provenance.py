@@ -1,0 +1,36 @@
+"""What a result was made from: the code version and content hashes of inputs."""
+
+from __future__ import annotations
+
+import hashlib
+from functools import lru_cache
+from pathlib import Path
+
+from pipeline import __version__
+
+_PACKAGE = Path(__file__).resolve().parent
+
+
+@lru_cache(maxsize=1)
+def code_version() -> str:
+    """drawlab's version plus a digest of the computing code (theory, stats, fits, contours).
+
+    Any edit to that code changes the digest, so incremental runs recompute what it made.
+    """
+    digest = hashlib.sha256()
+    for folder in ("theory", "stats", "fits"):
+        for path in sorted((_PACKAGE / folder).glob("*.py")):
+            digest.update(path.name.encode())
+            digest.update(path.read_bytes())
+    for name in ("contours.py", "analysis.py"):
+        digest.update((_PACKAGE / name).read_bytes())
+    return f"{__version__}+{digest.hexdigest()[:12]}"
+
+
+def combined_sha256(*parts: str) -> str:
+    """One hash of several strings, order-sensitive, unambiguous."""
+    digest = hashlib.sha256()
+    for part in parts:
+        digest.update(len(part).to_bytes(8, "little"))
+        digest.update(part.encode())
+    return digest.hexdigest()

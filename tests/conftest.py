@@ -1,0 +1,56 @@
+"""Shared fixtures. Database fixtures (engine, db_url) run on SQLite, and also on
+PostgreSQL when DRAWLAB_TEST_PG_URL is set (e.g. postgresql+psycopg://u:p@localhost/db)."""
+
+from __future__ import annotations
+
+import os
+import uuid
+
+import pytest
+from sqlalchemy import create_engine
+from sqlalchemy.engine import make_url
+
+from pipeline.db import make_engine, upgrade_to_head
+
+PG_URL_ENV = "DRAWLAB_TEST_PG_URL"
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def db_url(request, tmp_path) -> str:
+    """URL of an empty database: a SQLite file in tmp_path, or a fresh PostgreSQL schema."""
+    if request.param == "sqlite":
+        yield f"sqlite:///{tmp_path / 'drawlab.db'}"
+        return
+    pg_url = os.environ.get(PG_URL_ENV)
+    if not pg_url:
+        pytest.skip(f"{PG_URL_ENV} not set")
+    schema = f"drawlab_test_{uuid.uuid4().hex[:12]}"
+    admin = create_engine(pg_url)
+    with admin.begin() as connection:
+        connection.exec_driver_sql(f"CREATE SCHEMA {schema}")
+    url = make_url(pg_url).update_query_dict({"options": f"-csearch_path={schema}"})
+    try:
+        yield url.render_as_string(hide_password=False)
+    finally:
+        with admin.begin() as connection:
+            connection.exec_driver_sql(f"DROP SCHEMA {schema} CASCADE")
+        admin.dispose()
+
+
+@pytest.fixture
+def engine(db_url):
+    """An engine on ``db_url``, migrated to head."""
+    engine = make_engine(db_url)
+    upgrade_to_head(engine)
+    yield engine
+    engine.dispose()
+
+
+@pytest.fixture
+def sqlite_engine(tmp_path):
+    """A migrated SQLite engine (for SQLite-only checks)."""
+    engine = make_engine(f"sqlite:///{tmp_path / 'drawlab.db'}")
+    upgrade_to_head(engine)
+    yield engine
+    engine.dispose()
+

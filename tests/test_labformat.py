@@ -1,0 +1,331 @@
+"""The reader/validator of test folders (FORMAT.md): good input in SI units, bad input
+refused with file, line and field; garbled files never raise anything but RecordError."""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from pipeline.labformat import (
+    TEST_FILES,
+    RecordError,
+    content_sha256,
+    find_test_folders,
+    read_test_folder,
+)
+from tests.labfiles import Raw, default_markers, write_test_folder
+
+HEADER = "marker_id,x0,z0,step\n"
+DRAWS = "step,mass\n1,2.0\n2,2.5\n3,3.0\n"
+
+
+def read_error(folder: Path) -> RecordError:
+    with pytest.raises(RecordError) as caught:
+        read_test_folder(folder)
+    return caught.value
+
+
+# --- good input ---------------------------------------------------------------------
+
+
+def test_valid_folder_in_si_units(tmp_path):
+    folder = write_test_folder(
+        tmp_path,
+        mass_unit="g",
+        markers=[("A", -300.0, 50.0, 2), ("B", 0.0, 120.5, None)],
+        draws=[(1, 1000.0), (2, 1500.0)],
+    )
+    record = read_test_folder(folder)
+    assert record.test_id == "D55-W40-R1"
+    assert record.ore_width_m == pytest.approx(0.4)
+    assert record.model_thickness_m == pytest.approx(0.3)
+    assert record.z_demarcation_m == pytest.approx(0.25)
+    assert record.drawpoint_width_m == pytest.approx(0.12)
+    assert record.date == dt.date(2018, 5, 14)
+    assert record.scale == 25.0 and record.repetition == 1
+    assert record.marker_ids == ["A", "B"]
+    np.testing.assert_allclose(record.x0_m, [-0.3, 0.0])
+    np.testing.assert_allclose(record.z0_m, [0.05, 0.1205])
+    assert record.marker_steps == [2, None]
+    np.testing.assert_allclose(record.draw_mass_kg, [1.0, 1.5])
+    np.testing.assert_allclose(record.cumulative_mass_kg, [1.0, 2.5])
+    assert record.marker_extra is None and record.draw_extra is None
+
+
+@pytest.mark.parametrize("unit, divisor", [("mm", 1000), ("cm", 100), ("dm", 10), ("m", 1)])
+def test_length_units(tmp_path, unit, divisor):
+    record = read_test_folder(write_test_folder(tmp_path, length_unit=unit, ore_width=400.0))
+    assert record.ore_width_m == pytest.approx(400.0 / divisor)
+
+
+def test_optional_keys_may_be_left_out(tmp_path):
+    folder = write_test_folder(tmp_path, z_demarcation=None, drawpoint_width=None, operator=None, notes=None)
+    record = read_test_folder(folder)
+    assert record.z_demarcation_m is None and record.operator is None
+
+
+def test_comments_column_order_extra_columns_crlf_and_bom(tmp_path):
+    markers = (
+        "\ufeff# exported by the lab\r\n"
+        "step,z0,note,marker_id,x0\r\n"
+        "\r\n"
+        "3,50.0,top left,A,-300\r\n"
+        "  # a comment after spaces\r\n"
+        ",60.0,\"a, quoted note\",B,-285\r\n"
+    )
+    draws = "# weighings\nmass,step,who\n2.0,2,x\n1.0,1,y\n3.0,3,z\n"
+    record = read_test_folder(write_test_folder(tmp_path, markers_text=markers, draws_text=draws))
+    assert record.marker_ids == ["A", "B"]
+    assert record.marker_steps == [3, None]
+    assert record.marker_extra == [{"note": "top left"}, {"note": "a, quoted note"}]
+    np.testing.assert_allclose(record.draw_mass_kg, [1.0, 2.0, 3.0])  # sorted by step
+    assert record.draw_extra == [{"who": "y"}, {"who": "x"}, {"who": "z"}]
+
+
+def test_content_hash_covers_the_three_files(tmp_path):
+    first = read_test_folder(write_test_folder(tmp_path / "a"))
+    same = read_test_folder(write_test_folder(tmp_path / "b"))
+    other = read_test_folder(write_test_folder(tmp_path / "c", draws=[(1, 2.0), (2, 2.0), (3, 2.0), (4, 2.0), (5, 2.0), (6, 2.1)]))
+    assert first.content_sha256 == same.content_sha256 != other.content_sha256
+    files = {name: (tmp_path / "a" / "D55-W40-R1" / name).read_bytes() for name in TEST_FILES}
+    assert content_sha256(files) == first.content_sha256
+
+
+def test_find_test_folders_walks_nested_batches(tmp_path):
+    write_test_folder(tmp_path / "batch" / "2018", "T1", test_id="T1")
+    write_test_folder(tmp_path / "batch" / "2019" / "deeper", "T2", test_id="T2")
+    (tmp_path / "batch" / "2019" / "deeper" / "empty").mkdir()
+    write_test_folder(tmp_path / "batch" / ".hidden", "T3", test_id="T3")
+    lonely = tmp_path / "batch" / "2020" / "T4"
+    lonely.mkdir(parents=True)
+    (lonely / "markers.csv").write_text(HEADER)  # a test folder missing test.toml
+    found = list(find_test_folders([tmp_path / "batch", tmp_path / "batch" / "2018" / "T1"]))
+    assert [f.name for f in found] == ["T1", "T2", "T4"]  # sorted walk, each folder once
+    assert list(find_test_folders([tmp_path / "batch" / "2018" / "T1" / "test.toml"]))[0].name == "T1"
+    assert list(find_test_folders([tmp_path / "nowhere"])) == []
+
+
+# --- bad input: every problem names file, line and field ---------------------------------
+
+T, M, D = "test.toml", "markers.csv", "draws.csv"
+MARKER_ROWS = "A,-300,50,1\nB,-285,60,\nC,-270,70,3\n"
+
+BAD_CASES = {
+    # name: (write_test_folder overrides, file, line, field, words in the reason)
+    "dip as text": ({"dip_deg": Raw('"55"')}, T, 2, "dip_deg", "not a number"),
+    "dip nan": ({"dip_deg": Raw("nan")}, T, 2, "dip_deg", "not a finite number"),
+    "density inf": ({"bulk_density_kg_m3": Raw("inf")}, T, 7, "bulk_density_kg_m3", "not a finite number"),
+    "repetition float": ({"repetition": 1.5}, T, 4, "repetition", "not a whole number"),
+    "repetition zero": ({"repetition": 0}, T, 4, "repetition", "1.."),
+    "repetition bool": ({"repetition": True}, T, 4, "repetition", "not a whole number"),
+    "date as text": ({"date": "2018-05-14"}, T, 11, "date", "TOML date"),
+    "date with time": ({"date": Raw("2018-05-14T10:00:00")}, T, 11, "date", "TOML date"),
+    "unknown length unit": ({"length_unit": "inch"}, T, 5, "length_unit", "unknown unit 'inch'"),
+    "unknown mass unit": ({"mass_unit": "lb"}, T, 6, "mass_unit", "unknown unit 'lb'"),
+    "unit not text": ({"mass_unit": 1}, T, 6, "mass_unit", "not text"),
+    "dip at repose": ({"dip_deg": 33.4}, T, 2, "dip_deg", "above repose_angle_deg"),
+    "dip below repose": ({"dip_deg": 20.0}, T, 2, "dip_deg", "above repose_angle_deg"),
+    "dip above 90": ({"dip_deg": 95.0}, T, 2, "dip_deg", "at most 90"),
+    "density zero": ({"bulk_density_kg_m3": 0.0}, T, 7, "bulk_density_kg_m3", "above 0"),
+    "thickness negative": ({"model_thickness": -300.0}, T, 8, "model_thickness", "above 0"),
+    "width zero": ({"ore_width": 0.0}, T, 3, "ore_width", "above 0"),
+    "scale zero": ({"scale": 0}, T, 10, "scale", "above 0"),
+    "z_demarcation negative": ({"z_demarcation": -1.0}, T, 12, "z_demarcation", "above 0"),
+    "huge integer": ({"scale": Raw("1" + "0" * 400)}, T, 10, "scale", "too large"),
+    "missing key": ({"dip_deg": None}, T, None, "dip_deg", "required key is missing"),
+    "missing test_id": ({"test_id": None}, T, None, "test_id", "required key is missing"),
+    "empty test_id": ({"test_id": ""}, T, 1, "test_id", "empty"),
+    "unknown key": ({"z_demarkation": 250.0}, T, 16, "z_demarkation", "unknown key"),
+    "operator not text": ({"operator": 7}, T, 14, "operator", "not text"),
+    "toml syntax": ({"toml_text": 'test_id = "X"\ndip_deg = 55.0\nore_width = = 3\n'}, T, 3, None, "not valid TOML"),
+    "toml table value": ({"dip_deg": Raw("{ value = 55 }")}, T, 2, "dip_deg", "not a number"),
+    "toml nul escape": ({"notes": Raw('"a\\u0000b"')}, T, 15, "notes", "NUL"),
+    "text in number": ({"markers_text": HEADER + "A,-300,50,\nB,-285,abc,\n"}, M, 3, "z0", "'abc' is not a number"),
+    "empty number": ({"markers_text": HEADER + "A,,50,\n"}, M, 2, "x0", "empty"),
+    "nan in csv": ({"markers_text": HEADER + "A,nan,50,\n"}, M, 2, "x0", "not a finite number"),
+    "inf in csv": ({"markers_text": HEADER + "A,1,-inf,\n"}, M, 2, "z0", "not a finite number"),
+    "underscore number": ({"markers_text": HEADER + "A,1_000,50,\n"}, M, 2, "x0", "not a number"),
+    "z0 zero": ({"markers_text": HEADER + "A,1,50,\nB,1,0,\n"}, M, 3, "z0", "above 0"),
+    "z0 negative": ({"markers_text": HEADER + "A,1,-5,\n"}, M, 2, "z0", "above 0"),
+    "duplicate marker id": ({"markers_text": HEADER + "A,1,50,\nB,2,50,\nA,3,50,\n"}, M, 4, "marker_id", "duplicate marker_id 'A' (first on line 2)"),
+    "empty marker id": ({"markers_text": HEADER + "A,1,50,\n,2,50,\n"}, M, 3, "marker_id", "empty"),
+    "marker step missing in draws": ({"markers_text": HEADER + "A,1,50,1\nB,1,60,4\n", "draws_text": DRAWS}, M, 3, "step", "step 4 does not exist in draws.csv"),
+    "marker step text": ({"markers_text": HEADER + "A,1,50,x\n", "draws_text": DRAWS}, M, 2, "step", "not a whole step number"),
+    "marker step fraction": ({"markers_text": HEADER + "A,1,50,2.5\n", "draws_text": DRAWS}, M, 2, "step", "not a whole step number"),
+    "marker step zero": ({"markers_text": HEADER + "A,1,50,0\n", "draws_text": DRAWS}, M, 2, "step", "below 1"),
+    "header without z0": ({"markers_text": "marker_id,x0,step\nA,1,\n"}, M, 1, "z0", "required column 'z0' is missing"),
+    "duplicate column": ({"markers_text": "marker_id,x0,z0,x0,step\nA,1,2,3,\n"}, M, 1, "x0", "appears twice"),
+    "unnamed column": ({"markers_text": "marker_id,x0,z0,step,\nA,1,2,,\n"}, M, 1, None, "no name"),
+    "empty file": ({"markers_text": ""}, M, None, None, "empty"),
+    "only comments": ({"markers_text": "# nothing here\n\n"}, M, None, None, "empty"),
+    "header only": ({"markers_text": HEADER}, M, 1, None, "no data rows"),
+    "truncated last line": ({"markers_text": HEADER + "A,1,50,\nB,1,6"}, M, 3, None, "has 3 fields, the header has 4"),
+    "too many fields": ({"markers_text": HEADER + "A,1,50,,9\n"}, M, 2, None, "has 5 fields"),
+    "not utf-8": ({"markers_text": (HEADER + "A,1,50,\nB\xe9,1,60,\n").encode("latin-1")}, M, 3, None, "not UTF-8"),
+    "nul byte": ({"markers_text": HEADER + "A,1,50,\nB\0,1,60,\n"}, M, 3, None, "NUL"),
+    "bad quoting": ({"markers_text": HEADER + 'A,1,50,\n"B"x,1,60,\n'}, M, 3, None, "not valid CSV"),
+    "draws duplicate step": ({"draws_text": "step,mass\n1,2.0\n2,2.0\n2,2.0\n"}, D, 4, "step", "step 2 appears twice (first on line 3)"),
+    "draws gap": ({"draws_text": "step,mass\n1,2.0\n2,2.0\n4,2.0\n"}, D, 4, "step", "step 3 is missing"),
+    "draws start at 2": ({"draws_text": "step,mass\n2,2.0\n3,2.0\n"}, D, 3, "step", "step 1 is missing"),
+    "draws step fraction": ({"draws_text": "step,mass\n1,2.0\n1.5,2.0\n"}, D, 3, "step", "not a whole step number"),
+    "draws step empty": ({"draws_text": "step,mass\n1,2.0\n,2.0\n"}, D, 3, "step", "not a whole step number"),
+    "draws mass zero": ({"draws_text": "step,mass\n1,2.0\n2,0\n"}, D, 3, "mass", "above 0"),
+    "draws mass negative": ({"draws_text": "step,mass\n1,-2.0\n"}, D, 2, "mass", "above 0"),
+    "draws mass text": ({"draws_text": "# c\nstep,mass\n1,two\n"}, D, 3, "mass", "'two' is not a number"),
+    "draws masses overflow": ({"draws_text": "step,mass\n1,1e308\n2,1e308\n"}, D, None, "mass", "add up"),
+    "draws header only": ({"draws_text": "step,mass\n"}, D, 1, None, "no data rows"),
+    "draws missing mass column": ({"draws_text": "step,weight\n1,2.0\n"}, D, 1, "mass", "required column 'mass'"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_CASES), ids=list(BAD_CASES))
+def test_bad_input_names_file_line_and_field(tmp_path, case):
+    overrides, file, line, field, words = BAD_CASES[case]
+    overrides = {"markers_text": HEADER + MARKER_ROWS, "draws_text": DRAWS, **overrides}
+    err = read_error(write_test_folder(tmp_path, "folder", **overrides))
+    assert (err.file, err.line, err.field) == (file, line, field), str(err)
+    assert words in err.reason
+    message = str(err)
+    assert "\n" not in message
+    assert message.startswith(err.test_id or str(err.path))
+    assert file in message
+    if line is not None:
+        assert f"line {line}" in message
+    if field is not None:
+        assert f"field {field}" in message
+
+
+def test_message_format(tmp_path):
+    folder = write_test_folder(tmp_path, markers_text=HEADER + "\n" * 12 + "A,1,abc,\n")
+    assert str(read_error(folder)) == "D55-W40-R1: markers.csv line 14, field z0: 'abc' is not a number"
+
+
+@pytest.mark.parametrize("missing", TEST_FILES)
+def test_missing_file(tmp_path, missing):
+    folder = write_test_folder(tmp_path)
+    (folder / missing).unlink()
+    err = read_error(folder)
+    assert (err.file, err.line, err.field, err.reason) == (missing, None, None, "file is missing")
+
+
+def test_a_folder_where_a_file_belongs(tmp_path):
+    folder = write_test_folder(tmp_path)
+    (folder / "draws.csv").unlink()
+    (folder / "draws.csv").mkdir()
+    assert read_error(folder).file == "draws.csv"
+
+
+def test_error_before_test_id_is_known_names_the_path(tmp_path):
+    folder = write_test_folder(tmp_path, "broken", toml_text="test_id = \n")
+    err = read_error(folder)
+    assert err.test_id is None and str(err).startswith(str(folder))
+
+
+def test_record_error_survives_pickling():
+    import pickle
+
+    err = RecordError("some/folder", "markers.csv", 3, "z0", "bad", test_id="T")
+    copy = pickle.loads(pickle.dumps(err))
+    assert str(copy) == str(err) and copy.line == 3
+
+
+# --- fuzzing: garbled files raise RecordError, or read as valid records ------------------
+
+_VALID_FILES: dict[str, bytes] = {}
+
+
+def valid_files() -> dict[str, bytes]:
+    if not _VALID_FILES:
+        with tempfile.TemporaryDirectory() as tmp:
+            extra = "marker_id,x0,z0,step,note\n" + "".join(
+                f"{m},{x},{z},{'' if s is None else s},n{i}\n" for i, (m, x, z, s) in enumerate(default_markers(8))
+            )
+            folder = write_test_folder(Path(tmp), markers_text="# comment\n" + extra)
+            _VALID_FILES.update({name: (folder / name).read_bytes() for name in TEST_FILES})
+    return _VALID_FILES
+
+
+def mutate(data: bytes, kind: str, a: int, b: int, noise: bytes) -> bytes:
+    """One garbling of a file's bytes; a, b pick positions, noise supplies new bytes."""
+    lines = data.split(b"\n")
+    i, j = a % max(len(lines), 1), b % max(len(lines), 1)
+    position = a % (len(data) + 1)
+    if kind == "replace bytes":
+        return data[:position] + noise + data[position + len(noise) :]
+    if kind == "insert bytes":
+        return data[:position] + noise + data[position:]
+    if kind == "truncate":
+        return data[:position]
+    if kind == "delete line":
+        return b"\n".join(lines[:i] + lines[i + 1 :])
+    if kind == "duplicate line":
+        return b"\n".join(lines[: i + 1] + lines[i:])
+    if kind == "swap lines":
+        lines[i], lines[j] = lines[j], lines[i]
+        return b"\n".join(lines)
+    if kind == "swap fields":
+        fields = lines[i].split(b",")
+        k, m = a % len(fields), b % len(fields)
+        fields[k], fields[m] = fields[m], fields[k]
+        lines[i] = b",".join(fields)
+        return b"\n".join(lines)
+    if kind == "replace field":
+        fields = lines[i].split(b",")
+        fields[b % len(fields)] = noise
+        lines[i] = b",".join(fields)
+        return b"\n".join(lines)
+    raise AssertionError(kind)
+
+
+MUTATION = st.tuples(
+    st.sampled_from(TEST_FILES),
+    st.sampled_from(
+        ["replace bytes", "insert bytes", "truncate", "delete line", "duplicate line", "swap lines", "swap fields", "replace field"]
+    ),
+    st.integers(0, 10_000),
+    st.integers(0, 10_000),
+    st.one_of(
+        st.binary(max_size=12),
+        st.sampled_from([b"nan", b"inf", b"-1", b"0", b"1e400", b"", b"#", b'"', b"\xff", b"\r", b"\x00", b"99", b"1.5", b"=", b"[x]"]),
+        st.text(max_size=8).map(str.encode),
+    ),
+)
+
+
+def check_record(record) -> None:
+    """Invariants of a record read without error."""
+    assert record.n_markers == len(record.x0_m) == len(record.z0_m) == len(record.marker_steps) >= 1
+    assert np.isfinite(record.x0_m).all() and (record.z0_m > 0).all()
+    assert record.n_steps >= 1 and (record.draw_mass_kg > 0).all()
+    assert all(s is None or 1 <= s <= record.n_steps for s in record.marker_steps)
+    assert len(set(record.marker_ids)) == record.n_markers
+    assert record.repose_angle_deg < record.dip_deg <= 90
+    assert math.isfinite(record.bulk_density_kg_m3) and record.bulk_density_kg_m3 > 0
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(mutations=st.lists(MUTATION, min_size=1, max_size=3))
+def test_garbled_files_raise_only_record_error(mutations):
+    files = dict(valid_files())
+    for name, kind, a, b, noise in mutations:
+        files[name] = mutate(files[name], kind, a, b, noise)
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "T"
+        folder.mkdir()
+        for name, data in files.items():
+            (folder / name).write_bytes(data)
+        try:
+            record = read_test_folder(folder)
+        except RecordError as err:
+            assert "\n" not in str(err)
+            assert err.file in (*TEST_FILES, None)
+            assert err.line is None or err.line >= 1
+        else:
+            check_record(record)

@@ -1,0 +1,152 @@
+"""The Alembic migrations: one head, up/down/up with data, models in step, views present."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from alembic.autogenerate import compare_metadata
+from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
+from sqlalchemy import inspect, select, text
+from sqlalchemy.exc import IntegrityError
+
+import models
+from pipeline.db import (
+    DEFAULT_DB_URL,
+    alembic_config,
+    current_revision,
+    display_url,
+    downgrade_to,
+    head_revision,
+    make_engine,
+    resolve_url,
+    upgrade_to_head,
+)
+from pipeline.ingest import ingest_paths
+from tests.labfiles import write_batch
+
+TABLES = {"scheme", "test", "marker", "draw_step", "refused_input", "pipeline_run", "run_step"}
+VIEWS = {"test_summary", "marker_discharge"}
+REPO = Path(__file__).resolve().parents[1]
+
+
+def quiet(_message: str) -> None:
+    pass
+
+
+def table_and_view_names(engine) -> tuple[set[str], set[str]]:
+    inspector = inspect(engine)
+    return set(inspector.get_table_names()) - {"alembic_version"}, set(inspector.get_view_names())
+
+
+def test_single_head():
+    heads = ScriptDirectory.from_config(alembic_config()).get_heads()
+    assert heads == [head_revision()]
+
+
+def test_upgrade_creates_tables_and_views(engine):
+    assert current_revision(engine) == head_revision()
+    tables, views = table_and_view_names(engine)
+    assert TABLES <= tables and VIEWS <= views
+
+
+def test_models_match_migrations(engine):
+    with engine.connect() as connection:
+        context = MigrationContext.configure(connection, opts={"compare_type": True})
+        assert compare_metadata(context, models.Base.metadata) == []
+
+
+def test_upgrade_again_is_a_no_op_that_keeps_rows(engine, tmp_path):
+    write_batch(tmp_path / "batch", 3)
+    ingest_paths(engine, [tmp_path / "batch"], echo=quiet)
+    before = current_revision(engine)
+    upgrade_to_head(engine)
+    assert current_revision(engine) == before == head_revision()
+    with engine.connect() as connection:
+        assert connection.execute(select(models.TEST_SUMMARY.c.test_id)).all()
+        assert connection.scalar(text("SELECT COUNT(*) FROM marker")) == 36
+
+
+def test_downgrade_to_base_then_upgrade_with_rows(engine, tmp_path):
+    write_batch(tmp_path / "batch", 2)
+    ingest_paths(engine, [tmp_path / "batch"], echo=quiet)
+    downgrade_to(engine, "base")
+    assert table_and_view_names(engine) == (set(), set())
+    assert current_revision(engine) is None
+    upgrade_to_head(engine)
+    tables, views = table_and_view_names(engine)
+    assert TABLES <= tables and VIEWS <= views
+    outcomes = ingest_paths(engine, [tmp_path / "batch"], echo=quiet)
+    assert [o.status for o in outcomes] == ["stored", "stored"]
+    downgrade_to(engine, "base")  # now with rows in every table
+    upgrade_to_head(engine)
+    with engine.connect() as connection:
+        assert connection.scalar(text("SELECT COUNT(*) FROM test")) == 0
+
+
+def test_sqlite_connection_settings(sqlite_engine):
+    with sqlite_engine.connect() as connection:
+        assert connection.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
+        assert connection.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+        assert connection.exec_driver_sql("PRAGMA busy_timeout").scalar() == 30000
+        assert connection.exec_driver_sql("PRAGMA foreign_key_check").all() == []
+
+
+def test_sqlite_transactions_begin_immediate(sqlite_engine):
+    statements = []
+    from sqlalchemy import event
+
+    event.listen(sqlite_engine, "before_cursor_execute", lambda *a: statements.append(a[2]))
+    with sqlite_engine.begin() as connection:
+        connection.execute(text("SELECT 1"))
+    assert statements[0] == "BEGIN IMMEDIATE"
+
+
+def test_foreign_keys_and_checks_are_enforced(engine):
+    with pytest.raises(IntegrityError):
+        with engine.begin() as connection:
+            connection.execute(
+                text("INSERT INTO marker (test_pk, marker_id, x0_m, z0_m) VALUES (12345, 'M', 0.0, 0.1)")
+            )
+    with engine.begin() as connection:
+        connection.execute(
+            text("INSERT INTO pipeline_run (started_at, status, code_version) VALUES (:t, 'running', 'x')"),
+            {"t": "2024-01-01 00:00:00"},
+        )
+    with pytest.raises(IntegrityError):
+        with engine.begin() as connection:
+            connection.execute(
+                text("INSERT INTO run_step (run_id, step, subject, status) VALUES (1, 'fit', 'T', 'bogus')")
+            )
+
+
+def test_alembic_command_line(tmp_path):
+    """The repo's alembic.ini works for `alembic upgrade head` / `downgrade base`."""
+    url = f"sqlite:///{tmp_path / 'cli.db'}"
+    alembic = Path(sys.executable).parent / "alembic"
+    for args in (["upgrade", "head"], ["downgrade", "base"], ["upgrade", "head"]):
+        done = subprocess.run(
+            [str(alembic), "-c", str(REPO / "alembic.ini"), "-x", f"db={url}", *args],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+        )
+        assert done.returncode == 0, done.stderr
+    engine = make_engine(url)
+    tables, views = table_and_view_names(engine)
+    assert TABLES <= tables and VIEWS <= views
+    assert current_revision(engine) == head_revision()
+    engine.dispose()
+
+
+def test_database_urls(monkeypatch):
+    monkeypatch.delenv("DRAWLAB_DB", raising=False)
+    assert resolve_url(None) == DEFAULT_DB_URL == "sqlite:///drawlab.db"
+    monkeypatch.setenv("DRAWLAB_DB", "sqlite:///other.db")
+    assert resolve_url(None) == "sqlite:///other.db"
+    assert resolve_url("sqlite:///explicit.db") == "sqlite:///explicit.db"
+    shown = display_url("postgresql+psycopg://lab:s3cret@db.example/drawlab")
+    assert "s3cret" not in shown and shown == "postgresql+psycopg://lab:***@db.example/drawlab"
