@@ -56,7 +56,8 @@ class SchemeData:
     def z_l_given(self, unit: str) -> float | None:
         """Mean of the tests' recorded z_demarcation [unit], None when no test records one."""
         given = [t.z_demarcation_m for t in self.tests if t.z_demarcation_m is not None]
-        return float(np.mean(given)) / LENGTH_UNITS_M[unit] if given else None
+        # rounded: m -> unit conversion should not turn 2.2 into 2.1999999999999997
+        return round(float(np.mean(given)) / LENGTH_UNITS_M[unit], 9) if given else None
 
 
 @dataclass
@@ -227,6 +228,8 @@ class SchemeOutcome:
 
     scheme_id: int
     label: str
+    dip_deg: float
+    ore_width_m: float
     status: str  # ran | skipped | failed
     reason: str
     seconds: float
@@ -249,25 +252,34 @@ def analyse_database(engine: Engine, *, unit: str = "dm", force: bool = False,
     outcomes = []
     for number, scheme_id in enumerate(ids, start=1):
         t0 = time.perf_counter()
-        label = f"scheme {scheme_id}"
+        label, dip, width = f"scheme {scheme_id}", float("nan"), float("nan")
         try:
             with sessions.begin() as session:
                 data = load_scheme(session, scheme_id, unit)
-                label = data.label
+                label, dip, width = data.label, data.dip_deg, data.ore_width_m
                 if not force and stored_inputs_sha256(session, scheme_id) == data.inputs_sha256(unit):
-                    outcomes.append(SchemeOutcome(scheme_id, label, "skipped", "inputs and code unchanged",
+                    outcomes.append(SchemeOutcome(scheme_id, label, dip, width, "skipped", "inputs and code unchanged",
                                                   time.perf_counter() - t0))
                     echo(f"[{number}/{len(ids)}] {label}: skipped (inputs and code unchanged)")
                     continue
                 result = analyse_scheme(data, unit)
                 store_analysis(session, data, result, unit)
             fit = result.pooled(DEFAULT_METHOD)
-            outcomes.append(SchemeOutcome(scheme_id, label, "ran", "; ".join(result.notes) or "analysed",
+            outcomes.append(SchemeOutcome(scheme_id, label, dip, width, "ran", "; ".join(result.notes) or "analysed",
                                           time.perf_counter() - t0, fit))
             echo(f"[{number}/{len(ids)}] {label}: fitted {len(data.tests)} tests in {time.perf_counter() - t0:.1f} s"
                  + (f" ({fit.status})" if fit else ""))
         except Exception as exc:  # one scheme's failure must not stop the others
-            outcomes.append(SchemeOutcome(scheme_id, label, "failed", f"{type(exc).__name__}: {exc}",
+            outcomes.append(SchemeOutcome(scheme_id, label, dip, width, "failed", f"{type(exc).__name__}: {exc}",
                                           time.perf_counter() - t0))
             echo(f"[{number}/{len(ids)}] {label}: FAILED: {type(exc).__name__}: {exc}")
     return outcomes
+
+
+def default_fits(engine: Engine) -> list[dict]:
+    """Rows of the ``scheme_fit`` view (one per scheme), steepest and widest first."""
+    from sqlalchemy import text
+
+    with engine.connect() as connection:
+        result = connection.execute(text("SELECT * FROM scheme_fit ORDER BY dip_deg DESC, ore_width_m DESC"))
+        return [dict(row._mapping) for row in result]

@@ -19,6 +19,8 @@ from pipeline.fits.result import FitResult
 
 HALF_CHI2_95 = 1.920729410347062  # chi2(1).ppf(0.95) / 2
 
+_NO_FIT = 1e100  # objective of a candidate whose fit failed: finite, so the scalar search can compare
+
 Fitter = Callable[[MarkerObservations, float, dict | None], FitResult]
 
 
@@ -48,9 +50,10 @@ def estimate_z_l(obs: MarkerObservations, fit: Fitter) -> tuple[FitResult, np.nd
         if res.usable:
             start = res.estimate
             return res.objective
-        return np.inf
+        return _NO_FIT
 
     profile = np.array([objective(c) for c in candidates])
+    profile[profile >= _NO_FIT] = np.inf
     if not np.isfinite(profile).any():
         best = results[float(candidates[0])] if candidates.size else fit(obs, float(np.median(obs.z)), None)
         best.z_l_source = "estimated"

@@ -16,7 +16,7 @@ from scipy.optimize import least_squares
 
 from pipeline.fits.observations import MarkerObservations
 from pipeline.fits.result import FLOW_PARAMETERS, FitResult, correlation_r, failed, log_scale_intervals, outside_plausible
-from pipeline.theory import TwoZoneParams
+from pipeline.theory import TwoZoneParams, log_discharge
 from pipeline.theory.sensitivity import log_discharge_gradient
 
 _BIG = 1e6  # residual given to a point whose model value overflowed
@@ -36,8 +36,10 @@ def _start(which, fixed, x, z, y, z_l, dip, grids):
     """Best point of a coarse log grid: LM converges from there."""
     best, best_sse = None, np.inf
     for point in np.array(np.meshgrid(*grids, indexing="ij")).reshape(len(grids), -1).T:
-        mu, _ = _model(np.log(point), which, fixed, x, z, z_l, dip)
-        sse = np.sum((y - mu) ** 2)
+        values = {**fixed, **dict(zip(which, point))}
+        p = TwoZoneParams(*(values[k] for k in FLOW_PARAMETERS), z_l=z_l, dip_deg=dip)
+        with np.errstate(all="ignore"):
+            sse = np.sum((y - log_discharge(x, z, p)) ** 2)  # no gradient needed here
         if np.isfinite(sse) and sse < best_sse:
             best, best_sse = point, sse
     return np.log(best if best is not None else np.array([g[len(g) // 2] for g in grids]))
@@ -63,7 +65,7 @@ def _lm(which, fixed, x, z, y, z_l, dip, start):
 
 
 A_GRID = (np.array([0.3, 0.6, 1.0, 1.5, 2.2]), np.geomspace(0.02, 50.0, 9))
-B_GRID = (np.array([0.15, 0.4, 0.8, 1.4]), np.geomspace(0.05, 20.0, 7), np.geomspace(0.5, 10.0, 6))
+B_GRID = (np.array([0.2, 0.6, 1.2]), np.geomspace(0.05, 20.0, 5), np.geomspace(0.7, 7.0, 4))
 
 
 def fit_paper(obs: MarkerObservations, z_l: float, *, z_l_source: str = "given") -> FitResult:

@@ -1,0 +1,122 @@
+"""The analysis on a real SQLite database: fits stored, incremental, replace, views."""
+
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sqlalchemy import text
+
+from pipeline.analysis import analyse_database, default_fits
+from pipeline.fits import MarkerObservations, fit_scheme
+from pipeline.ingest import ingest_paths
+from pipeline.simulate import (Layout, simulate_batch, simulate_test, simulated_observations, table1_schemes,
+                               write_test)
+
+DRAWLAB = str(Path(sys.executable).with_name("drawlab"))
+SCHEMES = [table1_schemes()[0], table1_schemes()[5]]  # 55/40 with z_demarcation, 45/40 without
+
+
+def quiet(_):
+    pass
+
+
+@pytest.fixture
+def batch(tmp_path):
+    simulate_batch(tmp_path / "batch", SCHEMES, repetitions=2, seed=5)
+    return tmp_path / "batch"
+
+
+def rows(engine, sql):
+    with engine.connect() as c:
+        return [dict(r._mapping) for r in c.execute(text(sql))]
+
+
+def test_analysis_stores_fits_iez_and_agreement_then_skips_unchanged(engine, batch):
+    ingest_paths(engine, [batch], echo=quiet, echo_err=quiet)
+    first = analyse_database(engine, echo=quiet)
+    assert [o.status for o in first] == ["ran", "ran"]
+    fits = default_fits(engine)
+    assert len(fits) == 2
+    truth = {(s.dip_deg, s.ore_width_mm / 1000): s.params for s in SCHEMES}
+    for row in fits:
+        p = truth[(row["dip_deg"], row["ore_width_m"])]
+        assert row["method"] == "censored" and row["status"] == "ok" and row["length_unit"] == "dm"
+        assert row["f"] == pytest.approx(p.f, rel=0.06) and row["alpha"] == pytest.approx(p.alpha, rel=0.05)
+        assert row["alpha_ci_low"] < row["alpha"] < row["alpha_ci_high"]
+        assert row["n_tests"] == 2
+    sources = {(r["dip_deg"], r["z_l_source"]) for r in fits}
+    assert sources == {(55.0, "given"), (45.0, "estimated")}
+    all_fits = rows(engine, "SELECT * FROM scheme_fit_all")
+    assert len(all_fits) == 2 * 2 * (1 + 2)  # schemes x methods x (pooled + repetitions)
+    assert {r["repetition"] for r in all_fits} == {None, 1, 2}
+    points = rows(engine, "SELECT source, COUNT(*) AS n FROM iez_point GROUP BY source")
+    assert {p["source"] for p in points} == {"experimental", "theoretical"}
+    agree = rows(engine, "SELECT * FROM iez_agreement WHERE method = 'censored' AND n_levels >= 3")
+    assert agree and all(a["overlap"] > 0.8 for a in agree)
+    # nothing changed: nothing recomputed, results kept
+    second = analyse_database(engine, echo=quiet)
+    assert [o.status for o in second] == ["skipped", "skipped"]
+    assert rows(engine, "SELECT COUNT(*) AS n FROM fit_result")[0]["n"] == 12
+
+
+def test_no_nan_reaches_the_database(engine, batch):
+    ingest_paths(engine, [batch], echo=quiet, echo_err=quiet)
+    analyse_database(engine, echo=quiet)
+    for r in rows(engine, "SELECT * FROM scheme_fit_all") + rows(engine, "SELECT * FROM iez_point"):
+        for key, value in r.items():
+            assert not (isinstance(value, float) and math.isnan(value)), key
+
+
+def test_replacing_a_test_reanalyses_only_its_scheme(engine, batch, tmp_path):
+    ingest_paths(engine, [batch], echo=quiet, echo_err=quiet)
+    analyse_database(engine, echo=quiet)
+    changed = tmp_path / "changed" / "D55-W40-R1"
+    shutil.copytree(batch / "D55-W40-R1", changed)
+    with open(changed / "test.toml", "a") as fh:
+        fh.write('drawpoint_width = 120.0\n')
+    ingest_paths(engine, [changed], replace=True, echo=quiet, echo_err=quiet)
+    assert rows(engine, "SELECT stale FROM scheme_fit WHERE dip_deg = 55")[0]["stale"]
+    outcomes = {o.label: o.status for o in analyse_database(engine, echo=quiet)}
+    assert outcomes == {"D55-W40": "ran", "D45-W40": "skipped"}
+    assert not rows(engine, "SELECT stale FROM scheme_fit WHERE dip_deg = 55")[0]["stale"]
+
+
+def test_a_scheme_whose_fits_fail_is_stored_with_status_and_message(engine, tmp_path):
+    # one test drawn so little that nothing above z_L was drawn: zone B cannot be fitted
+    layout = Layout(final_height_mm=150.0)
+    test = simulate_test(SCHEMES[0], 1, layout, np.random.default_rng(0))
+    write_test(tmp_path / "few" / test.meta["test_id"], test)
+    ingest_paths(engine, [tmp_path / "few"], echo=quiet, echo_err=quiet)
+    outcome = analyse_database(engine, echo=quiet)[0]
+    assert outcome.status == "ran"
+    fit = rows(engine, "SELECT * FROM scheme_fit")[0]
+    assert fit["status"] == "failed" and "too few drawn markers" in fit["message"]
+    assert fit["alpha"] is None and fit["f"] is None
+
+
+def test_fit_unit_changes_only_how_lengths_are_stated():
+    spec = SCHEMES[0]
+    obs_dm = simulated_observations(spec, Layout(), [1, 2, 3], unit="dm")
+    obs_cm = simulated_observations(spec, Layout(), [1, 2, 3], unit="cm")
+    dm = fit_scheme(obs_dm, "censored", spec.params.z_l)
+    cm = fit_scheme(obs_cm, "censored", spec.params.z_l * 10)
+    assert cm.estimate["alpha"] == pytest.approx(dm.estimate["alpha"], rel=1e-4)
+    assert cm.estimate["f"] == pytest.approx(dm.estimate["f"], rel=1e-4)
+    assert cm.estimate["beta"] == pytest.approx(dm.estimate["beta"] * 10 ** (2 - dm.estimate["alpha"]), rel=1e-3)
+    assert isinstance(obs_cm, MarkerObservations) and obs_cm.unit == "cm"
+
+
+def test_run_command_ingests_fits_and_summarises(batch, tmp_path):
+    db = f"sqlite:///{tmp_path / 'run.db'}"
+    done = subprocess.run([DRAWLAB, "run", "--data", str(batch), "--db", db], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "4 stored" in done.stdout and "D55-W40" in done.stdout and "D45-W40" in done.stdout
+    assert "2 schemes analysed" in done.stdout
+    again = subprocess.run([DRAWLAB, "run", "--data", str(batch), "--db", db], capture_output=True, text=True)
+    assert again.returncode == 0 and "4 skipped" in again.stdout and "2 unchanged" in again.stdout
+    missing = subprocess.run([DRAWLAB, "run", "--data", str(tmp_path / "nope"), "--db", db], capture_output=True, text=True)
+    assert missing.returncode == 2 and "does not exist" in missing.stderr
