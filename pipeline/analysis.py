@@ -27,6 +27,11 @@ from pipeline.provenance import code_version, combined_sha256
 from pipeline.theory import iez_outline, log_apex_discharge
 
 
+def scheme_label(dip_deg: float, ore_width_m: float) -> str:
+    """A scheme's short name, as in the test ids: 'D55-W40' (dip in degrees, width in cm)."""
+    return f"D{dip_deg:g}-W{round(ore_width_m * 100, 6):g}"
+
+
 @dataclass(frozen=True)
 class TestInfo:
     pk: int
@@ -48,7 +53,7 @@ class SchemeData:
 
     @property
     def label(self) -> str:
-        return f"D{self.dip_deg:g}-W{self.ore_width_m * 100:g}"
+        return scheme_label(self.dip_deg, self.ore_width_m)
 
     def inputs_sha256(self, unit: str) -> str:
         return combined_sha256(unit, code_version(), *sorted(t.content_sha256 for t in self.tests))
@@ -80,6 +85,8 @@ class SchemeAnalysis:
     iez: list[IEZSet] = field(default_factory=list)
     agreement: list[tuple[str, object]] = field(default_factory=list)  # (method, contours.Agreement)
     notes: list[str] = field(default_factory=list)
+    fit_seconds: float = 0.0
+    contour_seconds: float = 0.0  # contours, theoretical IEZ and agreement
 
     def pooled(self, method: str) -> FitResult | None:
         return next((f for i, f in self.fits if i is None and f.method == method), None)
@@ -87,6 +94,7 @@ class SchemeAnalysis:
 
 def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS) -> SchemeAnalysis:
     """Fit every method pooled and per repetition; contours; theoretical IEZ; agreement."""
+    t0 = time.perf_counter()
     obs = data.observations
     out = SchemeAnalysis()
     z_l = data.z_l_given(unit)
@@ -105,7 +113,9 @@ def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS) -> Schem
         reference = next((f for i, f in out.fits if i is None and f.usable), None)
     if reference is None:
         out.notes.append("no usable fit: no contours")
+        out.fit_seconds = time.perf_counter() - t0
         return out
+    out.fit_seconds = time.perf_counter() - t0
     sigma, z_l_fit = reference.estimate["sigma"], reference.z_l
     for index in [None, *range(len(data.tests))]:
         part = obs if index is None else obs.subset(obs.test_index == index)
@@ -132,6 +142,7 @@ def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS) -> Schem
             zs = exp.z[sel_e]
             t_left, t_right = iez_outline(h, zs, p)
             out.agreement.append((method, agreement(h, zs, exp.x_left[sel_e], exp.x_right[sel_e], t_left, t_right)))
+    out.contour_seconds = time.perf_counter() - t0 - out.fit_seconds
     return out
 
 
@@ -198,11 +209,12 @@ def store_analysis(session: Session, data: SchemeData, result: SchemeAnalysis, u
         pk = None if s.test_index is None else data.tests[s.test_index].pk
         for h, z, xl, xr, lq in zip(s.height, s.z, s.x_left, s.x_right, s.ln_q_f):
             points.append(dict(scheme_id=data.scheme_id, test_pk=pk, source=s.source, method=s.method,
-                               height_m=h * m, z_m=z * m, x_left_m=xl * m, x_right_m=xr * m,
+                               height_m=float(h * m), z_m=float(z * m),  # plain floats, not numpy
+                               x_left_m=float(xl * m), x_right_m=float(xr * m),
                                q_f_m2=_none_if_nan(np.exp(lq) * m * m)))
     if points:
         session.execute(IEZBoundaryPoint.__table__.insert(), points)
-    comparisons = [dict(scheme_id=data.scheme_id, method=method, height_m=a.height * m, n_levels=a.n_levels,
+    comparisons = [dict(scheme_id=data.scheme_id, method=method, height_m=float(a.height * m), n_levels=a.n_levels,
                         mean_distance_m=_none_if_nan(a.mean_distance * m),
                         max_distance_m=_none_if_nan(a.max_distance * m), overlap=_none_if_nan(a.overlap))
                    for method, a in result.agreement]
@@ -216,6 +228,13 @@ def stored_inputs_sha256(session: Session, scheme_id: int) -> str | None:
     return session.execute(
         select(FitRow.inputs_sha256).where(FitRow.scheme_id == scheme_id).limit(1)
     ).scalar_one_or_none()
+
+
+def load_scheme_labels(session: Session, ids: list[int]) -> list[tuple[int, str]]:
+    """(scheme id, label such as 'D55-W40') in the order of ``ids``."""
+    rows = {r.id: r for r in session.execute(select(Scheme.id, Scheme.dip_deg, Scheme.ore_width_m)
+                                             .where(Scheme.id.in_(ids)))}
+    return [(i, scheme_label(rows[i].dip_deg, rows[i].ore_width_m)) for i in ids]
 
 
 def scheme_ids(session: Session) -> list[int]:
@@ -234,45 +253,59 @@ class SchemeOutcome:
     reason: str
     seconds: float
     default_fit: FitResult | None = None
+    fit_seconds: float = 0.0
+    contour_seconds: float = 0.0
+
+
+def analyse_one(engine: Engine, scheme_id: int, *, unit: str = "dm", force: bool = False) -> SchemeOutcome:
+    """Analyse one scheme in its own transaction, unless its inputs are unchanged.
+
+    A scheme whose stored results were made from the same test contents, unit and code is
+    skipped (unless ``force``). An exception is reported as a failed outcome, not raised.
+    """
+    from pipeline.db import session_factory
+
+    t0 = time.perf_counter()
+    label, dip, width = f"scheme {scheme_id}", float("nan"), float("nan")
+    try:
+        with session_factory(engine).begin() as session:
+            data = load_scheme(session, scheme_id, unit)
+            label, dip, width = data.label, data.dip_deg, data.ore_width_m
+            if not force and stored_inputs_sha256(session, scheme_id) == data.inputs_sha256(unit):
+                return SchemeOutcome(scheme_id, label, dip, width, "skipped", "inputs and code unchanged",
+                                     time.perf_counter() - t0)
+            result = analyse_scheme(data, unit)
+            store_analysis(session, data, result, unit)
+    except Exception as exc:  # one scheme's failure must not stop the others
+        return SchemeOutcome(scheme_id, label, dip, width, "failed", f"{type(exc).__name__}: {exc}",
+                             time.perf_counter() - t0)
+    return SchemeOutcome(scheme_id, label, dip, width, "ran",
+                         "; ".join(result.notes) or f"{len(data.tests)} tests", time.perf_counter() - t0,
+                         result.pooled(DEFAULT_METHOD), result.fit_seconds, result.contour_seconds)
+
+
+def describe(outcome: SchemeOutcome) -> str:
+    """One line for the terminal."""
+    if outcome.status == "ran":
+        fit = outcome.default_fit
+        return (f"{outcome.label}: fitted {outcome.reason} in {outcome.seconds:.1f} s"
+                + (f" ({fit.status})" if fit else ""))
+    if outcome.status == "skipped":
+        return f"{outcome.label}: skipped ({outcome.reason})"
+    return f"{outcome.label}: FAILED: {outcome.reason}"
 
 
 def analyse_database(engine: Engine, *, unit: str = "dm", force: bool = False,
                      echo: Callable[[str], object] = print) -> list[SchemeOutcome]:
-    """Analyse every scheme whose inputs changed, each in its own transaction.
-
-    A scheme whose stored results were made from the same test contents, unit and code is
-    skipped (unless ``force``). A scheme whose analysis raises is reported as failed and
-    the others go on.
-    """
+    """``analyse_one`` for every scheme, in order, echoing progress."""
     from pipeline.db import session_factory
 
-    sessions = session_factory(engine)
-    with sessions() as session:
+    with session_factory(engine)() as session:
         ids = scheme_ids(session)
     outcomes = []
     for number, scheme_id in enumerate(ids, start=1):
-        t0 = time.perf_counter()
-        label, dip, width = f"scheme {scheme_id}", float("nan"), float("nan")
-        try:
-            with sessions.begin() as session:
-                data = load_scheme(session, scheme_id, unit)
-                label, dip, width = data.label, data.dip_deg, data.ore_width_m
-                if not force and stored_inputs_sha256(session, scheme_id) == data.inputs_sha256(unit):
-                    outcomes.append(SchemeOutcome(scheme_id, label, dip, width, "skipped", "inputs and code unchanged",
-                                                  time.perf_counter() - t0))
-                    echo(f"[{number}/{len(ids)}] {label}: skipped (inputs and code unchanged)")
-                    continue
-                result = analyse_scheme(data, unit)
-                store_analysis(session, data, result, unit)
-            fit = result.pooled(DEFAULT_METHOD)
-            outcomes.append(SchemeOutcome(scheme_id, label, dip, width, "ran", "; ".join(result.notes) or "analysed",
-                                          time.perf_counter() - t0, fit))
-            echo(f"[{number}/{len(ids)}] {label}: fitted {len(data.tests)} tests in {time.perf_counter() - t0:.1f} s"
-                 + (f" ({fit.status})" if fit else ""))
-        except Exception as exc:  # one scheme's failure must not stop the others
-            outcomes.append(SchemeOutcome(scheme_id, label, dip, width, "failed", f"{type(exc).__name__}: {exc}",
-                                          time.perf_counter() - t0))
-            echo(f"[{number}/{len(ids)}] {label}: FAILED: {type(exc).__name__}: {exc}")
+        outcomes.append(analyse_one(engine, scheme_id, unit=unit, force=force))
+        echo(f"[{number}/{len(ids)}] {describe(outcomes[-1])}")
     return outcomes
 
 

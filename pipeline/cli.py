@@ -81,9 +81,15 @@ FitUnitOption = Annotated[
 ]
 
 
-def _summary_table(rows: list[dict], outcomes) -> str:
+def scheme_label(dip_deg: float, ore_width_m: float) -> str:
+    from pipeline.analysis import scheme_label as label
+
+    return label(dip_deg, ore_width_m)
+
+
+def _summary_table(rows: list[dict], steps) -> str:
     """A Table 1-like summary of the stored default fits (rows of the scheme_fit view)."""
-    status = {(round(o.dip_deg, 6), round(o.ore_width_m, 6)): o.status for o in outcomes}
+    status = {s.subject: s.status for s in steps if s.step == "fit"}
     head = (f"{'scheme':<10}{'this run':<10}{'fit':<9}{'z_L':>7} {'':<4}{'alpha':>14}{'beta':>14}{'r_A':>6}"
             f"{'alpha1':>14}{'beta1':>14}{'f':>14}{'r_B':>6}{'sigma':>7}")
     units = sorted({r["length_unit"] for r in rows}) or ["-"]
@@ -99,8 +105,8 @@ def _summary_table(rows: list[dict], outcomes) -> str:
         return format(v, fmt) if v is not None else f"{'-':>{fmt[:-4] or 6}}"
 
     for r in rows:
-        label = f"D{r['dip_deg']:g}-W{r['ore_width_m'] * 100:g}"
-        ran = status.get((round(r["dip_deg"], 6), round(r["ore_width_m"], 6)), "-")
+        label = scheme_label(r["dip_deg"], r["ore_width_m"])
+        ran = status.get(label, "-")
         src = "est" if r["z_l_source"] == "estimated" else "rec"
         lines.append(
             f"{label:<10}{ran:<10}{r['status']:<9}{num(r['z_l'], '7.3f')} {src:<4}{pm(r, 'alpha')}{pm(r, 'beta')}"
@@ -113,49 +119,170 @@ def _summary_table(rows: list[dict], outcomes) -> str:
     return "\n".join(lines)
 
 
+def _absolute_url(url: str) -> str:
+    """A SQLite URL with an absolute path, so tasks in other processes open the same file."""
+    from sqlalchemy.engine import make_url
+
+    u = make_url(url)
+    if u.get_backend_name() == "sqlite" and u.database and u.database != ":memory:" \
+            and not u.database.startswith("file:") and not Path(u.database).is_absolute():
+        u = u.set(database=str(Path(u.database).resolve()))
+    return u.render_as_string(hide_password=False)
+
+
+class _Progress:
+    """A progress bar per step on a terminal, a line per finished step elsewhere."""
+
+    def __init__(self, verbose: bool = False) -> None:
+        self.bar = None
+        self.verbose = verbose
+        self.tasks: dict[str, object] = {}
+        if sys.stdout.isatty():
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self.bar = Progress(TextColumn("{task.description:<8}"), BarColumn(), MofNCompleteColumn(),
+                                TimeElapsedColumn(), TextColumn("{task.fields[last]}"))
+
+    def __enter__(self):
+        if self.bar:
+            self.bar.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.bar:
+            self.bar.stop()
+
+    def __call__(self, step: str, done: int, total: int, outcome) -> None:
+        line = f"{outcome.subject} {outcome.status}"
+        if self.bar is None:
+            if outcome.status != "skipped" or self.verbose:  # skips are counted in the summary
+                typer.echo(f"  {step:<7} [{done}/{total}] {line}: {outcome.reason}")
+            return
+        if step not in self.tasks:
+            self.tasks[step] = self.bar.add_task(step, total=total, last="")
+        self.bar.update(self.tasks[step], completed=done, last=line)
+
+
+def _run_summary(steps) -> str:
+    """What ran, what was skipped and why, what failed."""
+    from collections import Counter
+
+    lines = ["steps:"]
+    for step in ("ingest", "fit", "contour", "grid", "report"):
+        mine = [s for s in steps if s.step == step]
+        if not mine:
+            continue
+        counts = Counter(s.status for s in mine)
+        lines.append(f"  {step:<8}" + ", ".join(f"{counts[k]} {k}" for k in ("ran", "skipped", "failed") if counts[k]))
+        reasons = Counter(s.reason for s in mine if s.status == "skipped")
+        for reason, n in reasons.most_common(3):
+            lines.append(f"{'':<12}skipped x{n}: {reason}")
+        for s in mine:
+            if s.status == "failed":
+                lines.append(f"{'':<12}FAILED {s.subject}: {s.reason}")
+    return "\n".join(lines)
+
+
 @app.command()
 def run(
     data: Annotated[Path, typer.Option("--data", help="Folder of test folders to ingest.")] = Path("sample_data"),
     db: DbOption = None,
-    out: Annotated[Path, typer.Option("--out", help="Folder for files the run writes.")] = Path("out"),
+    out: Annotated[Path, typer.Option("--out", help="Folder for grids and reports.")] = Path("out"),
     replace: Annotated[bool, typer.Option("--replace", help="Replace stored tests whose content changed.")] = False,
     fit_unit: FitUnitOption = "dm",
     force: Annotated[bool, typer.Option("--force", help="Re-analyse schemes even if their inputs are unchanged.")] = False,
+    dask: Annotated[
+        Optional[str],
+        typer.Option("--dask", help="Run per-scheme tasks on Dask: a scheduler ADDRESS, or 'local' for a local cluster."),
+    ] = None,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Show Prefect's own log lines too.")] = False,
 ) -> None:
-    """The main job: ingest DATA, then fit every scheme whose tests changed, and summarise.
+    """The main job, as a Prefect flow: ingest DATA, fit every changed scheme, write grids and the report.
 
-    Exit status 1 when any test was refused or any scheme's analysis failed.
+    Unchanged inputs are skipped (and said so). Works without a Prefect server (a temporary
+    local one is started) or against the one PREFECT_API_URL names. Exit status 1 when any
+    test was refused or any step failed.
     """
     from pipeline import db as dbmod
-    from pipeline.analysis import analyse_database
-    from pipeline.fits import DEFAULT_METHOD
     from pipeline.fits.observations import LENGTH_UNITS_M
-    from pipeline.ingest import ingest_paths
 
     if fit_unit not in LENGTH_UNITS_M:
         raise typer.BadParameter(f"{fit_unit!r} is not one of {', '.join(LENGTH_UNITS_M)}", param_hint="--fit-unit")
     if not data.exists():
         typer.echo(f"error: data folder {data} does not exist (give one with --data)", err=True)
         raise typer.Exit(2)
-    url = dbmod.resolve_url(db)
-    engine = dbmod.make_engine(url)
-    dbmod.upgrade_to_head(engine)
-    typer.echo(f"database: {dbmod.display_url(url)}")
-    typer.echo(f"ingest {data}:")
-    outcomes = ingest_paths(engine, [data], replace=replace, echo=lambda m: typer.echo("  " + m),
-                            echo_err=lambda m: typer.echo("  " + m, err=True))
-    refused = sum(o.status == "refused" for o in outcomes)
-    typer.echo(f"analyse (method {DEFAULT_METHOD} and paper, lengths in {fit_unit}):")
-    results = analyse_database(engine, unit=fit_unit, force=force, echo=lambda m: typer.echo("  " + m))
+    url = _absolute_url(dbmod.resolve_url(db))
+    typer.echo(f"database: {dbmod.display_url(url)}; data: {data}; output: {out}")
+    import os
+
+    if not verbose:  # Prefect still logs everything to its API (the UI names each scheme)
+        os.environ.setdefault("PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL", "WARNING")
+    server = os.environ.get("PREFECT_API_URL")
+    if not server and not verbose:
+        # the temporary server may log a cancelled event flush as it stops at exit: a
+        # shutdown race inside Prefect that loses nothing of ours; --verbose shows it
+        os.environ.setdefault("PREFECT_LOGGING_SERVER_LEVEL", "CRITICAL")
+    typer.echo(f"prefect: {'server ' + server if server else 'temporary local server (no PREFECT_API_URL set)'}")
+    from pipeline import flows
+
+    flow_fn = flows.drawlab_run
+    if dask:
+        from prefect_dask import DaskTaskRunner
+
+        runner = (DaskTaskRunner(cluster_kwargs={"n_workers": 2, "processes": True, "threads_per_worker": 1})
+                  if dask == "local" else DaskTaskRunner(address=dask))
+        flow_fn = flow_fn.with_options(task_runner=runner)
+    import importlib.util
+
+    has_grids = importlib.util.find_spec("pipeline.gridstore") is not None
+    has_report = importlib.util.find_spec("pipeline.report") is not None
+    with _Progress(verbose) as progress:
+        flows.PROGRESS_HOOKS.append(progress)
+        try:
+            result = flow_fn(data=str(data.resolve()), db_url=url, out=str(out.resolve()), replace=replace,
+                             unit=fit_unit, force=force, grids=has_grids, report=has_report)
+        finally:
+            flows.PROGRESS_HOOKS.remove(progress)
     from pipeline.analysis import default_fits
 
-    typer.echo(_summary_table(default_fits(engine), results))
-    failed = [r for r in results if r.status == "failed"]
-    ran = sum(r.status == "ran" for r in results)
-    skipped = sum(r.status == "skipped" for r in results)
-    typer.echo(f"done: {ran} schemes analysed, {skipped} unchanged, {len(failed)} failed, {refused} tests refused. "
-               f"Query the results with SQL, e.g. SELECT * FROM scheme_fit (views: docs/views.md).")
-    raise typer.Exit(1 if refused or failed else 0)
+    steps = result["steps"]
+    typer.echo(_run_summary(steps))
+    typer.echo(_summary_table(default_fits(dbmod.make_engine(url)), steps))
+    failed = sum(s.status == "failed" for s in steps)
+    typer.echo(f"run {result['run_id']} {result['status']}: {failed} failed steps. "
+               "Query the results with SQL, e.g. drawlab query \"SELECT * FROM scheme_fit\" (views: docs/views.md).")
+    raise typer.Exit(1 if failed else 0)
+
+
+@app.command()
+def serve(
+    inbox: Annotated[Path, typer.Option("--inbox", help="Folder where new test folders are dropped.")],
+    cron: Annotated[str, typer.Option("--cron", help="When to run, as a cron expression (server time).")] = "0 2 * * *",
+    db: DbOption = None,
+    out: Annotated[Path, typer.Option("--out", help="Folder for grids and reports.")] = Path("out"),
+    fit_unit: FitUnitOption = "dm",
+) -> None:
+    """Serve a scheduled deployment that ingests the inbox and runs the pipeline (blocks).
+
+    Prefect schedules fire only with a real server: start one with `prefect server start`
+    and point PREFECT_API_URL at it (e.g. http://127.0.0.1:4200/api). See deploy/ for
+    example service units.
+    """
+    import os
+
+    from pipeline import db as dbmod
+
+    if not os.environ.get("PREFECT_API_URL"):
+        typer.echo("error: schedules need a running Prefect server; start `prefect server start` and set "
+                   "PREFECT_API_URL=http://127.0.0.1:4200/api (deploy/ has service units for both)", err=True)
+        raise typer.Exit(2)
+    inbox.mkdir(parents=True, exist_ok=True)
+    url = _absolute_url(dbmod.resolve_url(db))
+    from pipeline import flows
+
+    typer.echo(f"serving deployment drawlab-inbox/{flows.DEPLOYMENT_NAME} on cron {cron!r}: inbox {inbox}, "
+               f"database {dbmod.display_url(url)}")
+    flows.serve_inbox(str(inbox.resolve()), url, str(out.resolve()), cron, fit_unit)
 
 
 @app.command()

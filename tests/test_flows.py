@@ -1,0 +1,109 @@
+"""The Prefect flow, against a real (test-harness) Prefect API: steps counted, not timed."""
+
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+os.environ.setdefault("PREFECT_HOME", tempfile.mkdtemp(prefix="drawlab-prefect-"))
+os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+
+import pytest  # noqa: E402
+from sqlalchemy import text  # noqa: E402
+
+from pipeline import flows  # noqa: E402
+from pipeline.db import make_engine, upgrade_to_head  # noqa: E402
+from pipeline.simulate import simulate_batch, table1_schemes  # noqa: E402
+
+SCHEMES = [table1_schemes()[1], table1_schemes()[4]]  # 55/32 and 50/40
+DRAWLAB = str(Path(sys.executable).with_name("drawlab"))
+
+
+@pytest.fixture(scope="module", autouse=True)
+def prefect_api():
+    from prefect.testing.utilities import prefect_test_harness
+
+    with prefect_test_harness():
+        yield
+
+
+@pytest.fixture
+def batch(tmp_path):
+    simulate_batch(tmp_path / "batch", SCHEMES, repetitions=2, seed=9)
+    return tmp_path / "batch"
+
+
+def run(batch, tmp_path, **kw):
+    db_url = f"sqlite:///{tmp_path / 'flow.db'}"
+    return flows.drawlab_run(data=str(batch), db_url=db_url, out=str(tmp_path / "out"),
+                             grids=kw.pop("grids", False), report=kw.pop("report", False), **kw), db_url
+
+
+def counts(result, step):
+    mine = [s for s in result["steps"] if s.step == step]
+    return {k: sum(s.status == k for s in mine) for k in ("ran", "skipped", "failed")}
+
+
+def test_first_run_runs_everything_and_records_each_step(batch, tmp_path):
+    result, db_url = run(batch, tmp_path)
+    assert result["status"] == "completed" and result["run_id"] == 1
+    assert counts(result, "ingest") == {"ran": 4, "skipped": 0, "failed": 0}
+    assert counts(result, "fit") == {"ran": 2, "skipped": 0, "failed": 0}
+    assert counts(result, "contour") == {"ran": 2, "skipped": 0, "failed": 0}
+    with make_engine(db_url).connect() as c:
+        rows = c.execute(text("SELECT step, subject, status FROM run_step WHERE run_id = 1")).all()
+        assert {(r.step, r.subject) for r in rows if r.step == "fit"} == {("fit", "D55-W32"), ("fit", "D50-W40")}
+        assert c.execute(text("SELECT status FROM pipeline_run WHERE run_id = 1")).scalar() == "completed"
+
+
+def test_unchanged_rerun_fits_nothing_and_says_why(batch, tmp_path):
+    run(batch, tmp_path)
+    result, db_url = run(batch, tmp_path)
+    assert result["run_id"] == 2
+    assert counts(result, "ingest") == {"ran": 0, "skipped": 4, "failed": 0}
+    assert counts(result, "fit") == {"ran": 0, "skipped": 2, "failed": 0}
+    with make_engine(db_url).connect() as c:
+        reasons = c.execute(text("SELECT DISTINCT reason FROM run_step WHERE run_id = 2 AND step = 'fit'")).all()
+    assert reasons == [("inputs and code unchanged",)]
+
+
+def test_a_replaced_test_reruns_only_its_scheme(batch, tmp_path):
+    run(batch, tmp_path)
+    changed = tmp_path / "changed"
+    shutil.copytree(batch, changed)
+    with open(changed / "D50-W40-R2" / "test.toml", "a") as fh:
+        fh.write("drawpoint_width = 120.0\n")
+    result, _ = run(changed, tmp_path, replace=True)
+    assert counts(result, "ingest") == {"ran": 1, "skipped": 3, "failed": 0}
+    fits = {s.subject: s.status for s in result["steps"] if s.step == "fit"}
+    assert fits == {"D50-W40": "ran", "D55-W32": "skipped"}
+
+
+def test_a_failing_scheme_does_not_stop_the_others(batch, tmp_path, monkeypatch):
+    import pipeline.analysis as analysis
+
+    real = analysis.analyse_scheme
+
+    def broken_for_50_degrees(data, unit="dm", methods=analysis.METHODS):
+        if data.dip_deg == 50.0:
+            raise FloatingPointError("injected fault")
+        return real(data, unit, methods)
+
+    monkeypatch.setattr(analysis, "analyse_scheme", broken_for_50_degrees)
+    result, db_url = run(batch, tmp_path)
+    fits = {s.subject: (s.status, s.reason) for s in result["steps"] if s.step == "fit"}
+    assert fits["D55-W32"][0] == "ran"
+    assert fits["D50-W40"] == ("failed", "FloatingPointError: injected fault")
+    assert result["status"] == "failed"
+    with make_engine(db_url).connect() as c:
+        assert c.execute(text("SELECT COUNT(*) FROM scheme_fit")).scalar() == 1
+
+
+def test_refused_tests_are_failed_ingest_steps(batch, tmp_path):
+    (batch / "D55-W32-R1" / "draws.csv").write_text("step,mass\n1,-2.0\n")
+    result, _ = run(batch, tmp_path)
+    failed = [s for s in result["steps"] if s.step == "ingest" and s.status == "failed"]
+    assert len(failed) == 1 and "draws.csv" in failed[0].reason and "mass" in failed[0].reason
+    assert counts(result, "fit") == {"ran": 2, "skipped": 0, "failed": 0}  # the other tests still fit
