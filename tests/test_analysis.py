@@ -2,9 +2,6 @@
 
 import math
 import shutil
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +13,6 @@ from pipeline.ingest import ingest_paths
 from pipeline.simulate import (Layout, simulate_batch, simulate_test, simulated_observations, table1_schemes,
                                write_test)
 
-DRAWLAB = str(Path(sys.executable).with_name("drawlab"))
 SCHEMES = [table1_schemes()[0], table1_schemes()[5]]  # 55/40 with z_demarcation, 45/40 without
 
 
@@ -108,15 +104,3 @@ def test_fit_unit_changes_only_how_lengths_are_stated():
     assert cm.estimate["f"] == pytest.approx(dm.estimate["f"], rel=1e-4)
     assert cm.estimate["beta"] == pytest.approx(dm.estimate["beta"] * 10 ** (2 - dm.estimate["alpha"]), rel=1e-3)
     assert isinstance(obs_cm, MarkerObservations) and obs_cm.unit == "cm"
-
-
-def test_run_command_ingests_fits_and_summarises(batch, tmp_path):
-    db = f"sqlite:///{tmp_path / 'run.db'}"
-    done = subprocess.run([DRAWLAB, "run", "--data", str(batch), "--db", db], capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    assert "4 stored" in done.stdout and "D55-W40" in done.stdout and "D45-W40" in done.stdout
-    assert "2 schemes analysed" in done.stdout
-    again = subprocess.run([DRAWLAB, "run", "--data", str(batch), "--db", db], capture_output=True, text=True)
-    assert again.returncode == 0 and "4 skipped" in again.stdout and "2 unchanged" in again.stdout
-    missing = subprocess.run([DRAWLAB, "run", "--data", str(tmp_path / "nope"), "--db", db], capture_output=True, text=True)
-    assert missing.returncode == 2 and "does not exist" in missing.stderr

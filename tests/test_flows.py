@@ -107,3 +107,39 @@ def test_refused_tests_are_failed_ingest_steps(batch, tmp_path):
     failed = [s for s in result["steps"] if s.step == "ingest" and s.status == "failed"]
     assert len(failed) == 1 and "draws.csv" in failed[0].reason and "mass" in failed[0].reason
     assert counts(result, "fit") == {"ran": 2, "skipped": 0, "failed": 0}  # the other tests still fit
+
+
+def test_run_command_against_the_api_ingests_fits_and_summarises(batch, tmp_path):
+    from prefect.settings import PREFECT_API_URL
+
+    env = {**os.environ, "PREFECT_API_URL": PREFECT_API_URL.value()}
+    db = f"sqlite:///{tmp_path / 'run.db'}"
+    cmd = [DRAWLAB, "run", "--data", str(batch), "--db", db, "--out", str(tmp_path / "out")]
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    assert done.returncode == 0, done.stderr
+    assert "ingest  4 ran" in done.stdout and "fit     2 ran" in done.stdout
+    assert "D55-W32" in done.stdout and "D50-W40" in done.stdout and "run 1 completed" in done.stdout
+    again = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    assert again.returncode == 0, again.stderr
+    assert "ingest  4 skipped" in again.stdout and "fit     2 skipped" in again.stdout
+    assert "skipped x2: inputs and code unchanged" in again.stdout
+    missing = subprocess.run([DRAWLAB, "run", "--data", str(tmp_path / "nope"), "--db", db],
+                             capture_output=True, text=True, env=env)
+    assert missing.returncode == 2 and "does not exist" in missing.stderr
+
+
+def test_dask_runs_the_scheme_tasks_in_worker_processes(batch, tmp_path, monkeypatch):
+    from prefect.settings import PREFECT_API_URL
+    from prefect_dask import DaskTaskRunner
+
+    monkeypatch.setenv("PREFECT_API_URL", PREFECT_API_URL.value())  # the workers report to the same API
+    runner = DaskTaskRunner(cluster_kwargs={"n_workers": 2, "processes": True, "threads_per_worker": 1})
+    db_url = f"sqlite:///{tmp_path / 'dask.db'}"
+    result = flows.drawlab_run.with_options(task_runner=runner)(
+        data=str(batch), db_url=db_url, out=str(tmp_path / "out"), grids=False, report=False)
+    assert result["status"] == "completed"
+    fit_processes = {s.process for s in result["steps"] if s.step == "fit"}
+    assert os.getpid() not in fit_processes and len(fit_processes) >= 1
+    assert counts(result, "fit") == {"ran": 2, "skipped": 0, "failed": 0}
+    with make_engine(db_url).connect() as c:
+        assert c.execute(text("SELECT COUNT(*) FROM scheme_fit")).scalar() == 2
