@@ -42,7 +42,7 @@ def upgrade() -> None:
     sa.Column('scheme_id', sa.Integer(), nullable=False),
     sa.Column('test_pk', sa.Integer(), nullable=True),
     sa.Column('method', sa.String(length=16), nullable=False),
-    sa.Column('is_default', sa.Boolean(), server_default=sa.text('0'), nullable=False),
+    sa.Column('is_default', sa.Boolean(), server_default=sa.false(), nullable=False),
     sa.Column('length_unit', sa.String(length=8), nullable=False),
     sa.Column('status', sa.String(length=16), nullable=False),
     sa.Column('message', sa.Text(), nullable=False),
