@@ -130,6 +130,22 @@ def _absolute_url(url: str) -> str:
     return u.render_as_string(hide_password=False)
 
 
+def _unwritable(folder: Path) -> str | None:
+    """Why files cannot be written under ``folder`` (None if they can); creates it if missing."""
+    import os
+    import tempfile
+
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as exc:
+        return f"is not writable ({exc.strerror or exc})"
+    if not os.access(folder, os.W_OK):
+        return "is not writable"
+    return None
+
+
 class _Progress:
     """A progress bar per step on a terminal, a line per finished step elsewhere."""
 
@@ -211,6 +227,10 @@ def run(
     if not data.exists():
         typer.echo(f"error: data folder {data} does not exist (give one with --data)", err=True)
         raise typer.Exit(2)
+    problem = _unwritable(out)
+    if problem:
+        typer.echo(f"error: output folder {out} {problem} (choose another with --out)", err=True)
+        raise typer.Exit(2)
     url = _absolute_url(dbmod.resolve_url(db))
     typer.echo(f"database: {dbmod.display_url(url)}; data: {data}; output: {out}")
     import os
@@ -232,15 +252,11 @@ def run(
         runner = (DaskTaskRunner(cluster_kwargs={"n_workers": 2, "processes": True, "threads_per_worker": 1})
                   if dask == "local" else DaskTaskRunner(address=dask))
         flow_fn = flow_fn.with_options(task_runner=runner)
-    import importlib.util
-
-    has_grids = importlib.util.find_spec("pipeline.gridstore") is not None
-    has_report = importlib.util.find_spec("pipeline.report") is not None
     with _Progress(verbose) as progress:
         flows.PROGRESS_HOOKS.append(progress)
         try:
             result = flow_fn(data=str(data.resolve()), db_url=url, out=str(out.resolve()), replace=replace,
-                             unit=fit_unit, force=force, grids=has_grids, report=has_report)
+                             unit=fit_unit, force=force)
         finally:
             flows.PROGRESS_HOOKS.remove(progress)
     from pipeline.analysis import default_fits
@@ -252,6 +268,82 @@ def run(
     typer.echo(f"run {result['run_id']} {result['status']}: {failed} failed steps. "
                "Query the results with SQL, e.g. drawlab query \"SELECT * FROM scheme_fit\" (views: docs/views.md).")
     raise typer.Exit(1 if failed else 0)
+
+
+@app.command()
+def grid(
+    scheme: Annotated[
+        Optional[str], typer.Option("--scheme", help="Scheme label such as D55-W40 (default: every fitted scheme).")
+    ] = None,
+    scene: Annotated[Optional[Path], typer.Option("--scene", help="TOML file describing the grid (docs/grids.md).")] = None,
+    db: DbOption = None,
+    out: Annotated[Path, typer.Option("--out", help="Grids go to OUT/grids/.")] = Path("out"),
+    x_count: Annotated[Optional[int], typer.Option(help="Cells along x (overrides the scene).")] = None,
+    z_count: Annotated[Optional[int], typer.Option(help="Cells along z (overrides the scene).")] = None,
+    variables: Annotated[
+        Optional[str], typer.Option(help="Comma-separated: log_discharge,zone,velocity_x,velocity_z,iez.")
+    ] = None,
+    heights: Annotated[Optional[str], typer.Option(help="Comma-separated draw heights for IEZ outlines (fit unit).")] = None,
+) -> None:
+    """Write the theoretical grid (CF netCDF) of fitted schemes; unchanged files are left alone."""
+    from pipeline.gridstore import grid_command
+
+    overrides = {"x_count": x_count, "z_count": z_count}
+    if variables:
+        overrides["variables"] = tuple(v.strip() for v in variables.split(",") if v.strip())
+    if heights:
+        try:
+            overrides["heights"] = tuple(float(v) for v in heights.split(","))
+        except ValueError:
+            raise typer.BadParameter(f"{heights!r} is not a list of numbers", param_hint="--heights") from None
+    raise typer.Exit(grid_command(scheme, scene, db, out, **{k: v for k, v in overrides.items() if v is not None}))
+
+
+@app.command()
+def query(
+    sql: Annotated[Optional[str], typer.Argument(help="One read-only SQL statement; omit to list the views.")] = None,
+    db: DbOption = None,
+    fmt: Annotated[str, typer.Option("--format", help="table, csv or json.")] = "table",
+) -> None:
+    """Run one read-only SQL query on the results (writes, ATTACH, PRAGMA and a second statement are refused)."""
+    from pipeline.query import query_command
+
+    raise typer.Exit(query_command(sql, db, fmt))
+
+
+@app.command()
+def export(
+    fmt: Annotated[str, typer.Option("--format", help="csv, parquet or netcdf.")] = "csv",
+    out: Annotated[Path, typer.Option("--out", help="Exports go to OUT/export/FORMAT/.")] = Path("out"),
+    db: DbOption = None,
+) -> None:
+    """Export fits, marker discharges, IEZ points and agreement as tidy tables, plus the stacked grids."""
+    from pipeline.export import export_command
+
+    raise typer.Exit(export_command(fmt, out, db))
+
+
+@app.command()
+def report(
+    out: Annotated[Path, typer.Option("--out", help="The report goes to OUT/report/.")] = Path("out"),
+    db: DbOption = None,
+) -> None:
+    """Write the HTML and Markdown report: Table 1 beside the paper, IEZ figures, residuals, provenance."""
+    from pipeline.report import report_command
+
+    raise typer.Exit(report_command(out, db))
+
+
+@app.command()
+def bench(
+    quick: Annotated[bool, typer.Option("--quick", help="A short run (about a minute).")] = False,
+    json_path: Annotated[Optional[Path], typer.Option("--json", help="Write the rows as JSON here.")] = None,
+    out: Annotated[Path, typer.Option("--out", help="Folder for the PNG plots.")] = Path("out/bench"),
+) -> None:
+    """Benchmark run time against error: discharge, outline, fit, scaling."""
+    from pipeline.bench import main as bench_main
+
+    raise typer.Exit(bench_main(quick=quick, json_path=json_path, out=out))
 
 
 @app.command()

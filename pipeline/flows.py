@@ -62,7 +62,8 @@ def ingest_task(db_url: str, folder: str, replace: bool, name: str, run_id: int)
                             echo_err=logger.warning)
     o = outcomes[0]
     status = {"stored": "ran", "replaced": "ran", "skipped": "skipped", "refused": "failed"}[o.status]
-    return _record(db_url, run_id, StepOutcome("ingest", o.test_id or name, status, o.message,
+    reason = "already stored with identical content" if status == "skipped" else o.message
+    return _record(db_url, run_id, StepOutcome("ingest", o.test_id or name, status, reason,
                                                time.perf_counter() - t0))
 
 
@@ -90,8 +91,12 @@ def grid_task(db_url: str, scheme_id: int, label: str, out: str, run_id: int) ->
     from pipeline.gridstore import write_scheme_grid
 
     t0 = time.perf_counter()
-    g = write_scheme_grid(_engine(db_url), scheme_id, Path(out) / "grids")
-    status = {"written": "ran", "unchanged": "skipped", "skipped": "skipped"}.get(g.status, "failed")
+    try:
+        g = write_scheme_grid(_engine(db_url), scheme_id, Path(out) / "grids")
+    except PermissionError as exc:  # not transient: no retry, a clear failed step
+        return _record(db_url, run_id, StepOutcome("grid", label, "failed", f"cannot write: {exc}",
+                                                   time.perf_counter() - t0))
+    status = {"written": "ran", "unchanged": "skipped", "skipped-no-fit": "skipped"}.get(g.status, "failed")
     get_run_logger().info(f"{label}: grid {g.status} ({g.reason})")
     return _record(db_url, run_id, StepOutcome("grid", label, status, g.reason, time.perf_counter() - t0))
 
@@ -101,7 +106,10 @@ def report_task(db_url: str, out: str, run_id: int) -> StepOutcome:
     from pipeline.report import write_report_if_changed
 
     t0 = time.perf_counter()
-    status, reason = write_report_if_changed(db_url, Path(out))
+    try:
+        status, reason = write_report_if_changed(db_url, Path(out))
+    except PermissionError as exc:  # not transient: no retry, a clear failed step
+        status, reason = "failed", f"cannot write: {exc}"
     return _record(db_url, run_id, StepOutcome("report", "all", status, reason, time.perf_counter() - t0))
 
 

@@ -58,6 +58,10 @@ def solve_offset_squared(coeffs: LevelCoefficients, ln_target) -> np.ndarray:
             # iterates decrease monotonically: a step that is not clearly positive is rounding
             done = step <= 4e-16 * np.abs(w_new)
             todo[idx[done | ~np.isfinite(w_new)]] = False
+        # at the apex the root is w = 0 and Newton may stop one rounding error below it
+        slope_min = np.where(np.isfinite(a2), np.minimum(k1, k2), k1)
+        rounding = 16 * np.finfo(float).eps * (np.abs(target) + 1.0) / slope_min
+        w = np.where((w < 0.0) & (w >= -rounding), 0.0, w)
     ok = np.isfinite(w) & (w >= 0.0)
     return np.where(ok, w, np.nan).reshape(shape)
 

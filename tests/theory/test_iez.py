@@ -40,6 +40,15 @@ def test_outline_is_nan_above_the_height_and_apex_is_on_the_axis():
     np.testing.assert_allclose([left, right], [x_apex, x_apex], atol=1e-6)
 
 
+def test_the_apex_itself_is_on_the_outline_in_both_zones():
+    p = TABLE1_55_40
+    for h in (2.0, 2.5, 3.7, 5.5):
+        left, right = iez_outline(h, h, p)
+        x_apex, _ = apex(h, p)
+        assert np.isfinite(left) and np.isfinite(right)
+        np.testing.assert_allclose([left, right], [x_apex, x_apex], atol=1e-6)
+
+
 def test_heights_broadcast_against_levels():
     p = TABLE1_55_40
     heights = np.array([2.0, 4.0, 6.0])[:, None]

@@ -1,0 +1,241 @@
+"""Report figures (matplotlib, Agg canvas, no pyplot state): each function returns PNG bytes.
+
+Lengths are drawn in the fit's length unit ``unit`` (dm by default), discharges as
+ln(Q0) with Q0 in unit**2 (area per unit model thickness). One palette throughout:
+draw heights from a sequential map, "ours" in blue, the paper in grey, z_L and the flow
+axes in red.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections.abc import Sequence
+
+import matplotlib
+import matplotlib.lines
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import Normalize
+from matplotlib.figure import Figure
+
+OURS = "#1f5fa8"
+PAPER = "#6b6b6b"
+AXIS = "#c0392b"
+GRID = "#e6e6e6"
+HEIGHT_CMAP = matplotlib.colormaps["viridis"]
+PARAMETERS = ("alpha", "beta", "alpha1", "beta1", "f")
+SYMBOLS = {"alpha": "α", "beta": "β", "alpha1": "α₁", "beta1": "β₁", "f": "f", "z_l": "z_L", "sigma": "σ"}
+DPI = 110
+
+STYLE = {
+    "font.size": 9.5, "axes.titlesize": 10.5, "axes.titleweight": "bold", "axes.labelsize": 9.5,
+    "axes.spines.top": False, "axes.spines.right": False, "axes.grid": True, "grid.color": GRID,
+    "grid.linewidth": 0.8, "axes.axisbelow": True, "legend.frameon": False, "legend.fontsize": 8.5,
+    "font.family": "DejaVu Sans",
+}
+
+
+def parameter_unit(name: str, unit: str) -> str:
+    """The unit of a model parameter when lengths are in ``unit`` ('' for pure numbers)."""
+    return {"z_l": unit, "beta": f"{unit}^(2−α)", "beta1": f"{unit}^(2−α₁)"}.get(name, "")
+
+
+def _new_figure(width_in: float, height_in: float) -> Figure:
+    fig = Figure(figsize=(width_in, height_in), dpi=DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def png_bytes(fig: Figure) -> bytes:
+    """The figure as PNG (no time stamp in the metadata, so equal input gives equal bytes)."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=DPI, metadata={"Software": None}, facecolor="white")
+    return buffer.getvalue()
+
+
+def height_colours(heights: Sequence[float]) -> dict[float, tuple]:
+    """One colour per draw height, light to dark (the last one is never too pale)."""
+    norm = Normalize(vmin=min(heights), vmax=max(heights) if len(heights) > 1 else max(heights) + 1)
+    return {h: HEIGHT_CMAP(0.1 + 0.75 * norm(h)) for h in heights}
+
+
+def pick_heights(heights: Sequence[float], count: int = 4) -> list[float]:
+    """Up to ``count`` draw heights spread over the range, always with the highest."""
+    heights = sorted(set(heights))
+    if len(heights) <= count:
+        return heights
+    index = np.unique(np.round(np.linspace(len(heights) - 1, 0, count + 1)[:-1]).astype(int))
+    return [heights[i] for i in sorted(index)]
+
+
+def _outline(points: dict, apex: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """A closed IEZ outline: drawpoint, left boundary upwards, apex, right boundary down."""
+    z, left, right = (np.asarray(points[k], float) for k in ("z", "x_left", "x_right"))
+    order = np.argsort(z)
+    z, left, right = z[order], left[order], right[order]
+    xs = np.concatenate([[0.0], left, [apex[0]], right[::-1], [0.0]])
+    zs = np.concatenate([[0.0], z, [apex[1]], z[::-1], [0.0]])
+    return xs, zs
+
+
+def iez_figure(title: str, dip_deg: float, z_l: float, unit: str, experimental: dict[float, dict],
+               theoretical: dict[float, dict]) -> bytes:
+    """Fig. 4 of the paper, our way: experimental IEZ boundary points and theoretical outlines.
+
+    ``experimental``/``theoretical``: {draw height: {"z", "x_left", "x_right": arrays}}, all
+    lengths in ``unit`` (theoretical ones dense enough to draw as a line). z_L is a
+    horizontal line; the lower flow axis is x = 0 below it and the upper flow axis
+    u(z) = (z − z_L) cot(dip) above it, parallel to the inclined wall. Equal aspect.
+    """
+    heights = sorted(set(experimental) | set(theoretical))
+    colours = height_colours(heights) if heights else {}
+    cot = 0.0 if dip_deg >= 90 else 1.0 / math.tan(math.radians(dip_deg))
+    top = 1.1 * max([*heights, z_l])
+    xs_all = [np.concatenate([d["x_left"], d["x_right"]]) for d in [*experimental.values(), *theoretical.values()]]
+    x_reach = max([float(np.nanmax(np.abs(x))) for x in xs_all if x.size] + [(top - z_l) * cot, 0.5 * z_l])
+    x_lim = 1.12 * x_reach
+    width = float(np.clip(5.6 * 2 * x_lim / top + 1.4, 4.8, 9.5))
+    with matplotlib.rc_context(STYLE):
+        fig = _new_figure(width, 6.6)
+        ax = fig.add_subplot()
+        for h in heights:
+            colour = colours[h]
+            apex_x = (h - z_l) * cot if h > z_l else 0.0
+            if h in theoretical and len(theoretical[h]["z"]):
+                xs, zs = _outline(theoretical[h], (apex_x, h))
+                ax.plot(xs, zs, color=colour, lw=2.0, label=f"H = {h:g} {unit}", zorder=2)
+            if h in experimental and len(experimental[h]["z"]):
+                pts = experimental[h]
+                ax.scatter(np.concatenate([pts["x_left"], pts["x_right"]]), np.concatenate([pts["z"], pts["z"]]),
+                           s=26, color=colour, edgecolor="white", linewidth=0.7, zorder=3)
+        zl_line = ax.axhline(z_l, color=AXIS, lw=1.1, ls="--", zorder=1)
+        low_axis, = ax.plot([0, 0], [0, z_l], color=AXIS, lw=1.0, ls=":", zorder=1)
+        z_axis = np.array([z_l, top])
+        up_axis, = ax.plot((z_axis - z_l) * cot, z_axis, color=AXIS, lw=1.5, ls="-.", zorder=1)
+        ax.set_xlim(-x_lim, x_lim)
+        ax.set_ylim(0, top)
+        ax.set_aspect("equal", adjustable="box")
+        ax.annotate("z_L", xy=(1.0, z_l), xycoords=("axes fraction", "data"), xytext=(4, 0),
+                    textcoords="offset points", color=AXIS, ha="left", va="center", fontsize=9, fontweight="bold")
+        ax.annotate("∥ inclined wall", xy=((top - z_l) * cot, top), xytext=(-6, -4), textcoords="offset points",
+                    rotation=dip_deg if cot else 90.0, rotation_mode="anchor", color=AXIS, fontsize=8,
+                    ha="right", va="bottom", zorder=4)
+        ax.scatter([0], [0], marker="v", s=70, color="black", zorder=4, clip_on=False)
+        ax.set_xlabel(f"x, horizontal distance from the drawpoint axis [{unit}]")
+        ax.set_ylabel(f"z, height above the drawpoint [{unit}]")
+        ax.set_title(f"{title}: isolated extraction zone (dip {dip_deg:g}°)")
+        handles, labels = ax.get_legend_handles_labels()
+        dot = matplotlib.lines.Line2D([], [], ls="", marker="o", color="0.35", markeredgecolor="white")
+        line = matplotlib.lines.Line2D([], [], color="0.35", lw=2.0)
+        extra = [(dot, "experimental (pooled)"), (line, "theoretical (fit)"),
+                 (zl_line, f"demarcation level z_L = {z_l:.3g} {unit}"), (low_axis, "lower flow axis x = 0"),
+                 (up_axis, f"upper flow axis u(z) = (z − z_L)·cot {dip_deg:g}°,\nparallel to the inclined wall")]
+        ax.legend([*handles, *(h for h, _ in extra)], [*labels, *(t for _, t in extra)],
+                  loc="upper left", fontsize=7.5)
+        return png_bytes(fig)
+
+
+def residual_figure(title: str, unit: str, level: np.ndarray, observed: np.ndarray, fitted: np.ndarray,
+                    sigma: float | None) -> bytes:
+    """Observed ln discharge (midpoint of the drawn step) against the fitted ln Q0, by level.
+
+    Left: observed vs fitted, coloured by the marker's level z [unit]. Right: residual
+    (observed − fitted) per level with the ±2σ band of the fit. Q0 in unit**2.
+    """
+    residual = observed - fitted
+    levels = np.unique(np.round(level, 9))
+    with matplotlib.rc_context(STYLE):
+        fig = _new_figure(9.6, 4.0)
+        left, right = fig.subplots(1, 2, width_ratios=[1, 1.25])
+        norm = Normalize(vmin=levels.min() if levels.size else 0, vmax=levels.max() if levels.size else 1)
+        points = left.scatter(fitted, observed, c=level, cmap=HEIGHT_CMAP, norm=norm, s=9, alpha=0.75, linewidths=0)
+        if fitted.size:
+            lo, hi = np.nanmin([fitted, observed]), np.nanmax([fitted, observed])
+            left.plot([lo, hi], [lo, hi], color="black", lw=1, label="1 : 1")
+            left.legend(loc="upper left")
+        left.set_xlabel(f"fitted ln Q0  (Q0 in {unit}²)")
+        left.set_ylabel(f"observed ln Q  (step midpoint, {unit}²)")
+        left.set_title("observed against fitted")
+        fig.colorbar(points, ax=left, label=f"marker level z [{unit}]", shrink=0.85)
+        if sigma and math.isfinite(sigma):
+            right.axhspan(-2 * sigma, 2 * sigma, color=OURS, alpha=0.08, label=f"±2σ (σ = {sigma:.3f})")
+        right.axhline(0, color="black", lw=1)
+        rng = np.random.default_rng(0)
+        width = 0.18 * (np.min(np.diff(levels)) if levels.size > 1 else 1.0)
+        right.scatter(level + rng.uniform(-width, width, level.size), residual, c=level, cmap=HEIGHT_CMAP,
+                      norm=norm, s=7, alpha=0.5, linewidths=0)
+        means = [np.mean(residual[np.isclose(level, z)]) for z in levels]
+        right.plot(levels, means, color=OURS, marker="o", ms=4, lw=1.4, label="mean per level")
+        right.set_xlabel(f"marker level z [{unit}]")
+        right.set_ylabel("residual ln Q − ln Q0")
+        right.set_title("residuals by level")
+        right.legend(loc="upper right")
+        fig.suptitle(f"{title}: fit residuals ({observed.size} drawn markers)", fontweight="bold")
+        return png_bytes(fig)
+
+
+def repeatability_figure(title: str, unit: str, repetitions: list[dict], pooled: dict | None,
+                         paper: dict | None, names: Sequence[str] = PARAMETERS) -> bytes:
+    """Per-repetition estimates with 95 % intervals beside the pooled fit (and the paper's value).
+
+    ``repetitions``: dicts with "repetition" and, per parameter, the value and its
+    "<name>_ci_low"/"<name>_ci_high"; ``pooled`` the same for the pooled fit.
+    """
+    with matplotlib.rc_context(STYLE):
+        fig = _new_figure(2.0 * len(names) + 0.6, 3.1)
+        axes = fig.subplots(1, len(names))
+        for ax, name in zip(np.atleast_1d(axes), names):
+            labels = [f"R{r['repetition']}" for r in repetitions] + ["pooled"]
+            for i, row in enumerate([*repetitions, pooled]):
+                if row is None or row.get(name) is None:
+                    continue
+                value = row[name]
+                lo, hi = row.get(f"{name}_ci_low"), row.get(f"{name}_ci_high")
+                err = None if lo is None or hi is None else [[value - lo], [hi - value]]
+                is_pooled = i == len(repetitions)
+                ax.errorbar([i], [value], yerr=err, fmt="D" if is_pooled else "o", ms=6 if is_pooled else 5,
+                            color=OURS if is_pooled else "0.25", capsize=3, lw=1.3)
+                if is_pooled and err is not None:
+                    ax.axhspan(lo, hi, color=OURS, alpha=0.10, zorder=0)
+            if paper and paper.get(name) is not None:
+                ax.axhline(paper[name], color=PAPER, ls="--", lw=1.1, label="paper")
+            ax.set_xticks(range(len(labels)), labels)
+            ax.set_xlim(-0.6, len(labels) - 0.4)
+            symbol, p_unit = SYMBOLS.get(name, name), parameter_unit(name, unit)
+            ax.set_title(symbol + (f" [{p_unit}]" if p_unit else ""))
+            ax.margins(y=0.25)
+        first = np.atleast_1d(axes)[0]
+        if paper:
+            first.legend(loc="best")
+        fig.suptitle(f"{title}: repeatability, per-repetition fits (95 % intervals) and the pooled fit",
+                     fontweight="bold")
+        return png_bytes(fig)
+
+
+def overview_figure(schemes: list[str], ours: list[dict], paper: list[dict | None], unit: str,
+                    names: Sequence[str] = PARAMETERS) -> bytes:
+    """Every scheme's pooled estimates with 95 % intervals beside the paper's Table 1 values."""
+    with matplotlib.rc_context(STYLE):
+        fig = _new_figure(2.3 * len(names), 3.3)
+        axes = np.atleast_1d(fig.subplots(1, len(names), sharey=True))
+        positions = np.arange(len(schemes))
+        for ax, name in zip(axes, names):
+            for y, row, ref in zip(positions, ours, paper):
+                value = row.get(name)
+                if value is not None:
+                    lo, hi = row.get(f"{name}_ci_low"), row.get(f"{name}_ci_high")
+                    xerr = None if lo is None or hi is None else [[value - lo], [hi - value]]
+                    ax.errorbar([value], [y], xerr=xerr, fmt="o", color=OURS, ms=5, capsize=3, lw=1.3)
+                if ref and ref.get(name) is not None:
+                    ax.scatter([ref[name]], [y], marker="*", s=70, color=PAPER, zorder=3)
+            p_unit = parameter_unit(name, unit)
+            ax.set_title(SYMBOLS.get(name, name) + (f" [{p_unit}]" if p_unit else ""))
+            ax.margins(x=0.15)
+        axes[0].set_yticks(positions, schemes)
+        axes[0].invert_yaxis()
+        axes[0].scatter([], [], marker="o", color=OURS, label="drawlab, pooled (95 % CI)")
+        axes[0].scatter([], [], marker="*", s=70, color=PAPER, label="paper, Table 1")
+        fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncols=2)
+        fig.suptitle("Fitted parameters of every scheme beside the paper's Table 1", fontweight="bold")
+        return png_bytes(fig)
