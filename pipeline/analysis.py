@@ -56,7 +56,7 @@ class SchemeData:
         return scheme_label(self.dip_deg, self.ore_width_m)
 
     def inputs_sha256(self, unit: str) -> str:
-        return combined_sha256(unit, code_version(), *sorted(t.content_sha256 for t in self.tests))
+        return inputs_sha256(self.tests, unit)
 
     def z_l_given(self, unit: str) -> float | None:
         """Mean of the tests' recorded z_demarcation [unit], None when no test records one."""
@@ -146,14 +146,24 @@ def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS) -> Schem
     return out
 
 
-def load_scheme(session: Session, scheme_id: int, unit: str = "dm") -> SchemeData:
-    """A scheme's tests and their markers' discharge intervals (from ``marker_discharge``)."""
-    scheme = session.get(Scheme, scheme_id)
+def scheme_tests(session: Session, scheme_id: int) -> tuple[TestInfo, ...]:
+    """The scheme's tests (no markers): enough to tell whether its inputs changed."""
     tests = session.execute(
         select(Test.id, Test.test_id, Test.repetition, Test.content_sha256, Test.z_demarcation_m)
         .where(Test.scheme_id == scheme_id).order_by(Test.repetition, Test.test_id)
     ).all()
-    infos = tuple(TestInfo(*row) for row in tests)
+    return tuple(TestInfo(*row) for row in tests)
+
+
+def inputs_sha256(tests: tuple[TestInfo, ...], unit: str) -> str:
+    """What a scheme's results are made from: its tests' contents, the fit unit, the code."""
+    return combined_sha256(unit, code_version(), *sorted(t.content_sha256 for t in tests))
+
+
+def load_scheme(session: Session, scheme_id: int, unit: str = "dm") -> SchemeData:
+    """A scheme's tests and their markers' discharge intervals (from ``marker_discharge``)."""
+    scheme = session.get(Scheme, scheme_id)
+    infos = scheme_tests(session, scheme_id)
     index = {t.test_id: i for i, t in enumerate(infos)}
     md = MARKER_DISCHARGE.c
     rows = session.execute(
@@ -269,11 +279,14 @@ def analyse_one(engine: Engine, scheme_id: int, *, unit: str = "dm", force: bool
     label, dip, width = f"scheme {scheme_id}", float("nan"), float("nan")
     try:
         with session_factory(engine).begin() as session:
-            data = load_scheme(session, scheme_id, unit)
-            label, dip, width = data.label, data.dip_deg, data.ore_width_m
-            if not force and stored_inputs_sha256(session, scheme_id) == data.inputs_sha256(unit):
+            scheme = session.get(Scheme, scheme_id)
+            label, dip, width = scheme_label(scheme.dip_deg, scheme.ore_width_m), scheme.dip_deg, scheme.ore_width_m
+            # decided from the tests' hashes alone, before any marker is read
+            if not force and stored_inputs_sha256(session, scheme_id) == inputs_sha256(
+                    scheme_tests(session, scheme_id), unit):
                 return SchemeOutcome(scheme_id, label, dip, width, "skipped", "inputs and code unchanged",
                                      time.perf_counter() - t0)
+            data = load_scheme(session, scheme_id, unit)
             result = analyse_scheme(data, unit)
             store_analysis(session, data, result, unit)
     except Exception as exc:  # one scheme's failure must not stop the others

@@ -116,7 +116,12 @@ def fit_censored(obs: MarkerObservations, z_l: float, *, start: dict | None = No
         messages.append(f"at the edge of the plausible range: {', '.join(at_bound)}")
     if not np.all(np.isfinite(np.diag(cov))):
         messages.append("observed information not positive definite: no standard errors")
-    status = "failed" if not _converged(sol) else ("boundary" if at_bound else "ok")
+    if not _converged(sol):  # a failed fit carries no estimates (stored as NULL)
+        res = failed("censored", "did not converge: " + "; ".join(messages), obs.unit, obs.dip_deg, **counts)
+        res.z_l, res.z_l_source = z_l, z_l_source
+        res.objective, res.n_evaluations, res.seconds = float(sol.fun), n_eval, time.perf_counter() - t0
+        return res
+    status = "boundary" if at_bound else "ok"
     p = TwoZoneParams(*(est[k] for k in FLOW_PARAMETERS), z_l=z_l, dip_deg=obs.dip_deg)
     y = obs.ln_midpoint()
     fitted = log_discharge(obs.x, obs.z, p)

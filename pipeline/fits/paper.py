@@ -104,7 +104,12 @@ def fit_paper(obs: MarkerObservations, z_l: float, *, z_l_source: str = "given")
     at_bound = outside_plausible(est)
     if at_bound:
         messages.append(f"at the edge of the plausible range: {', '.join(at_bound)}")
-    status = "failed" if not converged else ("boundary" if at_bound else "ok")
+    if not converged:  # a failed fit carries no estimates (stored as NULL)
+        res = failed("paper", "did not converge: " + "; ".join(messages), obs.unit, dip, **counts)
+        res.z_l, res.z_l_source = z_l, z_l_source
+        res.objective, res.seconds = sse_a + sse_b, time.perf_counter() - t0
+        return res
+    status = "boundary" if at_bound else "ok"
     return FitResult(
         "paper", status, "; ".join(messages), obs.unit, dip, z_l=z_l, z_l_source=z_l_source,
         estimate=est, se=se, ci_low=lo, ci_high=hi,

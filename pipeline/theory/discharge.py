@@ -84,9 +84,63 @@ def level_coefficients(z, params: TwoZoneParams) -> LevelCoefficients:
     return LevelCoefficients(*(v.reshape(z_in.shape) for v in (u, a1, k1, a2, k2, in_b)))
 
 
+_BLOCK = 1 << 15  # cells per row block of a grid: its few temporaries (256 KiB each) stay in L2
+
+
+def _is_grid(coeffs: LevelCoefficients, x: np.ndarray) -> bool:
+    """Per-level factors of shape (n, 1) against one row of finite offsets x, (m,) or (1, m)."""
+    u = coeffs.u
+    return (u.ndim == 2 and u.shape[1] == 1 and all(np.shape(v) == u.shape for v in coeffs)
+            and (x.ndim == 1 or (x.ndim == 2 and x.shape[0] == 1)) and x.size > 0
+            and bool(np.isfinite(x).all()) and np.abs(x).max() < 1e150 and np.abs(u).max() < 1e150)
+
+
+def _combine_grid(coeffs: LevelCoefficients, x: np.ndarray) -> np.ndarray:
+    """``combine`` on a grid, bit for bit, in row blocks and in place.
+
+    Zone A rows skip Q_B: numpy's logaddexp(t, -inf) is t + log1p(exp(-inf)) = t + 0.0
+    (s**2 is finite, ``_is_grid``), so ``t + 0.0`` is the same double, signed zeros and NaN included.
+    """
+    u, a1, k1, a2, k2, in_b = coeffs
+    xr = x.reshape(-1)
+    n, m = u.shape[0], xr.size
+    out = np.empty((n, m))
+    rows = max(1, _BLOCK // m)
+    s_buf, t_buf = np.empty((rows, m)), np.empty((rows, m))
+    zone_b = in_b.reshape(-1)
+    for start in range(0, n, rows):
+        sl = slice(start, min(n, start + rows))
+        k = sl.stop - sl.start
+        s, t, o = s_buf[:k], t_buf[:k], out[sl]
+        np.square(np.subtract(xr, u[sl], out=s), out=s)
+        np.add(a1[sl], np.multiply(k1[sl], s, out=o), out=o)
+        b = zone_b[sl]
+        if b.all():
+            np.logaddexp(o, np.add(a2[sl], np.multiply(k2[sl], s, out=t), out=t), out=o)
+        elif b.any():
+            ib, ia = np.flatnonzero(b), np.flatnonzero(~b)
+            o[ib] = np.logaddexp(o[ib], a2[sl][ib] + k2[sl][ib] * s[ib])
+            o[ia] += 0.0
+        else:
+            o += 0.0
+    return out
+
+
 def combine(coeffs: LevelCoefficients, x) -> np.ndarray:
-    """ln Q0 at offsets ``x`` [L] from the coefficients of their levels (broadcasting)."""
-    s2 = np.square(np.asarray(x, dtype=float) - coeffs.u)
+    """ln Q0 at offsets ``x`` [L] from the coefficients of their levels (broadcasting).
+
+    A grid (factors of shape (n, 1), one row of offsets) takes ``_combine_grid``: same values.
+    """
+    x = np.asarray(x, dtype=float)
+    if _is_grid(coeffs, x):
+        with np.errstate(invalid="ignore"):
+            out = _combine_grid(coeffs, x)
+            bad = np.isnan(out)
+            if bad.any():  # as below
+                s2 = np.square(x.reshape(-1) - coeffs.u)
+                out = np.where(bad & (s2 == 0.0), np.logaddexp(coeffs.a1, coeffs.a2), out)
+        return out
+    s2 = np.square(x - coeffs.u)
     with np.errstate(invalid="ignore"):
         out = np.logaddexp(coeffs.a1 + coeffs.k1 * s2, coeffs.a2 + coeffs.k2 * s2)
         bad = np.isnan(out)

@@ -1,0 +1,603 @@
+"""Benchmarks of the closed forms, the IEZ outline, the fits and the pipeline (issue 8).
+
+Four cases; each prints a table, adds JSON rows ``{case, method, tolerance, n_points,
+seconds, seconds_per_point, max_rel_error, ...}`` and draws a PNG of time against error
+(``scaling``: time against size) into ``out``:
+
+- ``discharge``: ln Q0 in closed form (``log_discharge``) against the paper's numerical
+  route (``log_discharge_reference``) at several rtol; errors are |d ln Q0| (the relative
+  error of Q0) against THEORY.md's closed forms in 50-digit mpmath, on points where Q0 is
+  a finite double. Parameters from a box around Table 1 read in dm; markers up to 6 dm
+  high and within 3 flow widths of the flow axis.
+- ``outline``: the IEZ by direct solve (``iez_outline``, the truth; checked against
+  ln Q0 == ln Q_F) against contouring a sampled ln Q0 grid (contourpy) at several
+  resolutions; error = largest horizontal distance [dm], relative to the IEZ half-width.
+- ``fit``: ``paper`` and ``censored`` across scatter sigma and marker row spacing, a few
+  seeds of three pooled repetitions each; errors are relative parameter errors.
+- ``scaling``: simulate + ingest (temp SQLite) + analyse against tests and markers, and
+  ln Q0 over n x n grids from per-level factors; fitted log-log exponents; the grid
+  throughput target, why it is missed, a bit-identical faster ``combine`` candidate, and
+  the BLAS build and threads in use (measured again without OPENBLAS_CORETYPE/L2_SIZE).
+
+Targets: closed form >= 1000x faster per point than the reference, with |d ln Q0| <=
+1e-10; a grid at >= 50 M points/s on one core. Speed figures depend on machine load (the
+load average is printed). Run: ``python -m pipeline.bench [--quick] [--json P] [--out D]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.theory import (TwoZoneParams, iez_outline, level_coefficients, log_apex_discharge, log_discharge,
+                             log_discharge_reference)
+from pipeline.theory.discharge import LevelCoefficients, combine
+
+CASES = ("discharge", "outline", "fit", "scaling")
+TARGET_SPEEDUP = 1000.0
+TARGET_REL_ERROR = 1e-10
+TARGET_GRID_POINTS_PER_S = 50e6
+RTOLS = (1e-6, 1e-9, 1e-12)
+LN_MAX, LN_TINY = math.log(np.finfo(float).max), math.log(np.finfo(float).tiny)
+# a box around Table 1 read in dm (z_L ours, as in pipeline.simulate)
+BOX = dict(alpha=(0.6, 1.5), beta=(0.6, 6.0), alpha1=(0.2, 0.5), beta1=(0.85, 1.05), f=(2.5, 3.7),
+           z_l=(1.5, 2.6), dip_deg=(45.0, 55.0))
+
+
+def best_of(fn, repeats: int) -> float:
+    """Shortest wall time [s] of ``repeats`` calls of ``fn``."""
+    best = math.inf
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def row(case, method, tolerance, n_points, seconds, max_rel_error, **extra) -> dict:
+    """One JSON row; seconds [s], seconds_per_point [s]."""
+    return dict(case=case, method=method, tolerance=tolerance, n_points=int(n_points), seconds=float(seconds),
+                seconds_per_point=float(seconds) / max(int(n_points), 1),
+                max_rel_error=None if max_rel_error is None or not np.isfinite(max_rel_error) else float(max_rel_error),
+                **extra)
+
+
+# --- discharge ----------------------------------------------------------------------
+
+
+def box_params(rng: np.random.Generator, n: int) -> list[TwoZoneParams]:
+    """``n`` parameter sets drawn uniformly from BOX (lengths in dm)."""
+    return [TwoZoneParams(**{k: float(rng.uniform(*v)) for k, v in BOX.items()}) for _ in range(n)]
+
+
+def marker_points(p: TwoZoneParams, rng: np.random.Generator, n: int, widths: float = 3.0, z_max: float = 6.0):
+    """(x, z) [dm]: levels in (0.05, z_max], offsets within ``widths`` flow widths of the axis."""
+    z = rng.uniform(0.05, z_max, n)
+    in_b = z > p.z_l
+    width = np.sqrt(np.where(in_b, p.beta1 * z**p.alpha1, p.beta * z**p.alpha))
+    x = np.where(in_b, (z - p.z_l) * p.cot_dip, 0.0) + rng.uniform(-widths, widths, n) * width
+    return x, z
+
+
+def ln_q0_mp(x0: float, z0: float, p: TwoZoneParams, digits: int = 50) -> float:
+    """THEORY.md's closed forms of ln Q0 [ln dm**2] evaluated verbatim in ``digits`` digits."""
+    import mpmath as mp
+
+    with mp.workdps(digits):
+        x0, z0 = mp.mpf(x0), mp.mpf(z0)
+        a, b, a1, b1, f, zl = (mp.mpf(v) for v in (p.alpha, p.beta, p.alpha1, p.beta1, p.f, p.z_l))
+        cot = mp.mpf(0) if p.dip_deg == 90.0 else 1 / mp.tan(mp.radians(mp.mpf(p.dip_deg)))
+
+        def q_a(x, z):
+            return 2 / (a + 2) * mp.sqrt(mp.pi * b) * z ** (a / 2 + 1) * mp.exp(x**2 / (b * z**a))
+
+        if z0 <= zl:
+            return float(mp.log(q_a(x0, z0)))
+        s0 = x0 - (z0 - zl) * cot
+        q_b = (f * mp.sqrt(mp.pi * b1) * 2 / (a1 + 2) * (z0 ** (a1 / 2 + 1) - zl ** (a1 / 2 + 1))
+               * mp.exp(s0**2 / (b1 * z0**a1)))
+        return float(mp.log(q_a(s0 * (zl / z0) ** (a1 / 2), zl) + q_b))
+
+
+def _finite_q0(ln_q: np.ndarray) -> np.ndarray:
+    return (ln_q < LN_MAX) & (ln_q > LN_TINY)
+
+
+def bench_discharge(quick: bool) -> list[dict]:
+    rng = np.random.default_rng(8)
+    n_sets, n_per_set, repeats = (2, 100_000, 5) if quick else (8, 1_000_000, 15)
+    n_mp, n_ref = (200, 5) if quick else (2000, 30)
+    sets = box_params(rng, n_sets)
+    seconds, n_total = 0.0, 0
+    for p in sets:
+        x, z = marker_points(p, rng, n_per_set)
+        seconds += best_of(lambda: log_discharge(x, z, p), repeats)
+        n_total += x.size
+    # errors against 50 digits, on points where Q0 is a finite double
+    errs, ref_pts = [], []
+    for i in range(n_mp):
+        p = sets[i % n_sets]
+        x, z = (float(v[0]) for v in marker_points(p, rng, 1))
+        want = ln_q0_mp(x, z, p)
+        if not _finite_q0(np.array(want)):
+            continue
+        errs.append(abs(float(log_discharge(x, z, p)) - want))
+        if len(ref_pts) < n_ref:
+            ref_pts.append((x, z, p, want))
+    cf = row("discharge", "closed_form", None, n_total, seconds, max(errs), n_error_points=len(errs),
+             repeats=repeats, error_unit="|d ln Q0|")
+    rows = [cf]
+    for rtol in RTOLS:
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():  # the ODE's rejected trial steps may overflow exp(): retried
+            warnings.simplefilter("ignore", RuntimeWarning)
+            got = [log_discharge_reference(x, z, p, rtol=rtol) for x, z, p, _ in ref_pts]
+        sec = time.perf_counter() - t0
+        err = max(abs(g - w) for g, (*_, w) in zip(got, ref_pts))
+        r = row("discharge", "reference", rtol, len(ref_pts), sec, err, n_error_points=len(ref_pts),
+                error_unit="|d ln Q0|")
+        r["speedup_closed_form"] = r["seconds_per_point"] / cf["seconds_per_point"]
+        rows.append(r)
+    slowest_ok = min(r["speedup_closed_form"] for r in rows[1:])
+    cf["target"] = f">= {TARGET_SPEEDUP:g}x faster than the reference at every rtol, |d ln Q0| <= {TARGET_REL_ERROR:g}"
+    cf["target_met"] = bool(slowest_ok >= TARGET_SPEEDUP and cf["max_rel_error"] <= TARGET_REL_ERROR)
+    cf["speedup_min"] = slowest_ok
+    return rows
+
+
+# --- outline -------------------------------------------------------------------------
+
+
+def contour_crossings(lines: list[np.ndarray], levels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Leftmost and rightmost x where the polylines cross each level z (NaN: no crossing)."""
+    left = np.full(levels.size, np.nan)
+    right = np.full(levels.size, np.nan)
+    for line in lines:
+        if len(line) < 2:
+            continue
+        x0, z0, x1, z1 = line[:-1, 0], line[:-1, 1], line[1:, 0], line[1:, 1]
+        lo, hi = np.minimum(z0, z1)[:, None], np.maximum(z0, z1)[:, None]
+        hit = (lo <= levels) & (levels < hi)  # segments x levels
+        seg, lev = np.nonzero(hit)
+        t = (levels[lev] - z0[seg]) / (z1[seg] - z0[seg])
+        xc = x0[seg] + t * (x1[seg] - x0[seg])
+        np.fmin.at(left, lev, xc)
+        np.fmax.at(right, lev, xc)
+    return left, right
+
+
+def bench_outline(quick: bool) -> list[dict]:
+    import contourpy
+
+    from pipeline.simulate import table1_schemes
+
+    schemes = [table1_schemes()[0], table1_schemes()[5]]  # 55/40 and 45/40, dm
+    resolutions = (50, 100, 200) if quick else (50, 100, 200, 400, 800, 1600)
+    n_levels, repeats = (200, 3) if quick else (1000, 7)
+    rows = []
+    for spec in schemes:
+        p = spec.params
+        for height in (2.0, 5.5):  # dm: apex in zone A, in zone B
+            z = np.linspace(0.02 * height, 0.95 * height, n_levels)
+            sec = best_of(lambda: iez_outline(height, z, p), repeats)
+            left, right = iez_outline(height, z, p)
+            ln_qf = float(log_apex_discharge(height, p))
+            iso = max(np.max(np.abs(log_discharge(side, z, p) - ln_qf)) for side in (left, right))
+            half = 0.5 * float(np.max(right - left))
+            label = dict(scheme=spec.scheme_code(), height_dm=height)
+            rows.append(row("outline", "direct", 4e-16, n_levels, sec, iso / max(1.0, abs(ln_qf)), levels=n_levels,
+                            iso_error=iso, max_abs_error_dm=0.0, **label))
+            margin = 0.1 * float(right.max() - left.min())
+            for n in resolutions:
+                xg = np.linspace(left.min() - margin, right.max() + margin, n)
+                zg = np.linspace(0.01 * height, 1.02 * height, n)
+
+                def contour():
+                    grid = combine(level_coefficients(zg[:, None], p), xg)
+                    return contourpy.contour_generator(xg, zg, grid, line_type="Separate").lines(ln_qf)
+
+                sec = best_of(contour, repeats)
+                cl, cr = contour_crossings(contour(), z)
+                err = float(np.nanmax(np.abs(np.r_[cl - left, cr - right])))
+                rows.append(row("outline", "contour", float(xg[1] - xg[0]), n * n, sec, err / half, levels=n,
+                                max_abs_error_dm=err, missing_levels=int(np.isnan(cl).sum() + np.isnan(cr).sum()),
+                                **label))
+    return rows
+
+
+# --- fit -----------------------------------------------------------------------------
+
+
+def bench_fit(quick: bool) -> list[dict]:
+    from pipeline.fits import fit_scheme
+    from pipeline.simulate import Layout, simulated_observations, table1_schemes
+
+    spec = table1_schemes()[0]  # 55/40, z_L 2.5 dm given
+    n_seeds = 2 if quick else 5
+    spacings = ((15.0, 30), (30.0, 15))  # (row spacing mm, markers per side): the same 900 mm band
+    rows = []
+    for sigma in (0.05, 0.12, 0.25):
+        for spacing, per_side in spacings:
+            layout = Layout(row_spacing_mm=spacing, markers_per_side=per_side, sigma=sigma)
+            obs = [simulated_observations(spec, layout, [3 * s + k + 1 for k in range(3)]) for s in range(n_seeds)]
+            for method in ("paper", "censored"):
+                seconds, err_a, err_a1, err_b1, statuses = [], [], [], [], []
+                for o in obs:
+                    t0 = time.perf_counter()
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore", RuntimeWarning)
+                        res = fit_scheme(o, method, spec.params.z_l)
+                    seconds.append(time.perf_counter() - t0)
+                    statuses.append(res.status)
+                    rel = {k: abs(res.estimate[k] / getattr(spec.params, k) - 1.0) for k in
+                           ("alpha", "beta", "alpha1", "beta1", "f")}
+                    err_a.append(max(rel["alpha"], rel["beta"], rel["f"]))
+                    err_a1.append(rel["alpha1"])
+                    err_b1.append(rel["beta1"])
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN when every fit failed
+                    worst = [float(np.nanmax(e)) for e in (err_a, err_a1, err_b1)]
+                rows.append(row("fit", method, None, obs[0].x.size, float(np.mean(seconds)), worst[0],
+                                sigma=sigma, row_spacing_mm=spacing, seeds=n_seeds, repetitions=3,
+                                max_rel_error_alpha1=worst[1], max_rel_error_beta1=worst[2],
+                                statuses={s: statuses.count(s) for s in sorted(set(statuses))}))
+    return rows
+
+
+# --- scaling and grid throughput ----------------------------------------------------------
+
+
+def combine_blocked(coeffs: LevelCoefficients, x, block: int = 1 << 15) -> np.ndarray:
+    """Candidate for ``discharge.combine``: the same values bit for bit, about twice as fast.
+
+    For per-level coefficients of shape (n, 1) and offsets x of shape (m,) / (1, m) (a
+    grid); anything else goes to ``combine``. Row blocks of ~``block`` cells keep the
+    temporaries in L2, operations write in place, and zone A rows skip Q_B: numpy's
+    logaddexp(t, -inf) is t + log1p(exp(-inf)) = t + 0.0 exactly (finite s**2 assured).
+    """
+    x = np.asarray(x, dtype=float)
+    u, a1, k1, a2, k2, in_b = coeffs
+    shapes = {np.shape(v) for v in coeffs}
+    if (len(shapes) != 1 or u.ndim != 2 or u.shape[1] != 1 or x.ndim not in (1, 2)
+            or (x.ndim == 2 and x.shape[0] != 1) or x.size == 0
+            or not (np.isfinite(x).all() and np.abs(x).max() < 1e150 and np.abs(u).max() < 1e150)):
+        return combine(coeffs, x)
+    xr = x.reshape(-1)
+    n, m = u.shape[0], xr.size
+    out = np.empty((n, m))
+    rows = max(1, block // m)
+    s_buf, t_buf = np.empty((rows, m)), np.empty((rows, m))
+    zone_b = in_b.reshape(-1)
+    for start in range(0, n, rows):
+        sl = slice(start, min(n, start + rows))
+        k = sl.stop - sl.start
+        s, t, o = s_buf[:k], t_buf[:k], out[sl]
+        np.subtract(xr, u[sl], out=s)
+        np.square(s, out=s)
+        np.multiply(k1[sl], s, out=o)
+        np.add(a1[sl], o, out=o)  # a1 + k1 s**2, as combine
+        b = zone_b[sl]
+        if b.all():
+            np.multiply(k2[sl], s, out=t)
+            np.add(a2[sl], t, out=t)
+            np.logaddexp(o, t, out=o)
+        elif b.any():
+            ib, ia = np.flatnonzero(b), np.flatnonzero(~b)
+            o[ib] = np.logaddexp(o[ib], a2[sl][ib] + k2[sl][ib] * s[ib])
+            o[ia] += 0.0
+        else:
+            o += 0.0
+    bad = np.isnan(out)
+    if bad.any():  # as combine: k overflowed where s == 0
+        s2 = np.square(xr - u)
+        out = np.where(bad & (s2 == 0.0), np.logaddexp(a1, a2), out)
+    return out
+
+
+def grid_axes(n: int, p: TwoZoneParams):
+    """An n x n scene [dm]: x over the Table 1 marker band, z in (0, 6]."""
+    return np.linspace(-4.5, 8.4, n), np.linspace(6.0 / n, 6.0, n)
+
+
+def grid_throughput(n: int = 1000, repeats: int = 7) -> dict:
+    """Points per second of ln Q0 over an n x n grid (per-level factors + combine), one core."""
+    from pipeline.simulate import table1_schemes
+
+    p = table1_schemes()[0].params
+    x, z = grid_axes(n, p)
+    lc = lambda: level_coefficients(z[:, None], p)  # noqa: E731
+    c = lc()
+    result = dict(n_points=n * n, zone_b_share=float(c.in_zone_b.mean()), blas=blas_info())
+    for name, fn in (("combine", lambda: combine(lc(), x)), ("combine_blocked", lambda: combine_blocked(lc(), x))):
+        result[name] = n * n / best_of(fn, repeats)
+    ref, new = combine(c, x), combine_blocked(c, x)
+    result["bit_identical"] = bool(np.array_equal(ref.view(np.int64), new.view(np.int64)))
+    try:  # the grid module's own route, for comparison (optional)
+        from pipeline.grids import grid_log_discharge
+    except ImportError:
+        pass
+    else:
+        result["grids.grid_log_discharge"] = n * n / best_of(lambda: grid_log_discharge(level_coefficients(z, p), x),
+                                                             repeats)
+        got = grid_log_discharge(level_coefficients(z, p), x)
+        result["grids_bit_identical"] = bool(np.array_equal(ref.view(np.int64), got.view(np.int64)))
+    # where combine's time goes, per cell [ns]
+    s2 = np.square(x - c.u)
+    t1, t2 = c.a1 + c.k1 * s2, c.a2 + c.k2 * s2
+    out = np.logaddexp(t1, t2)
+    steps = {"level_coefficients": lc, "square(x - u)": lambda: np.square(x - c.u),
+             "a1 + k1 s2": lambda: c.a1 + c.k1 * s2, "a2 + k2 s2": lambda: c.a2 + c.k2 * s2,
+             "logaddexp": lambda: np.logaddexp(t1, t2), "isnan + any": lambda: np.isnan(out).any()}
+    result["ns_per_cell"] = {k: 1e9 * best_of(f, repeats) / (n * n) for k, f in steps.items()}
+    vec = np.maximum(t1, t2) + np.log1p(np.exp(-np.abs(t1 - t2)))  # SIMD exp/log1p: not bit-identical
+    result["vector_exp_max_ulp"] = int(np.max(np.abs(vec.view(np.int64) - out.view(np.int64))))
+    return result
+
+
+def blas_info() -> dict:
+    """BLAS library, core kernel and threads in use (threadpoolctl, else OpenBLAS via ctypes)."""
+    info = {k: os.environ.get(k) for k in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "OPENBLAS_NUM_THREADS",
+                                            "OMP_NUM_THREADS")}
+    try:
+        from threadpoolctl import threadpool_info
+
+        info["libraries"] = [{k: d.get(k) for k in ("internal_api", "version", "architecture", "num_threads")}
+                             for d in threadpool_info()]
+        return info
+    except ImportError:
+        pass
+    import ctypes
+
+    import numpy.linalg  # noqa: F401  (loads numpy's BLAS)
+
+    with open("/proc/self/maps") as fh:
+        paths = sorted(set(re.findall(r"(/\S*openblas\S*\.so\S*)", fh.read())))
+    info["libraries"] = []
+    for path in paths:
+        lib = ctypes.CDLL(path)
+        names = (f"{pre}_get_corename{suf}" for pre in ("scipy_openblas", "openblas") for suf in ("64_", "", "_64"))
+        for name in names:
+            if hasattr(lib, name):
+                core = getattr(lib, name)
+                core.restype = ctypes.c_char_p
+                threads = getattr(lib, name.replace("corename", "num_threads"))
+                info["libraries"].append(dict(path=Path(path).name, architecture=core().decode(),
+                                              num_threads=int(threads())))
+                break
+    return info
+
+
+def _pipeline_time(n_tests: int, layout) -> dict:
+    """Seconds to simulate, ingest (temp SQLite) and analyse ``n_tests`` tests."""
+    from pipeline.analysis import analyse_database
+    from pipeline.db import make_engine, upgrade_to_head
+    from pipeline.ingest import ingest_paths
+    from pipeline.simulate import simulate_batch, table1_schemes
+
+    schemes = [s for s in table1_schemes() if s.record_z_demarcation]  # z_L given: no profile search
+    chosen = schemes[:min(n_tests, len(schemes))]
+    reps = max(1, n_tests // len(chosen))
+    quiet = lambda _m: None  # noqa: E731
+    with tempfile.TemporaryDirectory(prefix="drawlab-bench-") as tmp:
+        t0 = time.perf_counter()
+        simulate_batch(Path(tmp) / "batch", chosen, repetitions=reps, seed=8, layout=layout)
+        t1 = time.perf_counter()
+        engine = make_engine(f"sqlite:///{Path(tmp) / 'bench.db'}")
+        upgrade_to_head(engine)
+        t2 = time.perf_counter()
+        ingest_paths(engine, [Path(tmp) / "batch"], echo=quiet, echo_err=quiet)
+        t3 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            outcomes = analyse_database(engine, echo=quiet)
+        t4 = time.perf_counter()
+        engine.dispose()
+    return dict(tests=len(chosen) * reps, total_s=(t1 - t0) + (t4 - t2), simulate_s=t1 - t0, ingest_s=t3 - t2,
+                analyse_s=t4 - t3, migrate_s_excluded=t2 - t1,
+                scheme_status=sorted({o.status for o in outcomes}))
+
+
+def loglog_exponent(sizes, seconds) -> float:
+    return float(np.polyfit(np.log(sizes), np.log(seconds), 1)[0])
+
+
+def bench_scaling(quick: bool) -> list[dict]:
+    from pipeline.simulate import Layout, table1_schemes
+
+    rows = []
+    for n_tests in ((1, 10) if quick else (1, 10, 100)):
+        r = _pipeline_time(n_tests, Layout())
+        rows.append(row("scaling", "tests", None, r["tests"], r["total_s"], None, **r))
+    for per_side in (4, 41, 416):  # 108, 996, 9996 markers of one test, on the same 900 mm band
+        layout = Layout(markers_per_side=per_side, row_spacing_mm=15.0 * 30 / per_side)
+        r = _pipeline_time(1, layout)
+        n_markers = layout.n_levels * (2 * per_side + 1)
+        rows.append(row("scaling", "markers", None, n_markers, r["total_s"], None, **r))
+    p = table1_schemes()[0].params
+    for n in ((100, 316, 1000) if quick else (100, 316, 1000, 3162)):
+        x, z = grid_axes(n, p)
+        sec = best_of(lambda: combine(level_coefficients(z[:, None], p), x), 3 if n > 1000 else 7)
+        blocked = best_of(lambda: combine_blocked(level_coefficients(z[:, None], p), x), 3 if n > 1000 else 7)
+        rows.append(row("scaling", "grid_cells", None, n * n, sec, None, points_per_s=n * n / sec,
+                        points_per_s_blocked=n * n / blocked))
+    for method in ("tests", "markers", "grid_cells"):
+        mine = [r for r in rows if r["method"] == method]
+        slope = loglog_exponent([r["n_points"] for r in mine], [r["seconds"] for r in mine])
+        for r in mine:
+            r["loglog_exponent"] = slope
+    probe = grid_throughput(1000, 5 if quick else 9)
+    unset = _probe_without_openblas_env()
+    rows.append(row("scaling", "grid_throughput", None, probe["n_points"], probe["n_points"] / probe["combine"], None,
+                    target=f">= {TARGET_GRID_POINTS_PER_S / 1e6:g} M points/s",
+                    target_met=bool(probe["combine"] >= TARGET_GRID_POINTS_PER_S),
+                    load_average=os.getloadavg(), probe=probe, probe_without_openblas_env=unset))
+    return rows
+
+
+def _probe_without_openblas_env() -> dict:
+    """``grid_throughput`` in a subprocess under ``env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE``."""
+    cmd = ["env", "-u", "OPENBLAS_CORETYPE", "-u", "OPENBLAS_L2_SIZE", sys.executable, "-m", "pipeline.bench",
+           "--grid-probe"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    if done.returncode != 0:
+        return dict(error=done.stderr.strip().splitlines()[-1:] or ["no output"])
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+# --- output ----------------------------------------------------------------------------
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.3g}"
+    return str(v)
+
+
+def print_table(title: str, rows: list[dict], columns: list[str]) -> None:
+    cells = [[_fmt(r.get(c)) for c in columns] for r in rows]
+    widths = [max(len(c), *(len(line[i]) for line in cells)) for i, c in enumerate(columns)]
+    print(f"\n== {title}")
+    print("  ".join(c.rjust(w) for c, w in zip(columns, widths)))
+    for line in cells:
+        print("  ".join(v.rjust(w) for v, w in zip(line, widths)))
+
+
+COLUMNS = {
+    "discharge": ["method", "tolerance", "n_points", "seconds", "seconds_per_point", "max_rel_error",
+                  "n_error_points", "speedup_closed_form"],
+    "outline": ["scheme", "height_dm", "method", "tolerance", "levels", "n_points", "seconds", "max_abs_error_dm",
+                "max_rel_error", "iso_error", "missing_levels"],
+    "fit": ["method", "sigma", "row_spacing_mm", "n_points", "seeds", "seconds", "max_rel_error",
+            "max_rel_error_alpha1", "max_rel_error_beta1", "statuses"],
+    "scaling": ["method", "n_points", "seconds", "seconds_per_point", "loglog_exponent", "analyse_s",
+                "points_per_s", "points_per_s_blocked"],
+}
+
+
+Y_OF = {"discharge": "seconds_per_point", "outline": "seconds", "fit": "seconds"}
+X_LABEL = {"discharge": "max |d ln Q0| (relative error of Q0)",
+           "outline": "max error (contour: horizontal / IEZ half-width; direct: ln Q0 - ln Q_F)",
+           "fit": "max relative error of alpha, beta, f", "scaling": "size (tests, markers, grid cells)"}
+
+
+def plot_case(case: str, rows: list[dict], out: Path) -> Path:
+    """PNG of time against error (scaling: time against size), log-log."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7, 4.5))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    groups = sorted({r["method"] for r in rows if r.get("max_rel_error") is not None or case == "scaling"})
+    for method in groups:
+        mine = [r for r in rows if r["method"] == method and r["method"] != "grid_throughput"]
+        if case == "scaling":
+            xs, ys = [r["n_points"] for r in mine], [r["seconds"] for r in mine]
+        else:
+            mine = [r for r in mine if r.get("max_rel_error")]
+            xs, ys = [r["max_rel_error"] for r in mine], [r[Y_OF[case]] for r in mine]
+        if xs:
+            ax.loglog(xs, ys, "o-" if case == "scaling" else "o", label=method)
+        if case == "fit":
+            for r, xv, yv in zip(mine, xs, ys):
+                ax.annotate(f"{r['sigma']:g}/{r['row_spacing_mm']:g}", (xv, yv), fontsize=6)
+    ax.set_xlabel(X_LABEL[case])
+    ax.set_ylabel({"seconds_per_point": "seconds per point", "seconds": "seconds"}[Y_OF.get(case, "seconds")]
+                  + (" (per fit; labels sigma/row spacing mm)" if case == "fit" else ""))
+    ax.set_title(f"drawlab bench: {case}")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    path = out / f"bench_{case}.png"
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def report_targets(rows: list[dict]) -> bool:
+    """Print each target with its figures; False when an accuracy target is missed."""
+    ok = True
+    for r in rows:
+        if "target" not in r:
+            continue
+        verdict = "MET" if r["target_met"] else "MISSED"
+        if r["case"] == "discharge":
+            ok &= r["max_rel_error"] is not None and r["max_rel_error"] <= TARGET_REL_ERROR
+            print(f"target {verdict}: closed form {r['target']}: min speedup {r['speedup_min']:.0f}x, "
+                  f"max |d ln Q0| {r['max_rel_error']:.2e} over {r['n_error_points']} points")
+        else:
+            pr, un = r["probe"], r["probe_without_openblas_env"]
+            ok &= pr["bit_identical"]
+            print(f"target {verdict}: grid {r['target']}: combine {pr['combine'] / 1e6:.1f} M/s, "
+                  f"blocked candidate {pr['combine_blocked'] / 1e6:.1f} M/s (bit-identical: {pr['bit_identical']}), "
+                  f"load average {r['load_average'][0]:.2f}")
+            if "grids.grid_log_discharge" in pr:
+                print(f"  pipeline.grids.grid_log_discharge: {pr['grids.grid_log_discharge'] / 1e6:.1f} M/s "
+                      f"(bit-identical to combine: {pr['grids_bit_identical']})")
+            print("  ns per cell: " + ", ".join(f"{k} {v:.2f}" for k, v in pr["ns_per_cell"].items())
+                  + f"; zone B share {pr['zone_b_share']:.2f}; SIMD-exp logaddexp would differ by up to "
+                  f"{pr['vector_exp_max_ulp']} ulp")
+            print(f"  BLAS: {json.dumps(pr['blas'])}")
+            if "combine" in un:
+                print(f"  without OPENBLAS_CORETYPE/L2_SIZE: combine {un['combine'] / 1e6:.1f} M/s, blocked "
+                      f"{un['combine_blocked'] / 1e6:.1f} M/s; BLAS {json.dumps(un['blas'])}")
+            else:
+                print(f"  without OPENBLAS_CORETYPE/L2_SIZE: probe failed: {un}")
+    return ok
+
+
+RUNNERS = {"discharge": bench_discharge, "outline": bench_outline, "fit": bench_fit, "scaling": bench_scaling}
+
+
+def main(quick: bool = False, json_path: Path | None = None, out: Path = Path("out/bench"),
+         cases: tuple[str, ...] = CASES) -> int:
+    """Run the cases; tables to stdout, JSON (``json_path``, default out/bench.json) and PNGs.
+
+    Returns 0, or 1 when an accuracy check fails (closed form error, bit identity of the
+    candidate). Speed targets are reported, not enforced: they depend on the machine's load.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    json_path = Path(json_path) if json_path is not None else out / "bench.json"
+    t_start = time.perf_counter()
+    print(f"drawlab bench ({'quick' if quick else 'full'}), load average {os.getloadavg()[0]:.2f}, "
+          f"{os.cpu_count()} cores")
+    rows: list[dict] = []
+    for case in cases:
+        t0 = time.perf_counter()
+        mine = RUNNERS[case](quick)
+        rows.extend(mine)
+        print_table(f"{case} ({time.perf_counter() - t0:.1f} s)", mine, COLUMNS[case])
+        print(f"plot: {plot_case(case, mine, out)}")
+    print()
+    ok = report_targets(rows)
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    json_path.write_text(json.dumps(rows, indent=1, default=str) + "\n", encoding="utf-8")
+    print(f"rows: {json_path}; total {time.perf_counter() - t_start:.1f} s")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--json", type=Path)
+    parser.add_argument("--out", type=Path, default=Path("out/bench"))
+    parser.add_argument("--case", action="append", choices=CASES)
+    parser.add_argument("--grid-probe", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.grid_probe:
+        r = grid_throughput(1000, 5)
+        print(json.dumps({k: r[k] for k in ("combine", "combine_blocked", "blas", "bit_identical")}))
+        sys.exit(0)
+    sys.exit(main(args.quick, args.json, args.out, tuple(args.case or CASES)))
