@@ -258,51 +258,17 @@ def bench_fit(quick: bool) -> list[dict]:
 # --- scaling and grid throughput ----------------------------------------------------------
 
 
-def combine_blocked(coeffs: LevelCoefficients, x, block: int = 1 << 15) -> np.ndarray:
-    """Candidate for ``discharge.combine``: the same values bit for bit, about twice as fast.
+def combine_blocked(coeffs: LevelCoefficients, x) -> np.ndarray:
+    """``discharge.combine`` on a grid: since it has a blocked, in-place grid path (same values
+    bit for bit as the plain broadcast formula), this is just ``combine``. Kept as a name for
+    the bench rows; ``combine_plain`` is the formula it is measured against."""
+    return combine(coeffs, x)
 
-    For per-level coefficients of shape (n, 1) and offsets x of shape (m,) / (1, m) (a
-    grid); anything else goes to ``combine``. Row blocks of ~``block`` cells keep the
-    temporaries in L2, operations write in place, and zone A rows skip Q_B: numpy's
-    logaddexp(t, -inf) is t + log1p(exp(-inf)) = t + 0.0 exactly (finite s**2 assured).
-    """
-    x = np.asarray(x, dtype=float)
-    u, a1, k1, a2, k2, in_b = coeffs
-    shapes = {np.shape(v) for v in coeffs}
-    if (len(shapes) != 1 or u.ndim != 2 or u.shape[1] != 1 or x.ndim not in (1, 2)
-            or (x.ndim == 2 and x.shape[0] != 1) or x.size == 0
-            or not (np.isfinite(x).all() and np.abs(x).max() < 1e150 and np.abs(u).max() < 1e150)):
-        return combine(coeffs, x)
-    xr = x.reshape(-1)
-    n, m = u.shape[0], xr.size
-    out = np.empty((n, m))
-    rows = max(1, block // m)
-    s_buf, t_buf = np.empty((rows, m)), np.empty((rows, m))
-    zone_b = in_b.reshape(-1)
-    for start in range(0, n, rows):
-        sl = slice(start, min(n, start + rows))
-        k = sl.stop - sl.start
-        s, t, o = s_buf[:k], t_buf[:k], out[sl]
-        np.subtract(xr, u[sl], out=s)
-        np.square(s, out=s)
-        np.multiply(k1[sl], s, out=o)
-        np.add(a1[sl], o, out=o)  # a1 + k1 s**2, as combine
-        b = zone_b[sl]
-        if b.all():
-            np.multiply(k2[sl], s, out=t)
-            np.add(a2[sl], t, out=t)
-            np.logaddexp(o, t, out=o)
-        elif b.any():
-            ib, ia = np.flatnonzero(b), np.flatnonzero(~b)
-            o[ib] = np.logaddexp(o[ib], a2[sl][ib] + k2[sl][ib] * s[ib])
-            o[ia] += 0.0
-        else:
-            o += 0.0
-    bad = np.isnan(out)
-    if bad.any():  # as combine: k overflowed where s == 0
-        s2 = np.square(xr - u)
-        out = np.where(bad & (s2 == 0.0), np.logaddexp(a1, a2), out)
-    return out
+
+def combine_plain(coeffs: LevelCoefficients, x) -> np.ndarray:
+    """The plain broadcast formula logaddexp(a1 + k1 s**2, a2 + k2 s**2) over the full grid."""
+    x = np.asarray(x, dtype=float).reshape(-1)
+    return combine(coeffs, np.broadcast_to(x, (np.shape(coeffs.u)[0], x.size)))
 
 
 def grid_axes(n: int, p: TwoZoneParams):
@@ -319,9 +285,9 @@ def grid_throughput(n: int = 1000, repeats: int = 7) -> dict:
     lc = lambda: level_coefficients(z[:, None], p)  # noqa: E731
     c = lc()
     result = dict(n_points=n * n, zone_b_share=float(c.in_zone_b.mean()), blas=blas_info())
-    for name, fn in (("combine", lambda: combine(lc(), x)), ("combine_blocked", lambda: combine_blocked(lc(), x))):
+    for name, fn in (("combine", lambda: combine_plain(lc(), x)), ("combine_blocked", lambda: combine_blocked(lc(), x))):
         result[name] = n * n / best_of(fn, repeats)
-    ref, new = combine(c, x), combine_blocked(c, x)
+    ref, new = combine_plain(c, x), combine_blocked(c, x)
     result["bit_identical"] = bool(np.array_equal(ref.view(np.int64), new.view(np.int64)))
     try:  # the grid module's own route, for comparison (optional)
         from pipeline.grids import grid_log_discharge
@@ -428,9 +394,9 @@ def bench_scaling(quick: bool) -> list[dict]:
     for n in ((100, 316, 1000) if quick else (100, 316, 1000, 3162)):
         x, z = grid_axes(n, p)
         sec = best_of(lambda: combine(level_coefficients(z[:, None], p), x), 3 if n > 1000 else 7)
-        blocked = best_of(lambda: combine_blocked(level_coefficients(z[:, None], p), x), 3 if n > 1000 else 7)
+        blocked = best_of(lambda: combine_plain(level_coefficients(z[:, None], p), x), 3 if n > 1000 else 7)
         rows.append(row("scaling", "grid_cells", None, n * n, sec, None, points_per_s=n * n / sec,
-                        points_per_s_blocked=n * n / blocked))
+                        points_per_s_plain=n * n / blocked))
     for method in ("tests", "markers", "grid_cells"):
         mine = [r for r in rows if r["method"] == method]
         slope = loglog_exponent([r["n_points"] for r in mine], [r["seconds"] for r in mine])
@@ -440,7 +406,7 @@ def bench_scaling(quick: bool) -> list[dict]:
     unset = _probe_without_openblas_env()
     rows.append(row("scaling", "grid_throughput", None, probe["n_points"], probe["n_points"] / probe["combine"], None,
                     target=f">= {TARGET_GRID_POINTS_PER_S / 1e6:g} M points/s",
-                    target_met=bool(probe["combine"] >= TARGET_GRID_POINTS_PER_S),
+                    target_met=bool(probe["combine_blocked"] >= TARGET_GRID_POINTS_PER_S),
                     load_average=os.getloadavg(), probe=probe, probe_without_openblas_env=unset))
     return rows
 
@@ -483,7 +449,7 @@ COLUMNS = {
     "fit": ["method", "sigma", "row_spacing_mm", "n_points", "seeds", "seconds", "max_rel_error",
             "max_rel_error_alpha1", "max_rel_error_beta1", "statuses"],
     "scaling": ["method", "n_points", "seconds", "seconds_per_point", "loglog_exponent", "analyse_s",
-                "points_per_s", "points_per_s_blocked"],
+                "points_per_s", "points_per_s_plain"],
 }
 
 
@@ -539,8 +505,8 @@ def report_targets(rows: list[dict]) -> bool:
         else:
             pr, un = r["probe"], r["probe_without_openblas_env"]
             ok &= pr["bit_identical"]
-            print(f"target {verdict}: grid {r['target']}: combine {pr['combine'] / 1e6:.1f} M/s, "
-                  f"blocked candidate {pr['combine_blocked'] / 1e6:.1f} M/s (bit-identical: {pr['bit_identical']}), "
+            print(f"target {verdict}: grid {r['target']}: combine (blocked grid path) {pr['combine_blocked'] / 1e6:.1f} "
+                  f"M/s, plain broadcast formula {pr['combine'] / 1e6:.1f} M/s (bit-identical: {pr['bit_identical']}), "
                   f"load average {r['load_average'][0]:.2f}")
             if "grids.grid_log_discharge" in pr:
                 print(f"  pipeline.grids.grid_log_discharge: {pr['grids.grid_log_discharge'] / 1e6:.1f} M/s "
@@ -550,7 +516,7 @@ def report_targets(rows: list[dict]) -> bool:
                   f"{pr['vector_exp_max_ulp']} ulp")
             print(f"  BLAS: {json.dumps(pr['blas'])}")
             if "combine" in un:
-                print(f"  without OPENBLAS_CORETYPE/L2_SIZE: combine {un['combine'] / 1e6:.1f} M/s, blocked "
+                print(f"  without OPENBLAS_CORETYPE/L2_SIZE: plain {un['combine'] / 1e6:.1f} M/s, combine "
                       f"{un['combine_blocked'] / 1e6:.1f} M/s; BLAS {json.dumps(un['blas'])}")
             else:
                 print(f"  without OPENBLAS_CORETYPE/L2_SIZE: probe failed: {un}")
