@@ -143,3 +143,16 @@ def test_dask_runs_the_scheme_tasks_in_worker_processes(batch, tmp_path, monkeyp
     assert counts(result, "fit") == {"ran": 2, "skipped": 0, "failed": 0}
     with make_engine(db_url).connect() as c:
         assert c.execute(text("SELECT COUNT(*) FROM scheme_fit")).scalar() == 2
+
+
+def test_unchanged_rerun_leaves_grid_files_untouched(batch, tmp_path):
+    first, _ = run(batch, tmp_path, grids=True, report=True)
+    assert counts(first, "grid") == {"ran": 2, "skipped": 0, "failed": 0}
+    assert counts(first, "report") == {"ran": 1, "skipped": 0, "failed": 0}
+    grids = sorted((tmp_path / "out" / "grids").glob("*.nc"))
+    assert len(grids) == 2
+    before = {g: (g.stat().st_mtime_ns, g.stat().st_ino) for g in grids}
+    second, _ = run(batch, tmp_path, grids=True, report=True)
+    assert counts(second, "fit") == {"ran": 0, "skipped": 2, "failed": 0}
+    assert counts(second, "grid") == {"ran": 0, "skipped": 2, "failed": 0}
+    assert {g: (g.stat().st_mtime_ns, g.stat().st_ino) for g in grids} == before
