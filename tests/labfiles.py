@@ -124,3 +124,26 @@ def write_batch(
             )
         )
     return folders
+
+
+def analysed_database(root: Path, schemes, *, extra_paths=(), repetitions: int = 2, seed: int = 5) -> Path:
+    """A SQLite file under ``root`` with simulated tests of ``schemes`` ingested and analysed.
+
+    ``extra_paths`` are ingested too (e.g. a missing folder, to record a refusal).
+    """
+    from pipeline.analysis import analyse_database
+    from pipeline.db import make_engine, upgrade_to_head
+    from pipeline.ingest import ingest_paths
+    from pipeline.simulate import simulate_batch
+
+    def quiet(_):
+        pass
+
+    simulate_batch(root / "batch", list(schemes), repetitions=repetitions, seed=seed)
+    path = root / "drawlab.db"
+    engine = make_engine(f"sqlite:///{path}")
+    upgrade_to_head(engine)
+    ingest_paths(engine, [root / "batch", *extra_paths], echo=quiet, echo_err=quiet)
+    analyse_database(engine, echo=quiet)
+    engine.dispose()
+    return path

@@ -14,30 +14,17 @@ import pytest
 import xarray as xr
 
 from pipeline import __version__
-from pipeline.analysis import analyse_database
-from pipeline.db import display_url, make_engine, upgrade_to_head
+from pipeline.db import display_url
 from pipeline.export import (GRIDS_FILE, MANIFEST_FILE, TABLE_SQL, column_unit, export_all, export_command,
                              stack_grids)
-from pipeline.ingest import ingest_paths
-from pipeline.simulate import simulate_batch, table1_schemes
-
-
-def quiet(_):
-    pass
+from pipeline.simulate import table1_schemes
+from tests.labfiles import analysed_database
 
 
 @pytest.fixture(scope="module")
 def db_path(tmp_path_factory):
     """Two schemes (55/40 with z_demarcation, 45/40 without) x 2 repetitions, analysed."""
-    root = tmp_path_factory.mktemp("export")
-    simulate_batch(root / "batch", [table1_schemes()[0], table1_schemes()[5]], repetitions=2, seed=5)
-    path = root / "drawlab.db"
-    engine = make_engine(f"sqlite:///{path}")
-    upgrade_to_head(engine)
-    ingest_paths(engine, [root / "batch"], echo=quiet, echo_err=quiet)
-    analyse_database(engine, echo=quiet)
-    engine.dispose()
-    return path
+    return analysed_database(tmp_path_factory.mktemp("export"), [table1_schemes()[0], table1_schemes()[5]])
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ import pytest  # noqa: E402
 from sqlalchemy import text  # noqa: E402
 
 from pipeline import flows  # noqa: E402
-from pipeline.db import make_engine, upgrade_to_head  # noqa: E402
+from pipeline.db import make_engine  # noqa: E402
 from pipeline.simulate import simulate_batch, table1_schemes  # noqa: E402
 
 SCHEMES = [table1_schemes()[1], table1_schemes()[4]]  # 55/32 and 50/40

@@ -14,30 +14,21 @@ from html.parser import HTMLParser
 import pytest
 from sqlalchemy import text
 
-from pipeline.analysis import analyse_database
 from pipeline.db import make_engine, upgrade_to_head
-from pipeline.ingest import ingest_paths
 from pipeline.report import PAPER_LENGTH_UNIT, build_report, report_command, stored_report_key, write_report_if_changed
-from pipeline.simulate import simulate_batch, table1_schemes
+from pipeline.simulate import table1_schemes
+from tests.labfiles import analysed_database
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-
-
-def quiet(_):
-    pass
 
 
 @pytest.fixture(scope="module")
 def db_path(tmp_path_factory):
     """Two schemes (55/40, 50/40) x 2 repetitions analysed, one refused input and one skipped run step."""
     root = tmp_path_factory.mktemp("report")
-    simulate_batch(root / "batch", [table1_schemes()[0], table1_schemes()[4]], repetitions=2, seed=5)
-    path = root / "drawlab.db"
+    path = analysed_database(root, [table1_schemes()[0], table1_schemes()[4]], extra_paths=[root / "no_such_folder"])
     engine = make_engine(f"sqlite:///{path}")
-    upgrade_to_head(engine)
-    ingest_paths(engine, [root / "batch", root / "no_such_folder"], echo=quiet, echo_err=quiet)
-    analyse_database(engine, echo=quiet)
     with engine.begin() as c:
         c.execute(text("INSERT INTO pipeline_run (run_id, started_at, finished_at, status, code_version) "
                        "VALUES (1, '2024-05-01 10:00:00', '2024-05-01 10:01:00', 'done', 'test-code')"))
