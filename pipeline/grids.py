@@ -26,7 +26,7 @@ import xarray as xr
 
 from pipeline import __version__
 from pipeline.scene import Scene
-from pipeline.theory.discharge import LevelCoefficients, level_coefficients
+from pipeline.theory.discharge import LevelCoefficients, combine, level_coefficients
 from pipeline.theory.iez import apex, log_apex_discharge, solve_offset_squared
 from pipeline.theory.params import TwoZoneParams
 
@@ -78,40 +78,13 @@ def skip_cutoff(params: TwoZoneParams, scene: Scene) -> float | None:
     return None
 
 
-def _zone_b_rows(in_zone_b: np.ndarray):
-    """The zone B levels as a slice when they form one block (ascending levels), else indices."""
-    rows = np.flatnonzero(in_zone_b)
-    if rows.size == 0:
-        return None
-    if rows[-1] - rows[0] + 1 == rows.size:
-        return slice(int(rows[0]), int(rows[-1]) + 1)
-    return rows
-
-
 def grid_log_discharge(coeffs: LevelCoefficients, x: np.ndarray) -> np.ndarray:
-    """ln Q0 [ln L**2] on levels (rows) x columns ``x`` [L], equal bit for bit to ``combine``.
+    """ln Q0 [ln L**2] on levels (rows) x columns ``x`` [L]: ``combine``'s grid path.
 
-    ``coeffs`` are 1-D over the levels; with ascending levels zone B is a block of last rows.
+    ``coeffs`` are 1-D over the levels; as columns they take ``combine``'s blocked, in-place
+    route (zone B work only on zone B rows), the same values bit for bit as the formula.
     """
-    s2 = np.subtract(x[None, :], coeffs.u[:, None])
-    np.square(s2, out=s2)
-    out = np.multiply(coeffs.k1[:, None], s2)
-    with np.errstate(invalid="ignore", over="ignore"):  # k overflowed far below the markers: inf * 0
-        np.add(coeffs.a1[:, None], out, out=out)  # zone A: a1 + k1 s2 is all of it
-        rows = _zone_b_rows(coeffs.in_zone_b)
-        if rows is not None:
-            t2 = np.multiply(coeffs.k2[rows, None], s2[rows])
-            np.add(coeffs.a2[rows, None], t2, out=t2)
-            if isinstance(rows, slice):
-                np.logaddexp(out[rows], t2, out=out[rows])
-            else:
-                out[rows] = np.logaddexp(out[rows], t2)
-        bad = np.isnan(out)
-    if bad.any():  # as in ``combine``: on the axis (s == 0) the limit is finite
-        fix = bad & (s2 == 0.0)
-        level = np.nonzero(fix)[0]
-        out[fix] = np.logaddexp(coeffs.a1[level], coeffs.a2[level])
-    return out
+    return combine(LevelCoefficients(*(np.reshape(v, (-1, 1)) for v in coeffs)), np.asarray(x, float))
 
 
 def _density_factors(coeffs: LevelCoefficients, z: np.ndarray, p: TwoZoneParams):

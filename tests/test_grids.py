@@ -171,7 +171,7 @@ def test_level_factors_once_per_level(monkeypatch):
 def _zone_b_lines():
     """(file, line) of the first statement of each zone B branch in the code a grid runs."""
     marks = [(discharge.level_coefficients, "u[in_b] = "), (grids._density_factors, "norm[b] = "),
-             (grids.grid_log_discharge, "t2 = np.multiply")]
+             (discharge._combine_grid, "ib, ia = ")]
     lines = set()
     for fn, mark in marks:
         source, start = inspect.getsourcelines(fn)
