@@ -81,14 +81,10 @@ FitUnitOption = Annotated[
 ]
 
 
-def scheme_label(dip_deg: float, ore_width_m: float) -> str:
-    from pipeline.analysis import scheme_label as label
-
-    return label(dip_deg, ore_width_m)
-
-
 def _summary_table(rows: list[dict], steps) -> str:
     """A Table 1-like summary of the stored default fits (rows of the scheme_fit view)."""
+    from pipeline.analysis import scheme_label
+
     status = {s.subject: s.status for s in steps if s.step == "fit"}
     head = (f"{'scheme':<10}{'this run':<10}{'fit':<9}{'z_L':>7} {'':<4}{'alpha':>14}{'beta':>14}{'r_A':>6}"
             f"{'alpha1':>14}{'beta1':>14}{'f':>14}{'r_B':>6}{'sigma':>7}")

@@ -27,7 +27,7 @@ from pipeline.theory import (apex, drawn_funnel, iez_outline, level_coefficients
                              log_density, log_discharge, trace_slope, velocity)
 from pipeline.theory.discharge import combine
 from pipeline.theory.sensitivity import log_discharge_gradient
-from tests.theory.strategies import params
+from tests.theory.strategies import params, stress_point
 
 SPEC = table1_schemes()[1]  # 55 / 32, z_L 2.2 dm
 Z_L = SPEC.params.z_l
@@ -301,7 +301,7 @@ def test_outline_solves_its_level_equation_and_higher_draws_contain_lower(p, h, 
 
 
 @settings(deadline=None, max_examples=200)
-@given(p=params(), xz=st.lists(st.tuples(st.floats(-1e3, 1e3), st.floats(1e-9, 1e3)), min_size=1, max_size=12))
+@given(p=params(), xz=st.lists(stress_point, min_size=1, max_size=12))
 def test_gradient_is_finite_where_ln_q0_is_and_its_mu_is_log_discharge(p, xz):
     x, z = np.array(xz).T
     with warnings.catch_warnings():
@@ -312,7 +312,7 @@ def test_gradient_is_finite_where_ln_q0_is_and_its_mu_is_log_discharge(p, xz):
 
 
 @settings(deadline=None, max_examples=200)
-@given(p=params(), xz=st.lists(st.tuples(st.floats(-1e3, 1e3), st.floats(1e-9, 1e3)), min_size=1, max_size=12),
+@given(p=params(), xz=st.lists(stress_point, min_size=1, max_size=12),
        factor=st.sampled_from([0.1, 10.0, 100.0]))
 def test_a_change_of_length_unit_shifts_ln_q0_by_the_area_factor(p, xz, factor):
     x, z = np.array(xz).T
@@ -322,7 +322,7 @@ def test_a_change_of_length_unit_shifts_ln_q0_by_the_area_factor(p, xz, factor):
 
 
 @settings(deadline=None, max_examples=200)
-@given(p=params(), xz=st.lists(st.tuples(st.floats(-1e3, 1e3), st.floats(1e-9, 1e3)), min_size=1, max_size=12))
+@given(p=params(), xz=st.lists(stress_point, min_size=1, max_size=12))
 def test_density_velocity_and_slope_are_finite_and_consistent(p, xz):
     x, z = np.array(xz).T
     with warnings.catch_warnings():

@@ -23,6 +23,9 @@ def params(alpha=(0.05, 3.0), beta=(1e-3, 1e3), f=(0.1, 10.0), z_l=(1e-3, 1e2), 
     )
 
 
+# a point (x, z) of the stress box: |x| <= 1e3, 1e-9 <= z <= 1e3 (lengths in the parameters' unit)
+stress_point = st.tuples(st.floats(-1e3, 1e3), st.floats(1e-9, 1e3))
+
 # a box where Q0 stays a modest double and the ODE reference is well conditioned
 moderate_params = params(alpha=(0.2, 2.0), beta=(0.05, 10.0), f=(0.5, 5.0), z_l=(0.5, 5.0), dip=(40.0, 90.0))
 

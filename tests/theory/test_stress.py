@@ -7,9 +7,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pipeline.theory import density, drawn_funnel, iez_outline, log_discharge, trace_x, velocity
-from tests.theory.strategies import params
+from tests.theory.strategies import params, stress_point
 
-coords = st.tuples(st.floats(-1e3, 1e3), st.floats(1e-9, 1e3))
+coords = stress_point
 
 
 @settings(deadline=None, max_examples=300)
