@@ -1,10 +1,12 @@
 """drawlab's database schema: tables (ORM) and views. Lengths in m, masses in kg."""
 
-from models.analysis import FitResult, IEZBoundaryPoint, IEZComparison
+from models.analysis import FitResult, IEZBoundaryPoint, IEZComparison, SuspectMarker
 from models.base import NAMING_CONVENTION, Base
 from models.tables import (
     ID_MAX_LENGTH,
+    RUN_STATUSES,
     RUN_STEP_STATUSES,
+    WARNING_KINDS,
     DrawStep,
     Marker,
     PipelineRun,
@@ -12,6 +14,8 @@ from models.tables import (
     RunStep,
     Scheme,
     Test,
+    TestWarning,
+    scheme_label,
 )
 from models.views import MARKER_DISCHARGE, TEST_SUMMARY
 
@@ -26,10 +30,15 @@ __all__ = [
     "Marker",
     "NAMING_CONVENTION",
     "PipelineRun",
+    "RUN_STATUSES",
     "RUN_STEP_STATUSES",
     "RefusedInput",
     "RunStep",
     "Scheme",
+    "SuspectMarker",
     "TEST_SUMMARY",
     "Test",
+    "TestWarning",
+    "WARNING_KINDS",
+    "scheme_label",
 ]

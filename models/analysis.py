@@ -16,7 +16,10 @@ from sqlalchemy.orm import Mapped, mapped_column
 from models.base import Base
 from models.tables import utc_now
 
-FIT_STATUSES = ("ok", "boundary", "failed")
+# ok: every check passed; suspect: estimates exist but a check failed (failed_checks says
+# which); failed: no estimates. "boundary" is what fits before schema 0003 stored.
+FIT_STATUSES = ("ok", "suspect", "boundary", "failed")
+SUSPECT_KINDS = ("misread", "lost")
 FITTED = ("alpha", "beta", "alpha1", "beta1", "f", "sigma")
 
 
@@ -25,7 +28,7 @@ class FitResult(Base):
 
     __tablename__ = "fit_result"
     __table_args__ = (
-        CheckConstraint("status IN ('ok', 'boundary', 'failed')", name="status_valid"),
+        CheckConstraint("status IN ('ok', 'suspect', 'boundary', 'failed')", name="status_valid"),
         CheckConstraint("z_l_source IN ('given', 'estimated')", name="z_l_source_valid"),
     )
 
@@ -68,6 +71,18 @@ class FitResult(Base):
     sigma_se: Mapped[float | None] = mapped_column(Float)
     sigma_ci_low: Mapped[float | None] = mapped_column(Float)
     sigma_ci_high: Mapped[float | None] = mapped_column(Float)
+    # contamination of the records (robust fits only; NULL otherwise): the probability that a
+    # drawn marker's recorded step is unrelated to its discharge, and that a drawn marker
+    # was recorded as undrawn
+    p_misread: Mapped[float | None] = mapped_column(Float)
+    p_misread_se: Mapped[float | None] = mapped_column(Float)
+    p_misread_ci_low: Mapped[float | None] = mapped_column(Float)
+    p_misread_ci_high: Mapped[float | None] = mapped_column(Float)
+    p_lost: Mapped[float | None] = mapped_column(Float)
+    p_lost_se: Mapped[float | None] = mapped_column(Float)
+    p_lost_ci_low: Mapped[float | None] = mapped_column(Float)
+    p_lost_ci_high: Mapped[float | None] = mapped_column(Float)
+    failed_checks: Mapped[str | None] = mapped_column(Text)  # comma-separated check names
     r_a: Mapped[float | None] = mapped_column(Float)  # correlation coefficient, zone A
     r_b: Mapped[float | None] = mapped_column(Float)  # correlation coefficient, zone B
     objective: Mapped[float | None] = mapped_column(Float)  # -ln L (censored) or SSE (paper)
@@ -111,3 +126,22 @@ class IEZComparison(Base):
     mean_distance_m: Mapped[float | None] = mapped_column(Float)
     max_distance_m: Mapped[float | None] = mapped_column(Float)
     overlap: Mapped[float | None] = mapped_column(Float)  # intersection / union of the areas
+
+
+class SuspectMarker(Base):
+    """A marker a robust fit believes misread (wrong step) or lost (drawn, recorded undrawn)."""
+
+    __tablename__ = "suspect_marker_row"  # the view ``suspect_marker`` shows it with names
+    __table_args__ = (
+        CheckConstraint("kind IN ('misread', 'lost')", name="kind_valid"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    fit_id: Mapped[int] = mapped_column(ForeignKey("fit_result.id", ondelete="CASCADE"), index=True)
+    test_pk: Mapped[int] = mapped_column(ForeignKey("test.id", ondelete="CASCADE"), index=True)
+    marker_id: Mapped[str] = mapped_column(String(100))
+    kind: Mapped[str] = mapped_column(String(16))
+    recorded_step: Mapped[int | None] = mapped_column(Integer)  # NULL: recorded as undrawn
+    expected_step_low: Mapped[int | None] = mapped_column(Integer)  # steps the model expects it in
+    expected_step_high: Mapped[int | None] = mapped_column(Integer)  # NULL: beyond the last step
+    probability: Mapped[float] = mapped_column(Float)  # posterior probability of ``kind``

@@ -4,6 +4,7 @@
 repetition, every method. ``scheme_fit``: one row per scheme, the default method's pooled
 fit. ``iez_point``: experimental and theoretical IEZ boundary points. ``iez_agreement``:
 experimental against theoretical IEZ per scheme, method and draw height.
+``suspect_marker`` (V2): markers a robust fit believes misread or lost.
 """
 
 from __future__ import annotations
@@ -85,4 +86,65 @@ ANALYSIS_VIEWS_V1 = (
     ("scheme_fit", SCHEME_FIT_V1),
     ("iez_point", IEZ_POINT_V1),
     ("iez_agreement", IEZ_AGREEMENT_V1),
+)
+
+
+# V2 (schema 0003): a ``scheme`` label column after ``ore_width_m`` in every view; the fit
+# views gain the contamination estimates and the failed checks; ``suspect_marker`` is new.
+_FIT_COLUMNS_V2 = _FIT_COLUMNS.replace(
+    "    s.ore_width_m AS ore_width_m,\n", "    s.ore_width_m AS ore_width_m,\n    s.label AS scheme,\n", 1
+).replace(
+    "    fr.status AS status,\n",
+    """    fr.p_misread AS p_misread, fr.p_misread_se AS p_misread_se, fr.p_misread_ci_low AS p_misread_ci_low,
+    fr.p_misread_ci_high AS p_misread_ci_high,
+    fr.p_lost AS p_lost, fr.p_lost_se AS p_lost_se, fr.p_lost_ci_low AS p_lost_ci_low,
+    fr.p_lost_ci_high AS p_lost_ci_high,
+    fr.status AS status,
+    fr.failed_checks AS failed_checks,
+""", 1)
+
+SCHEME_FIT_ALL_V2 = "CREATE VIEW scheme_fit_all AS\nSELECT" + _FIT_COLUMNS_V2 + "\n"
+
+SCHEME_FIT_V2 = ("CREATE VIEW scheme_fit AS\nSELECT" + _FIT_COLUMNS_V2
+                 + "\nWHERE fr.test_pk IS NULL AND fr.is_default = TRUE\n")
+
+IEZ_POINT_V2 = IEZ_POINT_V1.replace(
+    "    s.ore_width_m AS ore_width_m,\n", "    s.ore_width_m AS ore_width_m,\n    s.label AS scheme,\n", 1)
+
+IEZ_AGREEMENT_V2 = IEZ_AGREEMENT_V1.replace(
+    "    s.ore_width_m AS ore_width_m,\n", "    s.ore_width_m AS ore_width_m,\n    s.label AS scheme,\n", 1)
+
+# The suspect markers of every pooled fit that models contamination (``method`` says
+# which fit; ``is_default`` marks the scheme's default fit).
+SUSPECT_MARKER_V1 = """
+CREATE VIEW suspect_marker AS
+SELECT
+    s.dip_deg AS dip_deg,
+    s.ore_width_m AS ore_width_m,
+    s.label AS scheme,
+    t.test_id AS test_id,
+    sm.marker_id AS marker_id,
+    m.x0_m AS x0_m,
+    m.z0_m AS z0_m,
+    fr.method AS method,
+    fr.is_default AS is_default,
+    sm.kind AS kind,
+    sm.recorded_step AS recorded_step,
+    sm.expected_step_low AS expected_step_low,
+    sm.expected_step_high AS expected_step_high,
+    sm.probability AS probability
+FROM suspect_marker_row sm
+JOIN fit_result fr ON fr.id = sm.fit_id
+JOIN scheme s ON s.id = fr.scheme_id
+JOIN test t ON t.id = sm.test_pk
+LEFT JOIN marker m ON m.test_pk = sm.test_pk AND m.marker_id = sm.marker_id
+WHERE fr.test_pk IS NULL
+"""
+
+ANALYSIS_VIEWS_V2 = (
+    ("scheme_fit_all", SCHEME_FIT_ALL_V2),
+    ("scheme_fit", SCHEME_FIT_V2),
+    ("iez_point", IEZ_POINT_V2),
+    ("iez_agreement", IEZ_AGREEMENT_V2),
+    ("suspect_marker", SUSPECT_MARKER_V1),
 )

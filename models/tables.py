@@ -30,11 +30,24 @@ from models.base import Base
 ID_MAX_LENGTH = 100
 
 RUN_STEP_STATUSES = ("ran", "skipped", "failed")
+RUN_STATUSES = ("running", "completed", "completed_with_failures", "interrupted")
+WARNING_KINDS = ("none_drawn", "all_drawn", "step_mass", "outside_model", "inconsistent_step",
+                 "duplicate_repetition")
 
 
 def utc_now() -> dt.datetime:
     """The current time as an aware UTC datetime."""
     return dt.datetime.now(dt.UTC)
+
+
+def scheme_label(dip_deg: float, ore_width_m: float) -> str:
+    """A scheme's short name, as in the test ids: 'D55-W40' (dip in degrees, width in cm)."""
+    return f"D{dip_deg:g}-W{round(ore_width_m * 100, 6):g}"
+
+
+def _label_default(context) -> str:
+    row = context.get_current_parameters()
+    return scheme_label(row["dip_deg"], row["ore_width_m"])
 
 
 class Scheme(Base):
@@ -46,6 +59,8 @@ class Scheme(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     dip_deg: Mapped[float] = mapped_column(Float)  # degrees
     ore_width_m: Mapped[float] = mapped_column(Float)  # m
+    # 'D55-W40': what people call the scheme; set from dip and width when not given
+    label: Mapped[str] = mapped_column(String(32), unique=True, default=_label_default)
 
     tests: Mapped[list[Test]] = relationship(back_populates="scheme")
 
@@ -136,8 +151,10 @@ class PipelineRun(Base):
     run_id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
     started_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utc_now)
     finished_at: Mapped[dt.datetime | None] = mapped_column(DateTime(timezone=True))
-    status: Mapped[str] = mapped_column(String(32))
+    status: Mapped[str] = mapped_column(String(32))  # RUN_STATUSES
     code_version: Mapped[str] = mapped_column(String(64))
+    pid: Mapped[int | None] = mapped_column(Integer)  # the process running it, to tell a dead run
+    hostname: Mapped[str | None] = mapped_column(Text)  # where that process runs
 
     steps: Mapped[list[RunStep]] = relationship(back_populates="run")
 
@@ -159,3 +176,19 @@ class RunStep(Base):
     seconds: Mapped[float | None] = mapped_column(Float)  # wall-clock seconds
 
     run: Mapped[PipelineRun] = relationship(back_populates="steps")
+
+
+class TestWarning(Base):
+    """A plausibility warning raised when a test was ingested: stored with the test, never a refusal."""
+
+    __tablename__ = "ingest_warning"  # the view ``test_warning`` shows it with names
+    __test__ = False  # not a pytest test class
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    test_pk: Mapped[int] = mapped_column(ForeignKey("test.id", ondelete="CASCADE"), index=True)
+    kind: Mapped[str] = mapped_column(String(32))  # WARNING_KINDS
+    file: Mapped[str | None] = mapped_column(Text)  # test.toml, markers.csv, draws.csv
+    line: Mapped[int | None] = mapped_column(Integer)  # 1-based
+    field: Mapped[str | None] = mapped_column(Text)
+    message: Mapped[str] = mapped_column(Text)
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utc_now)

@@ -18,7 +18,7 @@ operation on a table they read, and recreate them afterwards.
 
 from __future__ import annotations
 
-from sqlalchemy import Column, DateTime, Float, Integer, MetaData, String, Table
+from sqlalchemy import Boolean, Column, DateTime, Float, Integer, MetaData, String, Table
 
 VIEW_METADATA = MetaData()
 
@@ -78,6 +78,89 @@ FROM (
 #: (name, CREATE VIEW statement) in creation order; drop in reverse order.
 VIEWS_V1 = (("test_summary", TEST_SUMMARY_V1), ("marker_discharge", MARKER_DISCHARGE_V1))
 
+# V2 (schema 0003): a ``scheme`` label column (``D55-W40``) so nobody joins on float dip
+# and width; ``test_summary`` counts the test's ingest warnings; the view ``test_warning``
+# (of table ``ingest_warning``) is new.
+TEST_SUMMARY_V2 = """
+CREATE VIEW test_summary AS
+SELECT
+    t.test_id AS test_id,
+    s.dip_deg AS dip_deg,
+    s.ore_width_m AS ore_width_m,
+    s.label AS scheme,
+    t.repetition AS repetition,
+    (SELECT COUNT(*) FROM marker m WHERE m.test_pk = t.id) AS n_markers,
+    (SELECT COUNT(m.step) FROM marker m WHERE m.test_pk = t.id) AS n_drawn,
+    (SELECT COUNT(*) FROM draw_step d WHERE d.test_pk = t.id) AS n_steps,
+    (SELECT COALESCE(MAX(d.cumulative_mass_kg), 0.0) FROM draw_step d WHERE d.test_pk = t.id)
+        AS total_mass_kg,
+    (SELECT COUNT(*) FROM ingest_warning w WHERE w.test_pk = t.id) AS n_warnings,
+    t.stale AS stale,
+    t.content_sha256 AS content_sha256,
+    t.ingested_at AS ingested_at
+FROM test t
+JOIN scheme s ON s.id = t.scheme_id
+"""
+
+MARKER_DISCHARGE_V2 = """
+CREATE VIEW marker_discharge AS
+SELECT
+    b.test_id AS test_id,
+    b.scheme AS scheme,
+    b.marker_id AS marker_id,
+    b.x0_m AS x0_m,
+    b.z0_m AS z0_m,
+    b.step AS step,
+    b.drawn AS drawn,
+    b.mass_lo_kg AS mass_lo_kg,
+    b.mass_hi_kg AS mass_hi_kg,
+    b.mass_lo_kg / b.area_density_kg_m2 AS q_lo_m2,
+    b.mass_hi_kg / b.area_density_kg_m2 AS q_hi_m2
+FROM (
+    SELECT
+        t.test_id AS test_id,
+        s.label AS scheme,
+        m.marker_id AS marker_id,
+        m.x0_m AS x0_m,
+        m.z0_m AS z0_m,
+        m.step AS step,
+        CASE WHEN m.step IS NULL THEN 0 ELSE 1 END AS drawn,
+        CASE
+            WHEN m.step IS NULL THEN COALESCE(
+                (SELECT MAX(d.cumulative_mass_kg) FROM draw_step d WHERE d.test_pk = m.test_pk),
+                0.0)
+            ELSE COALESCE(prev.cumulative_mass_kg, 0.0)
+        END AS mass_lo_kg,
+        cur.cumulative_mass_kg AS mass_hi_kg,
+        t.bulk_density_kg_m3 * t.model_thickness_m AS area_density_kg_m2
+    FROM marker m
+    JOIN test t ON t.id = m.test_pk
+    JOIN scheme s ON s.id = t.scheme_id
+    LEFT JOIN draw_step cur ON cur.test_pk = m.test_pk AND cur.step = m.step
+    LEFT JOIN draw_step prev ON prev.test_pk = m.test_pk AND prev.step = m.step - 1
+) b
+"""
+
+TEST_WARNING_V1 = """
+CREATE VIEW test_warning AS
+SELECT
+    s.dip_deg AS dip_deg,
+    s.ore_width_m AS ore_width_m,
+    s.label AS scheme,
+    t.test_id AS test_id,
+    w.kind AS kind,
+    w.file AS file,
+    w.line AS line,
+    w.field AS field,
+    w.message AS message
+FROM ingest_warning w
+JOIN test t ON t.id = w.test_pk
+JOIN scheme s ON s.id = t.scheme_id
+"""
+
+VIEWS_V2 = (("test_summary", TEST_SUMMARY_V2), ("marker_discharge", MARKER_DISCHARGE_V2),
+            ("test_warning", TEST_WARNING_V1))
+
 
 def drop_view_sql(name: str) -> str:
     """The portable statement that drops view ``name`` if it exists."""
@@ -90,10 +173,14 @@ TEST_SUMMARY = Table(
     Column("test_id", String),
     Column("dip_deg", Float),  # degrees
     Column("ore_width_m", Float),  # m
+    Column("scheme", String),  # label, e.g. D55-W40
     Column("repetition", Integer),
     Column("n_markers", Integer),
     Column("n_drawn", Integer),
+    Column("n_steps", Integer),
     Column("total_mass_kg", Float),  # kg
+    Column("n_warnings", Integer),
+    Column("stale", Boolean),
     Column("content_sha256", String),
     Column("ingested_at", DateTime(timezone=True)),
 )
@@ -102,6 +189,7 @@ MARKER_DISCHARGE = Table(
     "marker_discharge",
     VIEW_METADATA,
     Column("test_id", String),
+    Column("scheme", String),  # label, e.g. D55-W40
     Column("marker_id", String),
     Column("x0_m", Float),  # m
     Column("z0_m", Float),  # m
@@ -119,6 +207,7 @@ __all__ = [
     "TEST_SUMMARY",
     "TEST_SUMMARY_V1",
     "VIEWS_V1",
+    "VIEWS_V2",
     "VIEW_METADATA",
     "drop_view_sql",
 ]

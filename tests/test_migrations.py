@@ -28,8 +28,10 @@ from pipeline.db import (
 from pipeline.ingest import ingest_paths
 from tests.labfiles import write_batch
 
-TABLES = {"scheme", "test", "marker", "draw_step", "refused_input", "pipeline_run", "run_step"}
-VIEWS = {"test_summary", "marker_discharge"}
+TABLES = {"scheme", "test", "marker", "draw_step", "refused_input", "pipeline_run", "run_step",
+          "fit_result", "iez_boundary_point", "iez_comparison", "ingest_warning", "suspect_marker_row"}
+VIEWS = {"test_summary", "marker_discharge", "test_warning", "scheme_fit", "scheme_fit_all", "iez_point",
+         "iez_agreement", "suspect_marker"}
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -150,3 +152,51 @@ def test_database_urls(monkeypatch):
     assert resolve_url("sqlite:///explicit.db") == "sqlite:///explicit.db"
     shown = display_url("postgresql+psycopg://lab:s3cret@db.example/drawlab")
     assert "s3cret" not in shown and shown == "postgresql+psycopg://lab:***@db.example/drawlab"
+
+
+def test_0003_labels_existing_schemes_and_every_view_has_them(engine, tmp_path):
+    """Upgrading a database with schemes from 0002 labels them; every scheme view shows the label."""
+    downgrade_to(engine, "0002")
+    write_batch(tmp_path / "batch", 2)
+    with engine.begin() as connection:  # 0002's shape: no label column yet
+        connection.execute(text("INSERT INTO scheme (dip_deg, ore_width_m) VALUES (55.0, 0.4), (47.5, 0.16)"))
+    upgrade_to_head(engine)
+    with engine.connect() as connection:
+        labels = connection.execute(text("SELECT label FROM scheme ORDER BY dip_deg")).scalars().all()
+        assert labels == ["D47.5-W16", "D55-W40"]
+        for view in VIEWS - {"marker_discharge"}:
+            columns = connection.execute(text(f"SELECT * FROM {view} WHERE 1 = 0")).keys()
+            assert "scheme" in columns, view
+        columns = list(connection.execute(text("SELECT * FROM marker_discharge WHERE 1 = 0")).keys())
+        assert columns[:2] == ["test_id", "scheme"]
+    with pytest.raises(IntegrityError):  # one label, one scheme
+        with engine.begin() as connection:
+            connection.execute(text("INSERT INTO scheme (dip_deg, ore_width_m, label) VALUES (60, 0.3, 'D55-W40')"))
+
+
+def test_0003_new_scheme_gets_its_label_from_the_model_default(engine, tmp_path):
+    write_batch(tmp_path / "batch", 1)
+    ingest_paths(engine, [tmp_path / "batch"], echo=quiet)
+    with engine.connect() as connection:
+        row = connection.execute(text("SELECT dip_deg, ore_width_m, label FROM scheme")).one()
+    assert row.label == models.scheme_label(row.dip_deg, row.ore_width_m)
+
+
+def test_0003_downgrade_keeps_suspect_fits_as_boundary(engine, tmp_path):
+    write_batch(tmp_path / "batch", 1)
+    ingest_paths(engine, [tmp_path / "batch"], echo=quiet)
+    with engine.begin() as connection:
+        scheme_id = connection.scalar(text("SELECT id FROM scheme"))
+        connection.execute(text(
+            "INSERT INTO fit_result (scheme_id, method, is_default, length_unit, status, message, n_tests, "
+            "n_markers, n_drawn, z_l_source, n_evaluations, seconds, inputs_sha256, code_version, created_at, "
+            "p_misread, failed_checks) VALUES (:s, 'robust', TRUE, 'dm', 'suspect', 'at a bound: beta1', 1, 10, "
+            "5, 'given', 1, 0.1, 'x', 'y', :t, 0.01, 'bounds')"), {"s": scheme_id, "t": "2026-01-01 00:00:00"})
+    downgrade_to(engine, "0002")
+    with engine.connect() as connection:
+        assert connection.scalar(text("SELECT status FROM fit_result")) == "boundary"
+        assert "scheme" not in connection.execute(text("SELECT * FROM scheme_fit WHERE 1 = 0")).keys()
+    upgrade_to_head(engine)
+    with engine.connect() as connection:
+        assert connection.scalar(text("SELECT scheme FROM scheme_fit")) == models.scheme_label(
+            *connection.execute(text("SELECT dip_deg, ore_width_m FROM scheme")).one())

@@ -120,7 +120,7 @@ def test_strings_comments_and_quoted_names_do_not_fool_the_splitter(url):
 
 def test_read_only_pragmas_are_reachable_as_table_functions(url):
     code, out = query(url, "SELECT name FROM pragma_table_info('scheme') ORDER BY cid", "json")
-    assert code == EXIT_OK and [r["name"] for r in json.loads(out)] == ["id", "dip_deg", "ore_width_m"]
+    assert code == EXIT_OK and [r["name"] for r in json.loads(out)] == ["id", "dip_deg", "ore_width_m", "label"]
 
 
 def test_the_connection_itself_refuses_writes(url):
