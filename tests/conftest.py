@@ -1,5 +1,10 @@
 """Shared fixtures. Database fixtures (engine, db_url) run on SQLite, and also on
-PostgreSQL when DRAWLAB_TEST_PG_URL is set (e.g. postgresql+psycopg://u:p@localhost/db)."""
+PostgreSQL when DRAWLAB_TEST_PG_URL is set (e.g. postgresql+psycopg://u:p@localhost/db).
+
+Under CI (``CI`` set to true, as ``.ci/run`` is run) a skipped test is a failed test: a
+missing backend, browser or tool must not let the suite pass by not running. Locally
+tests may skip, and pytest's summary (``-ra``) names every skip and its reason.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +18,18 @@ from sqlalchemy.engine import make_url
 from pipeline.db import make_engine, upgrade_to_head
 
 PG_URL_ENV = "DRAWLAB_TEST_PG_URL"
+IN_CI = os.environ.get("CI", "").strip().lower() in {"1", "true", "yes"}
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Under CI, turn a skip into a failure that says what was missing."""
+    outcome = yield
+    report = outcome.get_result()
+    if IN_CI and report.skipped and not hasattr(report, "wasxfail"):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        report.outcome = "failed"
+        report.longrepr = f"skipped under CI, which must run every test: {reason}"
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
