@@ -16,17 +16,28 @@ keeps the unit the fit was made in.
 
 Files (one per table, named after it): ``fits_default`` (view scheme_fit), ``fits_all``
 (scheme_fit_all), ``marker_discharge``, ``iez_points``, ``iez_agreement``, ``tests``; and
-``theoretical_grids.nc``: every scheme's grid from ``grids_dir/*.nc`` stacked on a
-``scheme`` dimension (skipped, with a note, when there are none). ``manifest.json`` lists
-the files with row counts, sha256 and the unit of every column, the tests' content hashes,
-the grid files read, the drawlab version, the (password-free) database URL and the time.
+``theoretical_grids.nc`` (``GRIDS_LAYOUT``): every grid of ``grids_dir/*.nc`` as a netCDF
+group named after its scheme, exactly as in its own file (skipped, with a note, when there
+are none). Every table has the scheme's label in its ``scheme`` column.
+``manifest.json`` lists the files with row counts, sha256 and the unit of every column,
+the tests' content hashes, the grid files read, the drawlab version, the (password-free)
+database URL, the time, and the rules below (``layout``).
+
+Values as recorded (``VALUE_RULES``): integer columns stay integers (a NULL is an empty
+CSV cell, a nullable integer in Parquet, a fill value in netCDF); masses in kg, which the
+database holds as running sums of the step masses, are rounded to the decimals of the
+test's recorded step masses, so a CSV shows ``78.806`` where the sum was
+``78.80599999999998``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import hashlib
+import importlib.util
 import json
+import os
 import sys
 from collections import Counter
 from pathlib import Path
@@ -37,10 +48,31 @@ import xarray as xr
 from sqlalchemy import Engine
 
 from pipeline import __version__
+from pipeline.analysis import scheme_label
 from pipeline.db import display_url, resolve_url
 from pipeline.fits.observations import LENGTH_UNITS_M
+from pipeline.grids import CONVENTIONS
+from pipeline.gridstore import NETCDF_LOCK
 
 FORMATS = {"csv": ".csv", "parquet": ".parquet", "netcdf": ".nc"}
+#: Python modules a format needs, checked before anything is written.
+FORMAT_MODULES = {"csv": (), "parquet": ("pyarrow",), "netcdf": ("netCDF4",)}
+GRIDS_LAYOUT = (
+    "one netCDF group per scheme, named by its label (e.g. D55-W40), holding that scheme's grid file "
+    "unchanged: its dimensions, coordinates, variables with their dtypes (zone int8), attributes and fill "
+    "values; read one with xarray.open_dataset(path, group='D55-W40') or all with xarray.open_datatree(path). "
+    "The root group lists them on dimension scheme: label (the group's name), source_file, length_unit, dip_deg, ore_width_m.")
+VALUE_RULES = {
+    "integers": "integer columns are written as integers; NULL is an empty CSV cell, a null in Parquet "
+                "(nullable int64) and the variable's _FillValue in netCDF",
+    "masses": "columns ending in _kg are rounded to the decimals of the test's recorded step masses "
+              "(at most 9 decimals): the database keeps cumulative masses as running sums, whose binary "
+              "float noise the rounding removes",
+    "other_floats": "written as the shortest decimal that reads back to the same float",
+}
+MASS_DECIMALS_MAX = 9
+INT_FILL = np.int64(-2147483647)  # netCDF's default int fill: NULL in an integer column
+FLAG_COLUMNS = frozenset({"stale", "is_default"})
 GRIDS_FILE = "theoretical_grids.nc"
 MANIFEST_FILE = "manifest.json"
 
@@ -48,7 +80,8 @@ TABLE_SQL = {
     "fits_default": "SELECT * FROM scheme_fit ORDER BY dip_deg DESC, ore_width_m DESC",
     "fits_all": "SELECT * FROM scheme_fit_all ORDER BY dip_deg DESC, ore_width_m DESC, method, repetition",
     "marker_discharge": (
-        "SELECT ts.dip_deg, ts.ore_width_m, ts.repetition, md.* FROM marker_discharge md "
+        "SELECT ts.dip_deg, ts.ore_width_m, md.scheme, ts.repetition, md.test_id, md.marker_id, md.x0_m, md.z0_m, "
+        "md.step, md.drawn, md.mass_lo_kg, md.mass_hi_kg, md.q_lo_m2, md.q_hi_m2 FROM marker_discharge md "
         "JOIN test_summary ts ON ts.test_id = md.test_id ORDER BY md.test_id, md.z0_m, md.x0_m"),
     "iez_points": ("SELECT * FROM iez_point ORDER BY dip_deg DESC, ore_width_m DESC, source, method, test_id, "
                    "height_m, z_m"),
@@ -62,11 +95,56 @@ _SUFFIX_UNITS = {"_m2": "m2", "_m": "m", "_kg": "kg", "_deg": "degree", "_s": "s
 # --- reading ------------------------------------------------------------------------
 
 def read_table(engine: Engine, sql: str) -> pd.DataFrame:
-    """Rows of ``sql`` as a DataFrame (a read-only transaction, rolled back)."""
+    """Rows of ``sql`` as a DataFrame (a read-only transaction, rolled back).
+
+    A column whose values are all integers (or NULL) becomes a nullable ``Int64`` column,
+    so a NULL step does not turn the others into floats.
+    """
     from pipeline.query import read_only_rows
 
     columns, rows = read_only_rows(engine, sql)
-    return pd.DataFrame.from_records(rows, columns=columns)
+    df = pd.DataFrame.from_records(rows, columns=columns)
+    for i, name in enumerate(columns):
+        values = [row[i] for row in rows if row[i] is not None]
+        if values and all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+            df[name] = pd.array([row[i] for row in rows], dtype="Int64")
+    return df
+
+
+def recorded_decimals(values: np.ndarray, most: int = MASS_DECIMALS_MAX) -> int:
+    """The fewest decimals that write every value as recorded (``most`` at the most).
+
+    A value counts as written with d decimals when rounding it to d decimals changes it by
+    no more than float noise (relative 1e-12), e.g. a mass converted from grams.
+    """
+    values = np.asarray(values, float)
+    values = values[np.isfinite(values)]
+    for decimals in range(most + 1):
+        if np.allclose(np.round(values, decimals), values, rtol=1e-12, atol=0.0):
+            return decimals
+    return most
+
+
+def mass_decimals(engine: Engine) -> dict[str, int]:
+    """Every test's decimals of its recorded step masses in kg (``recorded_decimals``)."""
+    steps = read_table(engine, "SELECT t.test_id, d.mass_kg FROM draw_step d JOIN test t ON t.id = d.test_pk")
+    if steps.empty:
+        return {}
+    return {test_id: recorded_decimals(group["mass_kg"].to_numpy(float))
+            for test_id, group in steps.groupby("test_id")}
+
+
+def round_masses(df: pd.DataFrame, decimals: dict[str, int]) -> pd.DataFrame:
+    """Every ``*_kg`` column rounded, row by row, to its test's recorded decimals."""
+    if "test_id" not in df or df.empty:
+        return df
+    places = df["test_id"].map(decimals)
+    out = df.copy()
+    for name in [c for c in df.columns if c.endswith("_kg")]:
+        out[name] = [v if v is None or d != d or v != v else round(float(v), int(d))
+                     for v, d in zip(df[name], places)]
+        out[name] = out[name].astype(float)
+    return out
 
 
 def export_length_unit(fits: pd.DataFrame) -> str:
@@ -90,8 +168,6 @@ def tidy_fits(fits: pd.DataFrame, unit: str) -> pd.DataFrame:
         for stat in _STATS:
             df[beta + stat] = df[beta + stat].astype(float) * scale
             renames[beta + stat] = f"{beta}{stat}_{unit}_pow_2_minus_{alpha}"
-    for flag in ("stale", "is_default"):
-        df[flag] = df[flag].astype(bool)
     return df.rename(columns=renames)
 
 
@@ -104,6 +180,11 @@ def read_tables(engine: Engine, unit: str | None = None) -> tuple[dict[str, pd.D
     for name in ("fits_default", "fits_all"):
         tables[name] = tidy_fits(tables[name], unit)
     tables["tests"] = tables["tests"].rename(columns={"ingested_at": "ingested_at_utc"})
+    decimals = mass_decimals(engine)
+    for name, df in tables.items():
+        for flag in FLAG_COLUMNS.intersection(df.columns):  # SQLite gives 0/1, PostgreSQL booleans
+            df[flag] = df[flag].astype(bool)
+        tables[name] = round_masses(df, decimals)
     return tables, unit
 
 
@@ -135,11 +216,17 @@ def _for_netcdf(df: pd.DataFrame) -> xr.Dataset:
         if pd.api.types.is_datetime64_any_dtype(values) or values.map(
                 lambda v: isinstance(v, (dt.date, dt.datetime))).any():
             values = values.map(lambda v: v.isoformat() if hasattr(v, "isoformat") else ("" if v is None else str(v)))
+        if isinstance(values.dtype, pd.Int64Dtype):  # NULL as the fill value, not a float NaN
+            data[name] = ("row", values.to_numpy("int64", na_value=INT_FILL))
+            continue
         if values.dtype == object:
             values = values.map(lambda v: "" if v is None or (isinstance(v, float) and np.isnan(v)) else str(v))
             values = values.astype(str)
         data[name] = ("row", values.to_numpy())
     ds = xr.Dataset(data, coords={"row": np.arange(len(df))})
+    for name in df.columns:
+        if isinstance(df[name].dtype, pd.Int64Dtype) and df[name].isna().any():
+            ds[name].encoding["_FillValue"] = INT_FILL
     for name in df.columns:
         if (unit := column_unit(name, _is_numeric(df[name]))) is not None:
             ds[name].attrs["units"] = unit
@@ -181,153 +268,141 @@ def _scheme_label(ds: xr.Dataset, path: Path) -> str:
     if isinstance(ds.attrs.get("scheme"), str) and ds.attrs["scheme"]:
         return ds.attrs["scheme"]
     if "dip_deg" in ds.attrs and "ore_width_m" in ds.attrs:
-        return f"D{float(ds.attrs['dip_deg']):g}-W{float(ds.attrs['ore_width_m']) * 100:g}"
+        return scheme_label(float(ds.attrs["dip_deg"]), float(ds.attrs["ore_width_m"]))
     return path.stem
 
 
-def _bool_as_float(ds: xr.Dataset) -> xr.Dataset:
-    """Boolean variables as 1.0/0.0, so that cells outside a scheme's grid can be NaN."""
-    out = ds.copy()
-    for name, var in ds.data_vars.items():
-        if var.dtype == bool:
-            out[name] = var.astype(float)
-            out[name].attrs = {**var.attrs, "comment": "1 true, 0 false, NaN outside this scheme's grid"}
-    return out
+def _as_stored(ds: xr.Dataset) -> xr.Dataset:
+    """``ds`` with every variable's on-disk encoding kept, and no fill value added where it had none."""
+    for variable in ds.variables.values():
+        variable.encoding.setdefault("_FillValue", None)
+    return ds
 
 
-def _one_lattice(indexes, rtol: float = 1e-6) -> bool:
-    """True when every index is regular with one common step and offsets on that lattice."""
-    try:
-        values = [np.asarray(i, float) for i in indexes]
-    except (TypeError, ValueError):  # not numbers
-        return False
-    reference = next((v for v in values if v.size >= 2), None)
-    if reference is None:  # single values only: their union is small
-        return True
-    step = float(np.diff(reference).mean())
-    if not step > 0:
-        return False
-    for v in values:
-        if v.size >= 2 and not np.allclose(np.diff(v), step, rtol=rtol, atol=0.0):
-            return False
-        offset = (v[0] - reference[0]) / step
-        if abs(offset - round(offset)) > 1e-6:
-            return False
-    return True
+def grid_index(labels: list[str], datasets: list[xr.Dataset], files: list[Path]) -> xr.Dataset:
+    """The root group: one row per scheme (its group name, source file, dip, width, length unit)."""
+    def attr(name: str) -> np.ndarray:
+        return np.array([float(ds.attrs.get(name, np.nan)) for ds in datasets])
+
+    return xr.Dataset(
+        {"source_file": ("scheme", [p.name for p in files], {"long_name": "grid file the group was copied from"}),
+         "length_unit": ("scheme", [str(ds.attrs.get("length_unit", "")) for ds in datasets],
+                         {"long_name": "unit of the group's lengths (x, z, heights)"}),
+         "dip_deg": ("scheme", attr("dip_deg"), {"long_name": "dip of the ore body", "units": "degree"}),
+         "ore_width_m": ("scheme", attr("ore_width_m"), {"long_name": "ore body width", "units": "m"})},
+        # a label variable, not a coordinate variable: CF wants those numeric (CF 1.8 §6.1)
+        coords={"label": ("scheme", labels, {"long_name": "scheme label, also the name of its group"})},
+        attrs={"Conventions": CONVENTIONS,
+               "title": "drawlab theoretical grids of every scheme, one netCDF group per scheme",
+               "source": f"drawlab {__version__}",
+               "history": f"{dt.datetime.now(dt.UTC):%Y-%m-%dT%H:%M:%SZ} collected by drawlab {__version__}",
+               "comment": GRIDS_LAYOUT},
+    )
 
 
-def align_for_stacking(datasets: list[xr.Dataset]) -> list[xr.Dataset]:
-    """Make the datasets concatenable along a new dimension, padding with NaN where needed.
+def stack_grids(grids_dir: Path | None) -> tuple[xr.Dataset | None, dict[str, xr.Dataset], list[Path], str]:
+    """Every ``grids_dir/*.nc`` as it is, keyed by scheme label, and the root index (``GRIDS_LAYOUT``).
 
-    A dimension whose coordinate values are equal in all files, or lie on one regular
-    lattice (same spacing, offsets a whole number of steps apart), is left to
-    ``xr.concat``'s outer join (the union of the values).
-    Any other dimension becomes ``<dim>_index`` with its coordinate kept per scheme
-    (e.g. ``x(scheme, x_index)``), and every dimension is padded at its end to the longest.
-    """
-    dims = sorted(set().union(*(ds.dims for ds in datasets)))
-    needs_padding = False
-    for dim in dims:
-        having = [ds for ds in datasets if dim in ds.dims]
-        if all(dim in ds.indexes for ds in having):
-            indexes = [ds.indexes[dim] for ds in having]
-            if all(i.equals(indexes[0]) for i in indexes) or _one_lattice(indexes):
-                union = indexes[0]
-                for index in indexes[1:]:
-                    union = union.union(index)
-                needs_padding |= any(len(index) != len(union) for index in indexes)
-                continue
-            datasets = [ds.drop_indexes(dim).rename_dims({dim: f"{dim}_index"}) if dim in ds.dims else ds
-                        for ds in datasets]
-            dim = f"{dim}_index"
-        longest = max(ds.sizes.get(dim, 0) for ds in datasets)
-        if any(ds.sizes.get(dim, longest) != longest for ds in datasets):
-            needs_padding = True
-            datasets = [ds.pad({dim: (0, longest - ds.sizes[dim])}) if dim in ds.dims else ds for ds in datasets]
-    return [_bool_as_float(ds) for ds in datasets] if needs_padding else datasets
-
-
-def stack_grids(grids_dir: Path | None) -> tuple[xr.Dataset | None, list[Path], str]:
-    """Every ``grids_dir/*.nc`` stacked on a new ``scheme`` dimension (see ``align_for_stacking``).
-
-    Global attributes equal in all files stay global; the others become coordinates along
-    ``scheme`` (e.g. ``alpha(scheme)``; title, source, history, comment as ``grid_<name>``).
-    Grids in different length units are not stacked. Returns (dataset or None, files, note).
+    Returns (index dataset or None, {label: grid}, files read, note). A label is the grid's
+    ``scheme`` attribute; when two files share one, every group is named after its file.
     """
     files = sorted(Path(grids_dir).glob("*.nc")) if grids_dir and Path(grids_dir).is_dir() else []
     if not files:
-        return None, [], f"no theoretical grids in {grids_dir} (*.nc): {GRIDS_FILE} not written"
+        return None, {}, [], f"no theoretical grids in {grids_dir} (*.nc): {GRIDS_FILE} not written"
     datasets = []
     for path in files:
-        with xr.open_dataset(path) as ds:
+        with NETCDF_LOCK, xr.open_dataset(path, engine="netcdf4") as ds:
             datasets.append(ds.load())
-    units = {str(ds.attrs.get("length_unit", "")) for ds in datasets}
-    if len(units) > 1:
-        return None, files, f"grids use different length units ({', '.join(sorted(units))}): not stacked"
     labels = [_scheme_label(ds, path) for ds, path in zip(datasets, files)]
     if len(set(labels)) < len(labels):
         labels = [path.stem for path in files]
-    common, varying = {}, {}
-    for key in dict.fromkeys(k for ds in datasets for k in ds.attrs):
-        values = [ds.attrs.get(key) for ds in datasets]
-        if len({repr(np.asarray(v).tolist()) for v in values}) == 1:
-            common[key] = values[0]
-            continue
-        plain = [v if np.ndim(v) == 0 and isinstance(v, (int, float, np.number)) else str(v) for v in values]
-        name = f"grid_{key}" if key in ("title", "source", "history", "comment", "scheme") else key
-        varying[name] = ("scheme", np.array(plain if len({type(v) for v in plain}) == 1 else list(map(str, plain))))
-    parts = [ds.drop_attrs(deep=False).expand_dims(scheme=[label])
-             for ds, label in zip(align_for_stacking(datasets), labels)]
-    stacked = xr.concat(parts, dim="scheme", join="outer", combine_attrs="override", coords="different",
-                        compat="equals")
-    stacked = stacked.assign_coords(source_file=("scheme", [p.name for p in files]), **varying)
-    for name, variable in stacked.variables.items():  # the files' encodings (int8 zone, ...) may not hold NaN
-        variable.encoding = {"zlib": True, "complevel": 4} if name in stacked.data_vars else {}
-    stacked.attrs = {**common, "title": "drawlab theoretical grids of every scheme, stacked on 'scheme'",
-                     "comment": "each scheme's grid as in its own file (source_file); cells outside a scheme's "
-                                "grid are NaN",
-                     "history": f"{dt.datetime.now(dt.UTC):%Y-%m-%dT%H:%M:%SZ} stacked by drawlab {__version__}"}
-    return stacked, files, f"stacked {len(files)} grid files"
+    groups = {label: _as_stored(ds) for label, ds in zip(labels, datasets)}
+    return grid_index(labels, datasets, files), groups, files, f"collected {len(files)} grid files"
+
+
+def write_grids(index: xr.Dataset, groups: dict[str, xr.Dataset], path: Path) -> None:
+    """The index as the root group and every grid as a group of its own, in one netCDF4 file."""
+    with NETCDF_LOCK:
+        index.to_netcdf(path, mode="w", engine="netcdf4", format="NETCDF4",
+                        encoding={name: {"_FillValue": None} for name in index.variables})
+        for label, ds in groups.items():
+            ds.to_netcdf(path, mode="a", group=label, engine="netcdf4", format="NETCDF4")
+
+
+def read_grid(path: Path | str, scheme: str) -> xr.Dataset:
+    """One scheme's grid from an export's ``theoretical_grids.nc``, as in its own grid file.
+
+    Its encodings are kept as stored, so ``read_grid(...).to_netcdf(f)`` writes the grid
+    file again (no fill values added to coordinates).
+    """
+    with NETCDF_LOCK, xr.open_dataset(path, group=scheme, engine="netcdf4") as ds:
+        return _as_stored(ds.load())
 
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+class MissingRequirement(ImportError):
+    """A format needs a Python package that is not installed."""
+
+
+def check_format(fmt: str) -> None:
+    """Raise ValueError for an unknown format, MissingRequirement when a package it needs is missing."""
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown format {fmt!r}; known: {', '.join(FORMATS)}")
+    for module in FORMAT_MODULES[fmt]:
+        if importlib.util.find_spec(module) is None:
+            raise MissingRequirement(f"--format {fmt} needs the Python package {module}, which is not installed "
+                                     f"(pip install {module}); nothing was written")
+
+
+@contextlib.contextmanager
+def _replacing(path: Path):
+    """Yield a temporary path next to ``path`` that replaces it once written (never half a file)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def export_all(url: str, out_dir: Path, fmt: str = "csv", grids_dir: Path | None = None,
                length_unit: str | None = None) -> list[Path]:
-    """Write every export table in ``fmt`` (csv|parquet|netcdf), the stacked grids and the manifest.
+    """Write every export table in ``fmt`` (csv|parquet|netcdf), the grids and the manifest.
 
-    Reads the database read-only. Returns the paths written, ``manifest.json`` last.
+    Checks the format's requirements and reads the database (read-only) before it creates
+    anything; every file is written whole or not at all. Returns the paths written,
+    ``manifest.json`` last.
     """
     from pipeline.query import read_only_engine
 
-    if fmt not in FORMATS:
-        raise ValueError(f"unknown format {fmt!r}; known: {', '.join(FORMATS)}")
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    check_format(fmt)
     engine = read_only_engine(url)
     try:
         tables, unit = read_tables(engine, length_unit)
     finally:
         engine.dispose()
-    written, entries, notes = [], [], []
+    grid_index_ds, groups, grid_files, note = stack_grids(grids_dir)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written, entries, notes = [], [], [note]
     for name, df in tables.items():
         path = out_dir / f"{name}{FORMATS[fmt]}"
-        write_table(df, path, fmt, name)
+        with _replacing(path) as tmp:
+            write_table(df, tmp, fmt, name)
         written.append(path)
         entries.append(dict(file=path.name, rows=len(df), sha256=_sha256(path),
                             columns=column_units(df)))
-    grids, grid_files, note = stack_grids(grids_dir)
-    notes.append(note)
     grid_path = out_dir / GRIDS_FILE
-    if grids is not None:
-        grids.to_netcdf(grid_path)
+    if grid_index_ds is not None:
+        with _replacing(grid_path) as tmp:
+            write_grids(grid_index_ds, groups, tmp)
         written.append(grid_path)
-        entries.append(dict(file=GRIDS_FILE, rows=None, sha256=_sha256(grid_path),
-                            dims={k: int(v) for k, v in grids.sizes.items()},
-                            schemes=list(map(str, grids.scheme.values))))
-    elif grid_path.exists():  # a stale stack from an earlier export would contradict the manifest
+        entries.append(dict(file=GRIDS_FILE, rows=None, sha256=_sha256(grid_path), layout=GRIDS_LAYOUT,
+                            groups={label: {k: int(v) for k, v in ds.sizes.items()} for label, ds in groups.items()}))
+    elif grid_path.exists():  # a stale file from an earlier export would contradict the manifest
         grid_path.unlink()
     tests = tables["tests"]
     manifest = dict(
@@ -338,26 +413,32 @@ def export_all(url: str, out_dir: Path, fmt: str = "csv", grids_dir: Path | None
                            for t, h in zip(tests["test_id"], tests["content_sha256"])],
                     grids=[dict(file=str(p), sha256=_sha256(p)) for p in grid_files]),
         code_versions=sorted(set(tables["fits_all"]["code_version"].dropna())),
+        values=VALUE_RULES,
         notes=notes,
     )
     manifest_path = out_dir / MANIFEST_FILE
-    manifest_path.write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+    with _replacing(manifest_path) as tmp:
+        tmp.write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
     written.append(manifest_path)
     return written
 
 
 def export_command(fmt: str, out: Path, db: str | None) -> int:
-    """CLI entry: export to ``out/export/<fmt>/`` reading grids from ``out/grids/``; exit code."""
+    """CLI entry: export to ``out/export/<fmt>/`` reading grids from ``out/grids/``; exit code.
+
+    2: nothing was written (unknown format, a missing package, no such database);
+    1: the database or a file failed.
+    """
     from sqlalchemy.exc import SQLAlchemyError
 
     url = resolve_url(db)
     target = Path(out) / "export" / fmt
     try:
         paths = export_all(url, target, fmt, grids_dir=Path(out) / "grids")
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, MissingRequirement, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except (SQLAlchemyError, ValueError, ImportError) as exc:
+    except (SQLAlchemyError, ImportError, OSError) as exc:
         print(f"error: export from {display_url(url)} failed: {exc}", file=sys.stderr)
         return 1
     manifest = json.loads(paths[-1].read_text(encoding="utf-8"))

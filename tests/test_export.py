@@ -3,22 +3,39 @@
 from __future__ import annotations
 
 import datetime as dt
+import decimal
 import hashlib
+import importlib.metadata
 import json
 import math
 import sqlite3
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 import xarray as xr
+from xarray.testing import assert_identical
 
 from pipeline import __version__
-from pipeline.db import display_url
-from pipeline.export import (GRIDS_FILE, MANIFEST_FILE, TABLE_SQL, column_unit, export_all, export_command,
-                             stack_grids)
+from pipeline.db import display_url, make_engine, upgrade_to_head
+from pipeline.export import (GRIDS_FILE, GRIDS_LAYOUT, MANIFEST_FILE, TABLE_SQL, VALUE_RULES, column_unit,
+                             export_all, export_command, read_grid, recorded_decimals, stack_grids)
+from pipeline.gridstore import write_default_grids
+from pipeline.ingest import ingest_paths
 from pipeline.simulate import table1_schemes
 from tests.labfiles import analysed_database
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+SMALL_SCENE = {"x_count": 61, "z_count": 40}  # each scheme keeps its own x range
+
+
+def quiet(_):
+    pass
 
 
 @pytest.fixture(scope="module")
@@ -55,12 +72,16 @@ def write_grid(path, dip, label, x, z, heights, n_points, alpha):
 
 
 @pytest.fixture(scope="module")
-def grids_dir(tmp_path_factory):
-    """Two small grids on one lattice but over different ranges, with different point counts."""
-    folder = tmp_path_factory.mktemp("grids")
-    write_grid(folder / "a.nc", 55, "D55-W40", np.arange(-2, 2.01, 0.5), np.arange(0.5, 2.01, 0.5), [1.0, 2.0], 3, 1.4)
-    write_grid(folder / "b.nc", 45, "D45-W40", np.arange(-1, 3.01, 0.5), np.arange(0.5, 3.01, 0.5), [1.0], 5, 1.3)
-    return folder
+def grids_dir(db_path, tmp_path_factory):
+    """Both schemes' default grids as `drawlab run` writes them (a smaller scene): different x ranges."""
+    out = tmp_path_factory.mktemp("out")
+    engine = make_engine(f"sqlite:///{db_path}")
+    try:
+        outcomes = write_default_grids(engine, out, echo=quiet, scene_overrides=SMALL_SCENE)
+    finally:
+        engine.dispose()
+    assert [o.status for o in outcomes] == ["written", "written"]
+    return out / "grids"
 
 
 def read_back(path, fmt):
@@ -114,7 +135,7 @@ def test_every_table_round_trips_with_units_in_its_column_names(exports, fmt, db
     assert {"height_m", "z_m", "x_left_m", "x_right_m", "q_f_m2", "source"} <= set(points)
 
 
-def test_manifest_says_what_from_which_inputs_when_and_by_which_code(exports, url, db_path):
+def test_manifest_says_what_from_which_inputs_when_and_by_which_code(exports, url, db_path, grids_dir):
     paths = exports["csv"]
     manifest = json.loads((paths[0].parent / MANIFEST_FILE).read_text())
     assert manifest["drawlab_version"] == __version__
@@ -124,7 +145,7 @@ def test_manifest_says_what_from_which_inputs_when_and_by_which_code(exports, ur
     assert abs((dt.datetime.now(dt.UTC) - created).total_seconds()) < 600
     tests = sql_rows(db_path, "SELECT test_id, content_sha256 FROM test_summary")
     assert sorted(manifest["inputs"]["tests"], key=lambda t: t["test_id"]) == sorted(tests, key=lambda t: t["test_id"])
-    assert {g["file"].rsplit("/", 1)[-1] for g in manifest["inputs"]["grids"]} == {"a.nc", "b.nc"}
+    assert {g["file"].rsplit("/", 1)[-1] for g in manifest["inputs"]["grids"]} == {p.name for p in grids_dir.glob("*.nc")}
     codes = {r["code_version"] for r in sql_rows(db_path, "SELECT code_version FROM fit_result")}
     assert manifest["code_versions"] == sorted(codes)
     for entry in manifest["files"]:
@@ -132,7 +153,7 @@ def test_manifest_says_what_from_which_inputs_when_and_by_which_code(exports, ur
     units = manifest["files"][0]["columns"]
     assert units["z_l_dm"] == "dm" and units["beta_dm_pow_2_minus_alpha"] == "dm^(2-alpha)"
     assert units["ore_width_m"] == "m" and units["alpha"] == "1" and units["method"] is None
-    assert manifest["notes"] == ["stacked 2 grid files"]
+    assert manifest["notes"] == ["collected 2 grid files"] and manifest["values"] == VALUE_RULES
 
 
 def test_netcdf_and_parquet_carry_the_units_too(exports):
@@ -147,34 +168,71 @@ def test_netcdf_and_parquet_carry_the_units_too(exports):
     assert json.loads(meta[b"drawlab_units"])["x_left_m"] == "m"
 
 
-def test_grids_are_stacked_on_a_scheme_dimension(exports, grids_dir):
+def grid_files(grids_dir):
+    return sorted(grids_dir.glob("*.nc"))
+
+
+def test_every_scheme_reads_back_identical_to_its_own_grid_file(exports, grids_dir):
     path = next(p for p in exports["netcdf"] if p.name == GRIDS_FILE)
-    with xr.open_dataset(path) as ds:
-        assert list(ds.scheme.values) == ["D55-W40", "D45-W40"]  # file order a.nc, b.nc
-        assert ds.sizes["z"] == 6 and ds.sizes["x"] == 11 and ds.sizes["height_of_draw"] == 2  # outer join
-        assert ds.sizes["iez_point"] == 5  # no coordinate: padded at the end
-        assert list(ds.alpha.values) == [1.4, 1.3] and list(ds.dip_deg.values) == [55.0, 45.0]
-        assert ds.attrs["length_unit"] == "dm" and ds.attrs["ore_width_m"] == 0.4  # equal in both: global
-        assert list(ds.source_file.values) == ["a.nc", "b.nc"]
-        with xr.open_dataset(grids_dir / "a.nc") as a:
-            mine = ds.sel(scheme="D55-W40").sel(x=a.x, z=a.z, height_of_draw=a.height_of_draw)
-            assert np.array_equal(mine.log_discharge.values, a.log_discharge.values)
-            assert np.array_equal(mine.zone.values, a.zone.values)
-            assert np.array_equal(mine.inside.values, a.inside.values.astype(float))
-        d55 = ds.sel(scheme="D55-W40")
-        assert np.isnan(d55.log_discharge.sel(z=3.0)).all() and np.isnan(d55.inside.sel(x=3.0)).all()
-        assert np.isnan(d55.exp_z.values[3:]).all() and list(d55.exp_z.values[:3]) == [0, 1, 2]
-        assert np.isnan(ds.sel(scheme="D45-W40").inside.sel(height_of_draw=2.0)).all()
+    files = grid_files(grids_dir)
+    originals = []
+    for file in files:
+        with xr.open_dataset(file) as ds:
+            originals.append(ds.load())
+    assert not np.array_equal(originals[0].x.values, originals[1].x.values)  # what the old stack mangled
+    for original in originals:
+        label = original.attrs["scheme"]
+        mine = read_grid(path, label)
+        assert_identical(mine, original)  # data, coordinates, attributes
+        assert {n: v.dtype for n, v in mine.variables.items()} == {n: v.dtype for n, v in original.variables.items()}
+        assert mine.zone.dtype == np.int8
+        with xr.open_dataset(path, group=label) as plain:  # what a user types
+            assert_identical(plain.load(), original)
+    tree = xr.open_datatree(path)
+    root = tree.to_dataset()
+    assert list(root.label.values) == [o.attrs["scheme"] for o in originals] == sorted(tree.children)
+    assert list(root.source_file.values) == [f.name for f in files]
+    assert list(root.dip_deg.values) == [o.attrs["dip_deg"] for o in originals]
+    assert list(root.length_unit.values) == ["dm", "dm"] and root.attrs["comment"] == GRIDS_LAYOUT
 
 
-def test_grids_on_different_lattices_keep_their_own_coordinates(tmp_path):
-    write_grid(tmp_path / "a.nc", 55, "D55-W40", np.linspace(-2, 2, 5), [0.5, 1.0], [1.0], 2, 1.4)
-    write_grid(tmp_path / "b.nc", 45, "D45-W40", np.linspace(-2.03, 2.17, 7), [0.5, 1.0], [1.0], 2, 1.3)
-    ds, files, note = stack_grids(tmp_path)
-    assert note == "stacked 2 grid files" and ds.sizes["x_index"] == 7 and "x" not in ds.dims
-    assert ds.x.dims == ("scheme", "x_index")
-    assert np.isnan(ds.x.sel(scheme="D55-W40").values[5:]).all()
-    assert np.array_equal(ds.x.sel(scheme="D45-W40").values, np.linspace(-2.03, 2.17, 7))
+def compliance(path: Path) -> dict:
+    """compliance-checker's CF 1.8 complaints by priority (as tests/test_grids.py runs it).
+
+    Its group check looks up a dimension called "time" in every group and raises where
+    there is none; that exception is the checker's, so it alone is let through.
+    """
+    result = subprocess.run([str(BIN / "compliance-checker"), "--test", "cf:1.8", "-c", "lenient", "-f", "json",
+                             "-o", "-", str(path)], capture_output=True, text=True, timeout=120)
+    exceptions = [line for line in (result.stdout + result.stderr).splitlines() if line.startswith("cf:1.8.check_")]
+    assert exceptions in ([], ["cf:1.8.check_invalid_same_named_dimension_across_groups: 'time'"]), result.stdout
+    assert result.returncode == (2 if exceptions else 0), result.stdout + result.stderr
+    report = json.loads(result.stdout[result.stdout.index("{"):])["cf:1.8"]
+    return {level: {c["name"] for c in report[f"{level}_priorities"] if c["msgs"]}
+            for level in ("high", "medium", "low")}
+
+
+def test_the_grids_export_and_each_of_its_groups_are_cf_clean(exports, tmp_path):
+    path = next(p for p in exports["netcdf"] if p.name == GRIDS_FILE)
+    assert compliance(path) == {"high": set(), "medium": set(), "low": set()}
+    for label in xr.open_datatree(path).children:
+        alone = tmp_path / f"{label}.nc"
+        read_grid(path, label).to_netcdf(alone)  # the group as a file of its own
+        issues = compliance(alone)
+        # the grid files' one accepted complaint (tests/test_grids.py): axis="X" taken for a longitude
+        assert issues["high"] == set() and issues["medium"] <= {"§4.2 Longitude Coordinate"}
+        assert issues["low"] == set()
+
+
+def test_grids_in_different_units_keep_their_own_and_one_label_twice_names_groups_by_file(tmp_path):
+    write_grid(tmp_path / "a.nc", 55, "D55-W40", [0.0, 1.0], [0.5], [1.0], 1, 1.4)
+    ds = xr.open_dataset(tmp_path / "a.nc").load()
+    ds.attrs["length_unit"] = "cm"
+    ds.to_netcdf(tmp_path / "b.nc")
+    index, groups, files, note = stack_grids(tmp_path)
+    assert note == "collected 2 grid files" and list(groups) == ["a", "b"] and len(files) == 2
+    assert list(index.length_unit.values) == ["dm", "cm"] and list(index.label.values) == ["a", "b"]
+    assert groups["b"].attrs["length_unit"] == "cm"
 
 
 def test_no_grids_is_a_note_not_an_error_and_a_stale_stack_is_removed(url, tmp_path):
@@ -187,15 +245,6 @@ def test_no_grids_is_a_note_not_an_error_and_a_stale_stack_is_removed(url, tmp_p
     missing = tmp_path / "no_such_grids"
     assert manifest["notes"] == [f"no theoretical grids in {missing} (*.nc): {GRIDS_FILE} not written"]
     assert manifest["inputs"]["grids"] == []
-
-
-def test_grids_in_different_units_are_not_stacked(tmp_path):
-    write_grid(tmp_path / "a.nc", 55, "D55-W40", [0.0, 1.0], [0.5], [1.0], 1, 1.4)
-    ds = xr.open_dataset(tmp_path / "a.nc").load()
-    ds.attrs["length_unit"] = "cm"
-    ds.to_netcdf(tmp_path / "b.nc")
-    stacked, files, note = stack_grids(tmp_path)
-    assert stacked is None and len(files) == 2 and "different length units (cm, dm)" in note
 
 
 def test_parameters_can_be_exported_in_another_length_unit(url, tmp_path, db_path):
@@ -236,3 +285,99 @@ def test_fit_rows_in_the_export_match_all_fits(exports, db_path):
     pooled = fits_all[fits_all["repetition"].isna()]
     assert len(pooled) == 4 and pooled["is_default"].sum() == 2
     assert all(math.isfinite(v) for v in fits_all["alpha"])
+
+
+# --- values as recorded (sample data) and the formats' requirements -------------------
+
+SAMPLE = ROOT / "sample_data"
+SAMPLE_TESTS = ("D55-W40-R1", "D55-W40-R2", "D45-W40-R1")
+
+
+@pytest.fixture(scope="module")
+def sample_csv(tmp_path_factory):
+    """Some of the bundled sample tests, ingested only (no fits), exported as CSV."""
+    folder = tmp_path_factory.mktemp("sample")
+    url = f"sqlite:///{folder / 'drawlab.db'}"
+    engine = make_engine(url)
+    try:
+        upgrade_to_head(engine)
+        ingest_paths(engine, [SAMPLE / name for name in SAMPLE_TESTS], echo=quiet, echo_err=quiet)
+    finally:
+        engine.dispose()
+    export_all(url, folder / "csv", "csv", None)
+    return folder / "csv"
+
+
+def recorded_masses(test_id):
+    """The step masses of draws.csv as written (kg), and their running sums in exact decimals."""
+    lines = (SAMPLE / test_id / "draws.csv").read_text().splitlines()[1:]
+    masses = [decimal.Decimal(line.split(",")[1]) for line in lines]
+    sums, total = [], decimal.Decimal(0)
+    for m in masses:
+        total += m
+        sums.append(total)
+    return masses, sums
+
+
+def csv_text_rows(path):
+    import csv
+
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_csv_writes_integers_as_integers_and_null_steps_empty(sample_csv):
+    rows = csv_text_rows(sample_csv / "marker_discharge.csv")
+    steps = [r["step"] for r in rows]
+    assert "" in steps and all(s == "" or s.isdigit() for s in steps)  # 40, never 40.0
+    assert {r["drawn"] for r in rows} == {"0", "1"}
+    tests = csv_text_rows(sample_csv / "tests.csv")
+    assert all(r[c].isdigit() for r in tests for c in ("repetition", "n_markers", "n_drawn", "n_steps"))
+    assert pd.read_csv(sample_csv / "marker_discharge.csv")["step"].dropna().map(float.is_integer).all()
+
+
+def test_csv_writes_masses_as_recorded(sample_csv):
+    rows = csv_text_rows(sample_csv / "marker_discharge.csv")
+    tests = {r["test_id"]: r for r in csv_text_rows(sample_csv / "tests.csv")}
+    assert set(tests) == set(SAMPLE_TESTS)
+    for test_id in SAMPLE_TESTS:
+        masses, sums = recorded_masses(test_id)
+        places = max(-m.as_tuple().exponent for m in masses)
+        exact = {decimal.Decimal(0)} | set(sums)
+        mine = [r for r in rows if r["test_id"] == test_id]
+        written = [r[c] for r in mine for c in ("mass_lo_kg", "mass_hi_kg") if r[c]]
+        assert all(len(w.split(".")[1]) <= places for w in written), test_id  # no 78.80599999999998
+        assert {decimal.Decimal(w) for w in written} <= exact, test_id  # the recorded sums, digit for digit
+        assert decimal.Decimal(tests[test_id]["total_mass_kg"]) == sums[-1]
+        by_step = {int(r["step"]): decimal.Decimal(r["mass_hi_kg"]) for r in mine if r["step"]}
+        assert all(by_step[step] == sums[step - 1] for step in by_step)
+    manifest = json.loads((sample_csv / MANIFEST_FILE).read_text())
+    assert "decimals of the test's recorded step masses" in manifest["values"]["masses"]
+
+
+def test_recorded_decimals():
+    assert recorded_decimals(np.array([1.816, 2.0, 2.035])) == 3
+    assert recorded_decimals(np.array([1234.5 / 1000])) == 4  # grams in kg: 1.2345
+    assert recorded_decimals(np.array([0.1 + 0.2])) == 1  # float noise is not a decimal
+    assert recorded_decimals(np.array([1 / 3])) == 9 and recorded_decimals(np.array([np.nan, 2.0])) == 0
+
+
+def test_parquet_without_pyarrow_writes_nothing_and_says_what_to_install(url, tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "pyarrow", None)  # as on a machine without it
+    out = tmp_path / "out"
+    assert export_command("parquet", out, url) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "pyarrow" in err and "pip install pyarrow" in err
+    assert not out.exists()
+
+
+def test_an_unknown_format_writes_nothing(url, tmp_path, capsys):
+    assert export_command("xlsx", tmp_path / "out", url) == 2
+    assert "unknown format 'xlsx'" in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
+def test_pyarrow_is_a_default_dependency():
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    assert any(d.startswith("pyarrow") for d in project["dependencies"])
+    installed = importlib.metadata.requires("drawlab")  # what `pip install -e .` recorded
+    assert any(r.startswith("pyarrow") and "extra" not in r for r in installed)
