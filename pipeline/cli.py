@@ -319,6 +319,125 @@ def export(
     raise typer.Exit(export_command(fmt, out, db))
 
 
+CatalogFormat = Annotated[str, typer.Option("--format", help="table, csv or json.")]
+
+
+def _catalog_cell(value) -> str:
+    if value is None:
+        return ""
+    return format(value, ".6g") if isinstance(value, float) else str(value)
+
+
+def _render_sections(sections, fmt: str) -> None:
+    """Sections of pipeline.catalog as rich tables, CSV (``# title`` before each when several) or JSON."""
+    import json
+
+    from pipeline.query import _plain, write_rows
+
+    if fmt == "json":
+        data = {s.title: (s.as_dicts()[0] if s.record else s.as_dicts()) for s in sections}
+        out = next(iter(data.values())) if len(sections) == 1 else data
+        typer.echo(json.dumps(out, indent=1, default=_plain))
+    elif fmt == "csv":
+        for i, section in enumerate(sections):
+            if len(sections) > 1:
+                sys.stdout.write(("\n" if i else "") + f"# {section.title}\n")
+            write_rows(list(section.columns), list(section.rows), "csv", sys.stdout)
+    elif not sys.stdout.isatty():  # a pipe or a file: plain aligned text, nothing cut to a width
+        for i, section in enumerate(sections):
+            sys.stdout.write(("\n" if i else "") + f"{section.title}\n")
+            if section.record:
+                width = max(len(c) for c in section.columns)
+                for name, value in zip(section.columns, section.rows[0]):
+                    sys.stdout.write(f"  {name.ljust(width)}  {_catalog_cell(value)}".rstrip() + "\n")
+            else:
+                write_rows(list(section.columns), list(section.rows), "table", sys.stdout)
+    else:
+        from rich.console import Console
+        from rich.table import Table
+
+        console = Console()
+        for section in sections:
+            table = Table(title=section.title, title_justify="left")
+            if section.record:
+                table.add_column("field")
+                table.add_column("value", overflow="fold")
+                for name, value in zip(section.columns, section.rows[0]):
+                    table.add_row(name, _catalog_cell(value))
+            else:
+                for name in section.columns:
+                    numeric = all(isinstance(r[section.columns.index(name)], (int, float)) for r in section.rows
+                                  if r[section.columns.index(name)] is not None)
+                    table.add_column(name, justify="right" if numeric and section.rows else "left")
+                for row in section.rows:
+                    table.add_row(*(_catalog_cell(v) for v in row))
+                table.caption = f"{len(section.rows)} row{'s' if len(section.rows) != 1 else ''}"
+            console.print(table)
+
+
+def _catalog(read, db: str | None, fmt: str) -> int:
+    """Run ``read(session)`` on a read-only session and render its sections; the exit code."""
+    from sqlalchemy import text
+    from sqlalchemy.exc import SQLAlchemyError
+    from sqlalchemy.orm import Session
+
+    from pipeline.catalog import CatalogError
+    from pipeline.db import display_url, resolve_url
+    from pipeline.query import FORMATS, read_only_engine
+
+    if fmt not in FORMATS:
+        typer.echo(f"error: unknown format {fmt!r}; known: {', '.join(FORMATS)}", err=True)
+        return 2
+    url = resolve_url(db)
+    try:
+        engine = read_only_engine(url)
+    except (FileNotFoundError, ValueError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        return 2
+    try:
+        with Session(engine) as session:
+            if engine.dialect.name != "sqlite":
+                session.execute(text("SET TRANSACTION READ ONLY"))
+            sections = read(session)
+            session.rollback()
+    except CatalogError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        return 2
+    except SQLAlchemyError as exc:
+        typer.echo(f"error: reading {display_url(url)} failed: {exc}", err=True)
+        return 1
+    finally:
+        engine.dispose()
+    _render_sections(sections if isinstance(sections, list) else [sections], fmt)
+    return 0
+
+
+@app.command()
+def tests(
+    test_id: Annotated[Optional[str], typer.Argument(help="One test's detail, e.g. D55-W40-R1.")] = None,
+    db: DbOption = None,
+    fmt: CatalogFormat = "table",
+) -> None:
+    """List the stored tests (markers, drawn, steps, total mass, stale, warnings), or show one test."""
+    from pipeline import catalog
+
+    raise typer.Exit(_catalog(lambda s: catalog.describe_test(s, test_id) if test_id else catalog.list_tests(s),
+                              db, fmt))
+
+
+@app.command()
+def schemes(
+    label: Annotated[Optional[str], typer.Argument(help="One scheme's detail, e.g. D55-W40.")] = None,
+    db: DbOption = None,
+    fmt: CatalogFormat = "table",
+) -> None:
+    """List the schemes (tests, default fit status, z_L and its source, last analysed), or show one."""
+    from pipeline import catalog
+
+    raise typer.Exit(_catalog(lambda s: catalog.describe_scheme(s, label) if label else catalog.list_schemes(s),
+                              db, fmt))
+
+
 @app.command()
 def report(
     out: Annotated[Path, typer.Option("--out", help="The report goes to OUT/report/.")] = Path("out"),
