@@ -313,7 +313,7 @@ def export(
     out: Annotated[Path, typer.Option("--out", help="Exports go to OUT/export/FORMAT/.")] = Path("out"),
     db: DbOption = None,
 ) -> None:
-    """Export fits, marker discharges, IEZ points and agreement as tidy tables, plus the stacked grids."""
+    """Export fits, marker discharges, IEZ points and agreement as tidy tables, plus every grid as a netCDF group."""
     from pipeline.export import export_command
 
     raise typer.Exit(export_command(fmt, out, db))

@@ -61,7 +61,8 @@ GRIDS_LAYOUT = (
     "one netCDF group per scheme, named by its label (e.g. D55-W40), holding that scheme's grid file "
     "unchanged: its dimensions, coordinates, variables with their dtypes (zone int8), attributes and fill "
     "values; read one with xarray.open_dataset(path, group='D55-W40') or all with xarray.open_datatree(path). "
-    "The root group lists them on dimension scheme: label (the group's name), source_file, length_unit, dip_deg, ore_width_m.")
+    "The root group lists them on dimension scheme: label (the group's name), source_file, length_unit, dip_deg, "
+    "ore_width_m.")
 VALUE_RULES = {
     "integers": "integer columns are written as integers; NULL is an empty CSV cell, a null in Parquet "
                 "(nullable int64) and the variable's _FillValue in netCDF",

@@ -195,3 +195,35 @@ def test_on_both_backends(engine, db_url, tmp_path):
     assert code == 0 and [r["test_id"] for r in json.loads(out)] == ["D55-W40-R1", "D55-W40-R2"]
     with engine.connect() as connection:  # the command left nothing behind
         assert connection.execute(text("SELECT COUNT(*) FROM test")).scalar() == 2
+
+
+def documented_columns(markdown: str) -> dict[str, set[str]]:
+    """Every backticked name in the first cell of a column table, per ``## `view` `` section;
+    ``<p>_se`` stands for each fitted parameter's."""
+    import re
+
+    sections, current = {}, None
+    for line in markdown.splitlines():
+        if m := re.match(r"^## `([^`]+)`", line):
+            current = sections.setdefault(m.group(1), set())
+        elif current is not None and line.startswith("| `"):
+            for name in re.findall(r"`([^`]+)`", line.split("|")[1]):
+                expanded = [name.replace("<p>", p) for p in ("alpha", "beta", "alpha1", "beta1", "f", "sigma")]
+                current.update(expanded if "<p>" in name else [name])
+    return sections
+
+
+def test_docs_views_md_lists_every_column_of_every_view(session):
+    from pathlib import Path
+
+    from sqlalchemy import inspect
+
+    docs = documented_columns((Path(__file__).resolve().parents[1] / "docs" / "views.md").read_text())
+    inspector = inspect(session.connection())
+    views = inspector.get_view_names()
+    assert {"test_warning", "suspect_marker"} <= set(views)
+    for view in views:
+        section = view if view in docs else max((d for d in docs if view.startswith(d)), key=len)
+        columns = [c["name"] for c in inspector.get_columns(view)]
+        assert "scheme" in columns, view
+        assert set(columns) <= docs[section], (view, set(columns) - docs[section])

@@ -117,6 +117,7 @@ def test_every_table_round_trips_with_units_in_its_column_names(exports, fmt, db
         df = read_back(paths[names.index(f"{table}{suffix}")], fmt)
         n = sql_rows(db_path, f"SELECT COUNT(*) AS n FROM {view}")[0]["n"]
         assert len(df) == n == rows[f"{table}{suffix}"] and n > 0, table
+        assert "scheme" in df.columns and set(df["scheme"]) == {"D55-W40", "D45-W40"}, table
     fits = read_back(paths[0], fmt)
     for column in ("dip_deg", "ore_width_m", "z_l_dm", "z_l_ci_low_dm", "beta_dm_pow_2_minus_alpha",
                    "beta_ci_high_dm_pow_2_minus_alpha", "beta1_se_dm_pow_2_minus_alpha1", "alpha", "f", "r_a",
@@ -145,7 +146,8 @@ def test_manifest_says_what_from_which_inputs_when_and_by_which_code(exports, ur
     assert abs((dt.datetime.now(dt.UTC) - created).total_seconds()) < 600
     tests = sql_rows(db_path, "SELECT test_id, content_sha256 FROM test_summary")
     assert sorted(manifest["inputs"]["tests"], key=lambda t: t["test_id"]) == sorted(tests, key=lambda t: t["test_id"])
-    assert {g["file"].rsplit("/", 1)[-1] for g in manifest["inputs"]["grids"]} == {p.name for p in grids_dir.glob("*.nc")}
+    read = {g["file"].rsplit("/", 1)[-1] for g in manifest["inputs"]["grids"]}
+    assert read == {p.name for p in grids_dir.glob("*.nc")}
     codes = {r["code_version"] for r in sql_rows(db_path, "SELECT code_version FROM fit_result")}
     assert manifest["code_versions"] == sorted(codes)
     for entry in manifest["files"]:
