@@ -301,7 +301,7 @@ def grid_index(labels: list[str], datasets: list[xr.Dataset], files: list[Path])
     )
 
 
-def stack_grids(grids_dir: Path | None) -> tuple[xr.Dataset | None, dict[str, xr.Dataset], list[Path], str]:
+def collect_grids(grids_dir: Path | None) -> tuple[xr.Dataset | None, dict[str, xr.Dataset], list[Path], str]:
     """Every ``grids_dir/*.nc`` as it is, keyed by scheme label, and the root index (``GRIDS_LAYOUT``).
 
     Returns (index dataset or None, {label: grid}, files read, note). A label is the grid's
@@ -385,7 +385,7 @@ def export_all(url: str, out_dir: Path, fmt: str = "csv", grids_dir: Path | None
         tables, unit = read_tables(engine, length_unit)
     finally:
         engine.dispose()
-    grid_index_ds, groups, grid_files, note = stack_grids(grids_dir)
+    grid_index_ds, groups, grid_files, note = collect_grids(grids_dir)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     written, entries, notes = [], [], [note]

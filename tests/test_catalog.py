@@ -227,3 +227,43 @@ def test_docs_views_md_lists_every_column_of_every_view(session):
         columns = [c["name"] for c in inspector.get_columns(view)]
         assert "scheme" in columns, view
         assert set(columns) <= docs[section], (view, set(columns) - docs[section])
+
+
+def test_a_database_older_than_the_labels_is_one_line_and_exit_2(tmp_path):
+    from pipeline.db import downgrade_to, upgrade_to_head
+
+    url = f"sqlite:///{tmp_path / 'old.db'}"
+    engine = make_engine(url)
+    upgrade_to_head(engine)
+    downgrade_to(engine, "0002")
+    engine.dispose()
+    code, out, err = run("schemes", "--db", url)
+    assert code == 2 and out == "" and err.count("\n") == 1 and "run `drawlab init`" in err
+
+
+def test_on_a_terminal_the_lists_are_rich_tables(db_path):
+    import os
+    import pty
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    main, child = pty.openpty()
+    env = {**os.environ, "COLUMNS": "200", "TERM": "xterm"}
+    drawlab = Path(sys.executable).parent / "drawlab"
+    process = subprocess.run([str(drawlab), "schemes", "--db", f"sqlite:///{db_path}"], stdout=child,
+                             stderr=subprocess.PIPE, env=env, timeout=120)
+    os.close(child)
+    chunks = []
+    while True:
+        try:
+            chunk = os.read(main, 65536)
+        except OSError:  # the terminal's other side is closed: all read
+            break
+        if not chunk:
+            break
+        chunks.append(chunk)
+    os.close(main)
+    screen = b"".join(chunks).decode()
+    assert process.returncode == 0, process.stderr
+    assert "┏" in screen and "last_analysed_utc" in screen and "D45-W40" in screen and "3 rows" in screen

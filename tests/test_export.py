@@ -23,7 +23,7 @@ from xarray.testing import assert_identical
 from pipeline import __version__
 from pipeline.db import display_url, make_engine, upgrade_to_head
 from pipeline.export import (GRIDS_FILE, GRIDS_LAYOUT, MANIFEST_FILE, TABLE_SQL, VALUE_RULES, column_unit,
-                             export_all, export_command, read_grid, recorded_decimals, stack_grids)
+                             export_all, export_command, read_grid, recorded_decimals, collect_grids)
 from pipeline.gridstore import write_default_grids
 from pipeline.ingest import ingest_paths
 from pipeline.simulate import table1_schemes
@@ -231,7 +231,7 @@ def test_grids_in_different_units_keep_their_own_and_one_label_twice_names_group
     ds = xr.open_dataset(tmp_path / "a.nc").load()
     ds.attrs["length_unit"] = "cm"
     ds.to_netcdf(tmp_path / "b.nc")
-    index, groups, files, note = stack_grids(tmp_path)
+    index, groups, files, note = collect_grids(tmp_path)
     assert note == "collected 2 grid files" and list(groups) == ["a", "b"] and len(files) == 2
     assert list(index.length_unit.values) == ["dm", "cm"] and list(index.label.values) == ["a", "b"]
     assert groups["b"].attrs["length_unit"] == "cm"
@@ -383,3 +383,20 @@ def test_pyarrow_is_a_default_dependency():
     assert any(d.startswith("pyarrow") for d in project["dependencies"])
     installed = importlib.metadata.requires("drawlab")  # what `pip install -e .` recorded
     assert any(r.startswith("pyarrow") and "extra" not in r for r in installed)
+
+
+def test_integers_and_masses_as_recorded_on_both_backends(engine, db_url, tmp_path):
+    """SQLite and PostgreSQL give the same CSV: steps as integers or empty, masses with one decimal."""
+    from tests.labfiles import write_test_folder
+
+    masses = (0.1, 0.1, 0.1, 0.1, 0.2, 0.1)  # running sums 0.30000000000000004, 0.6000000000000001, ...
+    write_test_folder(tmp_path / "in", draws=list(enumerate(masses, start=1)))
+    ingest_paths(engine, [tmp_path / "in"], echo=quiet, echo_err=quiet)
+    export_all(db_url, tmp_path / "csv", "csv", None)
+    rows = csv_text_rows(tmp_path / "csv" / "marker_discharge.csv")
+    assert [r["step"] for r in rows if r["marker_id"] in ("L01-M01", "L01-M02", "L01-M03")] == ["1", "2", ""]
+    assert {r["step"] for r in rows if r["step"]} == {"1", "2", "4", "5"}
+    assert {r["mass_lo_kg"] for r in rows if r["step"]} == {"0.0", "0.1", "0.3", "0.4"}
+    assert {r["mass_hi_kg"] for r in rows if r["step"]} == {"0.1", "0.2", "0.4", "0.6"}
+    assert {r["mass_lo_kg"] for r in rows if not r["step"]} == {"0.7"}
+    assert csv_text_rows(tmp_path / "csv" / "tests.csv")[0]["total_mass_kg"] == "0.7"
