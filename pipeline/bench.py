@@ -1,27 +1,33 @@
-"""Benchmarks of the closed forms, the IEZ outline, the fits and the pipeline (issue 8).
+"""Benchmarks of the closed forms, the IEZ outline, the fits and the pipeline (issues 8, 17).
 
 Four cases; each prints a table, adds JSON rows ``{case, method, tolerance, n_points,
-seconds, seconds_per_point, max_rel_error, ...}`` and draws a PNG of time against error
-(``scaling``: time against size) into ``out``:
+seconds, seconds_per_point, max_rel_error, reference, ...}`` and draws a PNG of time against
+error (``scaling``: time against size) into ``out``. Every error figure names what it is
+measured against in ``reference``:
 
-- ``discharge``: ln Q0 in closed form (``log_discharge``) against the paper's numerical
-  route (``log_discharge_reference``) at several rtol; errors are |d ln Q0| (the relative
-  error of Q0) against THEORY.md's closed forms in 50-digit mpmath, on points where Q0 is
-  a finite double. Parameters from a box around Table 1 read in dm; markers up to 6 dm
-  high and within 3 flow widths of the flow axis.
-- ``outline``: the IEZ by direct solve (``iez_outline``, the truth; checked against
-  ln Q0 == ln Q_F) against contouring a sampled ln Q0 grid (contourpy) at several
-  resolutions; error = largest horizontal distance [dm], relative to the IEZ half-width.
+- ``discharge``: ln Q0 in closed form (``log_discharge``) against the numerical route
+  (``log_discharge_reference``: trace ODE and quadrature, solve_ivp at rtol 1e-12), the
+  independent reference for the formula; and against the same closed forms in 50-digit
+  mpmath, which measures floating-point error only. The numerical route's own convergence:
+  rtol 1e-6 and 1e-9 against 1e-12, and 1e-12 against 1e-13. Errors are |d ln Q0| (the
+  relative error of Q0) on points where Q0 is a finite double. Parameters from a box around
+  Table 1 read in dm; markers up to 6 dm high and within 3 flow widths of the flow axis.
+- ``outline``: the IEZ by direct solve (``iez_outline``) against bisection on the numerical
+  route (on each level, x where the numerical ln Q0 equals that of the apex, ln Q_F, also
+  numerical); contouring a sampled ln Q0 grid (contourpy) at several resolutions against
+  the direct solve. Error = largest horizontal distance [dm], relative to the IEZ half-width.
 - ``fit``: ``paper`` and ``censored`` across scatter sigma and marker row spacing, a few
-  seeds of three pooled repetitions each; errors are relative parameter errors.
+  seeds of three pooled repetitions each; errors are relative parameter errors against the
+  simulation's truth.
 - ``scaling``: simulate + ingest (temp SQLite) + analyse against tests and markers, and
-  ln Q0 over n x n grids from per-level factors; fitted log-log exponents; the grid
-  throughput target, why it is missed, a bit-identical faster ``combine`` candidate, and
-  the BLAS build and threads in use (measured again without OPENBLAS_CORETYPE/L2_SIZE).
+  ln Q0 over n x n grids by the grid path (per-level factors, ``combine``) against a plain
+  broadcast formula written here from the closed forms (values: largest |d ln Q0|; time);
+  fitted log-log exponents; the grid throughput target and the BLAS build and threads in
+  use (measured again without OPENBLAS_CORETYPE/L2_SIZE).
 
-Targets: closed form >= 1000x faster per point than the reference, with |d ln Q0| <=
-1e-10; a grid at >= 50 M points/s on one core. Speed figures depend on machine load (the
-load average is printed). Run: ``python -m pipeline.bench [--quick] [--json P] [--out D]``.
+Targets: closed form >= 1000x faster per point than the numerical route, with |d ln Q0| <=
+1e-10 against it; a grid at >= 50 M points/s on one core. Speed figures depend on machine
+load (the load average is printed). Run: ``python -m pipeline.bench [--quick] [--json P] [--out D]``.
 """
 
 from __future__ import annotations
@@ -42,13 +48,28 @@ import numpy as np
 
 from pipeline.theory import (TwoZoneParams, iez_outline, level_coefficients, log_apex_discharge, log_discharge,
                              log_discharge_reference)
-from pipeline.theory.discharge import LevelCoefficients, combine
+from pipeline.theory.discharge import combine
 
 CASES = ("discharge", "outline", "fit", "scaling")
 TARGET_SPEEDUP = 1000.0
 TARGET_REL_ERROR = 1e-10
 TARGET_GRID_POINTS_PER_S = 50e6
 RTOLS = (1e-6, 1e-9, 1e-12)
+REFERENCE_RTOL = 1e-12  # the numerical route's tightest tolerance: the closed form's reference
+CONVERGENCE_RTOL = 1e-13  # what the tightest tolerance itself is compared with
+
+
+def numerical_reference(rtol: float) -> str:
+    return f"numerical route (solve_ivp, rtol {rtol:g})"
+
+
+# what every error figure is measured against (the rows' ``reference`` field)
+REF_NUMERICAL = numerical_reference(REFERENCE_RTOL)
+REF_50_DIGITS = "closed form at 50 digits (float error only)"
+REF_BISECTION = "bisection on the numerical route"
+REF_PLAIN = "plain broadcast formula"
+REF_DIRECT = "direct solve (iez_outline)"
+REF_TRUTH = "simulation truth (known parameters)"
 LN_MAX, LN_TINY = math.log(np.finfo(float).max), math.log(np.finfo(float).tiny)
 # a box around Table 1 read in dm (z_L ours, as in pipeline.simulate)
 BOX = dict(alpha=(0.6, 1.5), beta=(0.6, 6.0), alpha1=(0.2, 0.5), beta1=(0.85, 1.05), f=(2.5, 3.7),
@@ -91,7 +112,7 @@ def marker_points(p: TwoZoneParams, rng: np.random.Generator, n: int, widths: fl
 
 
 def ln_q0_mp(x0: float, z0: float, p: TwoZoneParams, digits: int = 50) -> float:
-    """THEORY.md's closed forms of ln Q0 [ln dm**2] evaluated verbatim in ``digits`` digits."""
+    """The closed forms of ln Q0 [ln dm**2] (``pipeline.theory.discharge``) evaluated verbatim in ``digits`` digits."""
     import mpmath as mp
 
     with mp.workdps(digits):
@@ -114,45 +135,66 @@ def _finite_q0(ln_q: np.ndarray) -> np.ndarray:
     return (ln_q < LN_MAX) & (ln_q > LN_TINY)
 
 
+def _reference_values(pts, rtol: float) -> tuple[list[float], float]:
+    """ln Q0 by the numerical route at ``rtol`` for each (x, z, p), and the seconds it took."""
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():  # the ODE's rejected trial steps may overflow exp(): retried
+        warnings.simplefilter("ignore", RuntimeWarning)
+        got = [log_discharge_reference(x, z, p, rtol=rtol) for x, z, p in pts]
+    return got, time.perf_counter() - t0
+
+
+def _max_diff(a, b) -> float:
+    return float(np.max(np.abs(np.asarray(a, float) - np.asarray(b, float))))
+
+
 def bench_discharge(quick: bool) -> list[dict]:
+    """The closed form against the numerical route (independent) and against itself at 50
+    digits (float error only); the numerical route's convergence against its tightest rtol."""
     rng = np.random.default_rng(8)
     n_sets, n_per_set, repeats = (2, 100_000, 5) if quick else (8, 1_000_000, 15)
-    n_mp, n_ref = (200, 5) if quick else (2000, 30)
+    n_mp, n_ref = (200, 10) if quick else (2000, 30)
     sets = box_params(rng, n_sets)
     seconds, n_total = 0.0, 0
     for p in sets:
         x, z = marker_points(p, rng, n_per_set)
         seconds += best_of(lambda: log_discharge(x, z, p), repeats)
         n_total += x.size
-    # errors against 50 digits, on points where Q0 is a finite double
-    errs, ref_pts = [], []
+    # points where Q0 is a finite double (the 50-digit value decides)
+    float_errs, ref_pts = [], []
     for i in range(n_mp):
         p = sets[i % n_sets]
         x, z = (float(v[0]) for v in marker_points(p, rng, 1))
         want = ln_q0_mp(x, z, p)
         if not _finite_q0(np.array(want)):
             continue
-        errs.append(abs(float(log_discharge(x, z, p)) - want))
+        float_errs.append(abs(float(log_discharge(x, z, p)) - want))
         if len(ref_pts) < n_ref:
-            ref_pts.append((x, z, p, want))
-    cf = row("discharge", "closed_form", None, n_total, seconds, max(errs), n_error_points=len(errs),
-             repeats=repeats, error_unit="|d ln Q0|")
-    rows = [cf]
+            ref_pts.append((x, z, p))
+    by_rtol = {rtol: _reference_values(ref_pts, rtol) for rtol in (*RTOLS, CONVERGENCE_RTOL)}
+    truth = by_rtol[REFERENCE_RTOL][0]
+    closed = [float(log_discharge(x, z, p)) for x, z, p in ref_pts]
+    unit = dict(error_unit="|d ln Q0|", repeats=repeats)
+    cf = row("discharge", "closed_form", None, n_total, seconds, _max_diff(closed, truth),
+             n_error_points=len(ref_pts), reference=REF_NUMERICAL, **unit)
+    cf_float = row("discharge", "closed_form_float64", None, n_total, seconds, max(float_errs),
+                   n_error_points=len(float_errs), reference=REF_50_DIGITS, **unit)
+    rows = [cf, cf_float]
     for rtol in RTOLS:
-        t0 = time.perf_counter()
-        with warnings.catch_warnings():  # the ODE's rejected trial steps may overflow exp(): retried
-            warnings.simplefilter("ignore", RuntimeWarning)
-            got = [log_discharge_reference(x, z, p, rtol=rtol) for x, z, p, _ in ref_pts]
-        sec = time.perf_counter() - t0
-        err = max(abs(g - w) for g, (*_, w) in zip(got, ref_pts))
-        r = row("discharge", "reference", rtol, len(ref_pts), sec, err, n_error_points=len(ref_pts),
-                error_unit="|d ln Q0|")
+        got, sec = by_rtol[rtol]
+        # convergence: each rtol against the tightest one, the tightest against a tighter run
+        against = CONVERGENCE_RTOL if rtol == REFERENCE_RTOL else REFERENCE_RTOL
+        r = row("discharge", "reference", rtol, len(ref_pts), sec, _max_diff(got, by_rtol[against][0]),
+                n_error_points=len(ref_pts), reference=numerical_reference(against), error_unit="|d ln Q0|")
         r["speedup_closed_form"] = r["seconds_per_point"] / cf["seconds_per_point"]
         rows.append(r)
-    slowest_ok = min(r["speedup_closed_form"] for r in rows[1:])
-    cf["target"] = f">= {TARGET_SPEEDUP:g}x faster than the reference at every rtol, |d ln Q0| <= {TARGET_REL_ERROR:g}"
-    cf["target_met"] = bool(slowest_ok >= TARGET_SPEEDUP and cf["max_rel_error"] <= TARGET_REL_ERROR)
+    slowest_ok = min(r["speedup_closed_form"] for r in rows[2:])
+    cf["target"] = (f">= {TARGET_SPEEDUP:g}x faster than the reference at every rtol, |d ln Q0| <= "
+                    f"{TARGET_REL_ERROR:g} against the {REF_NUMERICAL} and the {REF_50_DIGITS}")
+    cf["target_met"] = bool(slowest_ok >= TARGET_SPEEDUP and cf["max_rel_error"] <= TARGET_REL_ERROR
+                            and cf_float["max_rel_error"] <= TARGET_REL_ERROR)
     cf["speedup_min"] = slowest_ok
+    cf["max_float_error"] = cf_float["max_rel_error"]
     return rows
 
 
@@ -177,6 +219,57 @@ def contour_crossings(lines: list[np.ndarray], levels: np.ndarray) -> tuple[np.n
     return left, right
 
 
+def bisect_boundary(x_guess: float, z: float, ln_qf: float, side: int, p: TwoZoneParams, scale: float,
+                    rel_start: float = 1e-7, rel_stop: float = 1e-8, rtol: float = REFERENCE_RTOL) -> float:
+    """x [L] where the numerical route's ln Q0 equals ``ln_qf`` on level ``z``, on ``side`` (+1
+    right, -1 left) of the flow axis.
+
+    The bracket starts at ``x_guess`` +- ``rel_start * scale`` and grows until the numerical
+    route changes sign across it (so a wrong guess costs evaluations, not accuracy); it is
+    halved until ``rel_stop * scale`` wide, and the crossing interpolated linearly inside.
+    """
+    axis = float(max(0.0, (z - p.z_l) * p.cot_dip))
+
+    def excess(x: float) -> float:
+        return log_discharge_reference(x, z, p, rtol=rtol) - ln_qf
+
+    def clip(x: float) -> float:  # stay on this side of the axis, where ln Q0 is monotone in x
+        return max(x, axis) if side > 0 else min(x, axis)
+
+    half_width = rel_start * scale
+    for _ in range(40):
+        lo, hi = clip(x_guess - half_width), clip(x_guess + half_width)
+        f_lo, f_hi = excess(lo), excess(hi)
+        if (f_lo <= 0.0) != (f_hi <= 0.0):
+            break
+        half_width *= 16.0
+    else:
+        raise RuntimeError(f"no crossing of ln Q_F near x = {x_guess} on level z = {z}")
+    while hi - lo > rel_stop * scale:
+        mid = 0.5 * (lo + hi)
+        f_mid = excess(mid)
+        if (f_mid <= 0.0) == (f_lo <= 0.0):
+            lo, f_lo = mid, f_mid
+        else:
+            hi, f_hi = mid, f_mid
+    return lo + (hi - lo) * f_lo / (f_lo - f_hi)
+
+
+def outline_reference(height: float, z: np.ndarray, p: TwoZoneParams, left: np.ndarray, right: np.ndarray,
+                      scale: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """IEZ boundary by bisection on the numerical route at levels ``z`` [L]: (left, right, ln Q_F).
+
+    Q_F too comes from the numerical route (at the apex). ``left``/``right`` only seed the brackets.
+    """
+    apex_x = float(max(0.0, (height - p.z_l) * p.cot_dip))
+    with warnings.catch_warnings():  # the ODE's rejected trial steps may overflow exp(): retried
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ln_qf = log_discharge_reference(apex_x, height, p, rtol=REFERENCE_RTOL)
+        ref_left = np.array([bisect_boundary(float(x), float(zz), ln_qf, -1, p, scale) for x, zz in zip(left, z)])
+        ref_right = np.array([bisect_boundary(float(x), float(zz), ln_qf, +1, p, scale) for x, zz in zip(right, z)])
+    return ref_left, ref_right, ln_qf
+
+
 def bench_outline(quick: bool) -> list[dict]:
     import contourpy
 
@@ -185,6 +278,7 @@ def bench_outline(quick: bool) -> list[dict]:
     schemes = [table1_schemes()[0], table1_schemes()[5]]  # 55/40 and 45/40, dm
     resolutions = (50, 100, 200) if quick else (50, 100, 200, 400, 800, 1600)
     n_levels, repeats = (200, 3) if quick else (1000, 7)
+    checked = (0.8,) if quick else (0.25, 0.6, 0.9)  # levels bisected, as shares of the height
     rows = []
     for spec in schemes:
         p = spec.params
@@ -192,13 +286,21 @@ def bench_outline(quick: bool) -> list[dict]:
             z = np.linspace(0.02 * height, 0.95 * height, n_levels)
             sec = best_of(lambda: iez_outline(height, z, p), repeats)
             left, right = iez_outline(height, z, p)
-            ln_qf = float(log_apex_discharge(height, p))
-            iso = max(np.max(np.abs(log_discharge(side, z, p) - ln_qf)) for side in (left, right))
             half = 0.5 * float(np.max(right - left))
             label = dict(scheme=spec.scheme_code(), height_dm=height)
-            rows.append(row("outline", "direct", 4e-16, n_levels, sec, iso / max(1.0, abs(ln_qf)), levels=n_levels,
-                            iso_error=iso, max_abs_error_dm=0.0, **label))
+            z_check = np.asarray(checked) * height
+            got_left, got_right = iez_outline(height, z_check, p)
+            t0 = time.perf_counter()
+            ref_left, ref_right, ln_qf_ref = outline_reference(height, z_check, p, got_left, got_right, half)
+            ref_sec = time.perf_counter() - t0
+            err = _max_diff(np.r_[got_left, got_right], np.r_[ref_left, ref_right])
+            rows.append(row("outline", "direct", None, n_levels, sec, err / half, levels=n_levels,
+                            max_abs_error_dm=err, n_error_points=2 * z_check.size, reference=REF_BISECTION,
+                            reference_rtol=REFERENCE_RTOL, **label))
+            rows.append(row("outline", "bisection", 1e-8, 2 * z_check.size, ref_sec, None, levels=z_check.size,
+                            ln_qf_difference=abs(ln_qf_ref - float(log_apex_discharge(height, p))), **label))
             margin = 0.1 * float(right.max() - left.min())
+            ln_qf = float(log_apex_discharge(height, p))
             for n in resolutions:
                 xg = np.linspace(left.min() - margin, right.max() + margin, n)
                 zg = np.linspace(0.01 * height, 1.02 * height, n)
@@ -212,7 +314,7 @@ def bench_outline(quick: bool) -> list[dict]:
                 err = float(np.nanmax(np.abs(np.r_[cl - left, cr - right])))
                 rows.append(row("outline", "contour", float(xg[1] - xg[0]), n * n, sec, err / half, levels=n,
                                 max_abs_error_dm=err, missing_levels=int(np.isnan(cl).sum() + np.isnan(cr).sum()),
-                                **label))
+                                n_error_points=2 * n_levels, reference=REF_DIRECT, **label))
     return rows
 
 
@@ -258,17 +360,42 @@ def bench_fit(quick: bool) -> list[dict]:
 # --- scaling and grid throughput ----------------------------------------------------------
 
 
-def combine_blocked(coeffs: LevelCoefficients, x) -> np.ndarray:
-    """``discharge.combine`` on a grid: since it has a blocked, in-place grid path (same values
-    bit for bit as the plain broadcast formula), this is just ``combine``. Kept as a name for
-    the bench rows; ``combine_plain`` is the formula it is measured against."""
-    return combine(coeffs, x)
+def plain_broadcast_log_discharge(x, z, p: TwoZoneParams) -> np.ndarray:
+    """ln Q0 [ln L**2] on levels ``z`` (rows) x offsets ``x`` (columns) [L], written out from the
+    closed forms in ``pipeline.theory.discharge``'s docstring with plain numpy broadcasting.
+
+    Independent of ``level_coefficients``/``combine`` (no shared code, z0**p1 - z_l**p1 taken
+    directly): the grid path's check for values and its baseline for time.
+    zone A: Q0 = 2/(alpha+2) sqrt(pi beta) z**(alpha/2+1) exp(x**2 / (beta z**alpha));
+    zone B: Q0 = Q_A(x_L, z_l) + f sqrt(pi beta1) 2/(alpha1+2) (z**p1 - z_l**p1) exp(s**2 / (beta1 z**alpha1)),
+    s = x - (z - z_l) cot(dip), x_L**2 = s**2 (z_l/z)**alpha1, p1 = alpha1/2 + 1.
+    """
+    x = np.asarray(x, dtype=float).reshape(1, -1)
+    z = np.asarray(z, dtype=float).reshape(-1, 1)
+    out = np.empty((z.shape[0], x.shape[1]))
+    in_b = z[:, 0] > p.z_l
+    c_a = math.log(2.0 / (p.alpha + 2.0) * math.sqrt(math.pi * p.beta))
+    za = z[~in_b]
+    out[~in_b] = c_a + (p.alpha / 2 + 1) * np.log(za) + x**2 / (p.beta * za**p.alpha)
+    if in_b.any():
+        zb, p1 = z[in_b], p.alpha1 / 2 + 1
+        s2 = (x - (zb - p.z_l) * p.cot_dip) ** 2
+        ln_q_l = c_a + (p.alpha / 2 + 1) * math.log(p.z_l) + s2 * (p.z_l / zb) ** p.alpha1 / (p.beta * p.z_l**p.alpha)
+        c_b = math.log(p.f * math.sqrt(math.pi * p.beta1) * 2.0 / (p.alpha1 + 2.0))
+        ln_q_b = c_b + np.log(zb**p1 - p.z_l**p1) + s2 / (p.beta1 * zb**p.alpha1)
+        out[in_b] = np.logaddexp(ln_q_l, ln_q_b)
+    return out
 
 
-def combine_plain(coeffs: LevelCoefficients, x) -> np.ndarray:
-    """The plain broadcast formula logaddexp(a1 + k1 s**2, a2 + k2 s**2) over the full grid."""
-    x = np.asarray(x, dtype=float).reshape(-1)
-    return combine(coeffs, np.broadcast_to(x, (np.shape(coeffs.u)[0], x.size)))
+def grid_path_log_discharge(x, z, p: TwoZoneParams) -> np.ndarray:
+    """ln Q0 on the grid as the pipeline computes it: per-level factors, ``combine``'s grid path."""
+    return combine(level_coefficients(np.reshape(z, (-1, 1)), p), x)
+
+
+def grid_difference(grid: np.ndarray, plain: np.ndarray) -> tuple[float, int]:
+    """Largest |d ln Q0| between two grids over cells where Q0 is a finite double, and their count."""
+    finite = _finite_q0(plain)
+    return float(np.max(np.abs(grid - plain)[finite])), int(finite.sum())
 
 
 def grid_axes(n: int, p: TwoZoneParams):
@@ -277,7 +404,8 @@ def grid_axes(n: int, p: TwoZoneParams):
 
 
 def grid_throughput(n: int = 1000, repeats: int = 7) -> dict:
-    """Points per second of ln Q0 over an n x n grid (per-level factors + combine), one core."""
+    """Points per second of ln Q0 over an n x n grid, one core: the grid path and the plain
+    broadcast formula, and the largest |d ln Q0| between them."""
     from pipeline.simulate import table1_schemes
 
     p = table1_schemes()[0].params
@@ -285,10 +413,10 @@ def grid_throughput(n: int = 1000, repeats: int = 7) -> dict:
     lc = lambda: level_coefficients(z[:, None], p)  # noqa: E731
     c = lc()
     result = dict(n_points=n * n, zone_b_share=float(c.in_zone_b.mean()), blas=blas_info())
-    for name, fn in (("combine", lambda: combine_plain(lc(), x)), ("combine_blocked", lambda: combine_blocked(lc(), x))):
-        result[name] = n * n / best_of(fn, repeats)
-    ref, new = combine_plain(c, x), combine_blocked(c, x)
-    result["bit_identical"] = bool(np.array_equal(ref.view(np.int64), new.view(np.int64)))
+    result["grid_path"] = n * n / best_of(lambda: grid_path_log_discharge(x, z, p), repeats)
+    result["plain_broadcast"] = n * n / best_of(lambda: plain_broadcast_log_discharge(x, z, p), repeats)
+    plain = plain_broadcast_log_discharge(x, z, p)
+    result["max_abs_diff"], result["n_compared"] = grid_difference(grid_path_log_discharge(x, z, p), plain)
     try:  # the grid module's own route, for comparison (optional)
         from pipeline.grids import grid_log_discharge
     except ImportError:
@@ -296,8 +424,7 @@ def grid_throughput(n: int = 1000, repeats: int = 7) -> dict:
     else:
         result["grids.grid_log_discharge"] = n * n / best_of(lambda: grid_log_discharge(level_coefficients(z, p), x),
                                                              repeats)
-        got = grid_log_discharge(level_coefficients(z, p), x)
-        result["grids_bit_identical"] = bool(np.array_equal(ref.view(np.int64), got.view(np.int64)))
+        result["grids_max_abs_diff"] = grid_difference(grid_log_discharge(level_coefficients(z, p), x), plain)[0]
     # where combine's time goes, per cell [ns]
     s2 = np.square(x - c.u)
     t1, t2 = c.a1 + c.k1 * s2, c.a2 + c.k2 * s2
@@ -378,8 +505,27 @@ def loglog_exponent(sizes, seconds) -> float:
     return float(np.polyfit(np.log(sizes), np.log(seconds), 1)[0])
 
 
+def grid_rows(sizes, repeats: int = 7) -> list[dict]:
+    """ln Q0 over n x n grids (Table 1's 55/40 in dm): the grid path timed against the plain
+    broadcast formula, and the largest |d ln Q0| between them."""
+    from pipeline.simulate import table1_schemes
+
+    p = table1_schemes()[0].params
+    rows = []
+    for n in sizes:
+        x, z = grid_axes(n, p)
+        reps = min(3, repeats) if n > 1000 else repeats
+        sec = best_of(lambda: grid_path_log_discharge(x, z, p), reps)
+        plain_sec = best_of(lambda: plain_broadcast_log_discharge(x, z, p), reps)
+        diff, compared = grid_difference(grid_path_log_discharge(x, z, p), plain_broadcast_log_discharge(x, z, p))
+        rows.append(row("scaling", "grid_cells", None, n * n, sec, diff, points_per_s=n * n / sec,
+                        points_per_s_plain=n * n / plain_sec, speedup_over_plain=plain_sec / sec,
+                        n_error_points=compared, error_unit="|d ln Q0|", reference=REF_PLAIN))
+    return rows
+
+
 def bench_scaling(quick: bool) -> list[dict]:
-    from pipeline.simulate import Layout, table1_schemes
+    from pipeline.simulate import Layout
 
     rows = []
     for n_tests in ((1, 10) if quick else (1, 10, 100)):
@@ -390,13 +536,7 @@ def bench_scaling(quick: bool) -> list[dict]:
         r = _pipeline_time(1, layout)
         n_markers = layout.n_levels * (2 * per_side + 1)
         rows.append(row("scaling", "markers", None, n_markers, r["total_s"], None, **r))
-    p = table1_schemes()[0].params
-    for n in ((100, 316, 1000) if quick else (100, 316, 1000, 3162)):
-        x, z = grid_axes(n, p)
-        sec = best_of(lambda: combine(level_coefficients(z[:, None], p), x), 3 if n > 1000 else 7)
-        blocked = best_of(lambda: combine_plain(level_coefficients(z[:, None], p), x), 3 if n > 1000 else 7)
-        rows.append(row("scaling", "grid_cells", None, n * n, sec, None, points_per_s=n * n / sec,
-                        points_per_s_plain=n * n / blocked))
+    rows.extend(grid_rows((100, 316, 1000) if quick else (100, 316, 1000, 3162)))
     for method in ("tests", "markers", "grid_cells"):
         mine = [r for r in rows if r["method"] == method]
         slope = loglog_exponent([r["n_points"] for r in mine], [r["seconds"] for r in mine])
@@ -404,9 +544,10 @@ def bench_scaling(quick: bool) -> list[dict]:
             r["loglog_exponent"] = slope
     probe = grid_throughput(1000, 5 if quick else 9)
     unset = _probe_without_openblas_env()
-    rows.append(row("scaling", "grid_throughput", None, probe["n_points"], probe["n_points"] / probe["combine"], None,
-                    target=f">= {TARGET_GRID_POINTS_PER_S / 1e6:g} M points/s",
-                    target_met=bool(probe["combine_blocked"] >= TARGET_GRID_POINTS_PER_S),
+    rows.append(row("scaling", "grid_throughput", None, probe["n_points"], probe["n_points"] / probe["grid_path"],
+                    probe["max_abs_diff"], n_error_points=probe["n_compared"], error_unit="|d ln Q0|",
+                    reference=REF_PLAIN, target=f">= {TARGET_GRID_POINTS_PER_S / 1e6:g} M points/s",
+                    target_met=bool(probe["grid_path"] >= TARGET_GRID_POINTS_PER_S),
                     load_average=os.getloadavg(), probe=probe, probe_without_openblas_env=unset))
     return rows
 
@@ -433,6 +574,8 @@ def _fmt(v) -> str:
 
 
 def print_table(title: str, rows: list[dict], columns: list[str]) -> None:
+    if any(r.get("reference") for r in rows) and "reference" not in columns:
+        columns = [*columns, "reference"]  # what each error figure is measured against
     cells = [[_fmt(r.get(c)) for c in columns] for r in rows]
     widths = [max(len(c), *(len(line[i]) for line in cells)) for i, c in enumerate(columns)]
     print(f"\n== {title}")
@@ -445,38 +588,46 @@ COLUMNS = {
     "discharge": ["method", "tolerance", "n_points", "seconds", "seconds_per_point", "max_rel_error",
                   "n_error_points", "speedup_closed_form"],
     "outline": ["scheme", "height_dm", "method", "tolerance", "levels", "n_points", "seconds", "max_abs_error_dm",
-                "max_rel_error", "iso_error", "missing_levels"],
+                "max_rel_error", "n_error_points", "missing_levels"],
     "fit": ["method", "sigma", "row_spacing_mm", "n_points", "seeds", "seconds", "max_rel_error",
             "max_rel_error_alpha1", "max_rel_error_beta1", "statuses"],
     "scaling": ["method", "n_points", "seconds", "seconds_per_point", "loglog_exponent", "analyse_s",
-                "points_per_s", "points_per_s_plain"],
+                "points_per_s", "points_per_s_plain", "max_rel_error"],
 }
+# rows whose error figure is an accuracy check: the run fails (exit 1) above these limits
+ACCURACY_LIMITS = {key: TARGET_REL_ERROR for key in (("discharge", "closed_form"), ("discharge", "closed_form_float64"),
+                                                     ("outline", "direct"), ("scaling", "grid_cells"),
+                                                     ("scaling", "grid_throughput"))}
+# the reference of cases whose rows do not name one themselves
+DEFAULT_REFERENCE = {"fit": REF_TRUTH}
 
 
 Y_OF = {"discharge": "seconds_per_point", "outline": "seconds", "fit": "seconds"}
-X_LABEL = {"discharge": "max |d ln Q0| (relative error of Q0)",
-           "outline": "max error (contour: horizontal / IEZ half-width; direct: ln Q0 - ln Q_F)",
+X_LABEL = {"discharge": "max |d ln Q0| (relative error of Q0) against the legend's reference",
+           "outline": "max horizontal error / IEZ half-width, against the legend's reference",
            "fit": "max relative error of alpha, beta, f", "scaling": "size (tests, markers, grid cells)"}
 
 
 def plot_case(case: str, rows: list[dict], out: Path) -> Path:
-    """PNG of time against error (scaling: time against size), log-log."""
+    """PNG of time against error (scaling: time against size), log-log; the legend names each reference."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(7, 4.5))
+    fig = Figure(figsize=(8, 4.8))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
-    groups = sorted({r["method"] for r in rows if r.get("max_rel_error") is not None or case == "scaling"})
-    for method in groups:
-        mine = [r for r in rows if r["method"] == method and r["method"] != "grid_throughput"]
+    shown = [r for r in rows if r["method"] != "grid_throughput"
+             and (case == "scaling" or r.get("max_rel_error"))]
+    groups = sorted({(r["method"], r.get("reference") if case != "scaling" else None) for r in shown},
+                    key=lambda g: (g[0], g[1] or ""))
+    for method, reference in groups:
+        mine = [r for r in shown if r["method"] == method and (case == "scaling" or r.get("reference") == reference)]
         if case == "scaling":
             xs, ys = [r["n_points"] for r in mine], [r["seconds"] for r in mine]
         else:
-            mine = [r for r in mine if r.get("max_rel_error")]
             xs, ys = [r["max_rel_error"] for r in mine], [r[Y_OF[case]] for r in mine]
-        if xs:
-            ax.loglog(xs, ys, "o-" if case == "scaling" else "o", label=method)
+        label = method if reference is None else f"{method} vs {reference}"
+        ax.loglog(xs, ys, "o-" if case == "scaling" else "o", label=label)
         if case == "fit":
             for r, xv, yv in zip(mine, xs, ys):
                 ax.annotate(f"{r['sigma']:g}/{r['row_spacing_mm']:g}", (xv, yv), fontsize=6)
@@ -485,39 +636,54 @@ def plot_case(case: str, rows: list[dict], out: Path) -> Path:
                   + (" (per fit; labels sigma/row spacing mm)" if case == "fit" else ""))
     ax.set_title(f"drawlab bench: {case}")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=7)
     path = out / f"bench_{case}.png"
     fig.savefig(path, dpi=110)
     return path
 
 
-def report_targets(rows: list[dict]) -> bool:
-    """Print each target with its figures; False when an accuracy target is missed."""
+def check_accuracy(rows: list[dict]) -> bool:
+    """Print every accuracy check that fails (ACCURACY_LIMITS); False when one does."""
     ok = True
+    for r in rows:
+        limit = ACCURACY_LIMITS.get((r["case"], r["method"]))
+        if limit is None:
+            continue
+        err = r["max_rel_error"]
+        if err is None or not err <= limit:
+            ok = False
+            print(f"accuracy FAILED: {r['case']} {r['method']}: error {err} > {limit:g} against the {r['reference']}")
+    return ok
+
+
+def report_targets(rows: list[dict]) -> bool:
+    """Print each target with its figures and references; False when an accuracy check fails."""
+    ok = check_accuracy(rows)
     for r in rows:
         if "target" not in r:
             continue
         verdict = "MET" if r["target_met"] else "MISSED"
         if r["case"] == "discharge":
-            ok &= r["max_rel_error"] is not None and r["max_rel_error"] <= TARGET_REL_ERROR
-            print(f"target {verdict}: closed form {r['target']}: min speedup {r['speedup_min']:.0f}x, "
-                  f"max |d ln Q0| {r['max_rel_error']:.2e} over {r['n_error_points']} points")
+            print(f"target {verdict}: closed form {r['target']}: min speedup {r['speedup_min']:.0f}x; max |d ln Q0| "
+                  f"{r['max_rel_error']:.2e} against the {r['reference']} ({r['n_error_points']} points), "
+                  f"{r['max_float_error']:.2e} against the {REF_50_DIGITS}")
         else:
             pr, un = r["probe"], r["probe_without_openblas_env"]
-            ok &= pr["bit_identical"]
-            print(f"target {verdict}: grid {r['target']}: combine (blocked grid path) {pr['combine_blocked'] / 1e6:.1f} "
-                  f"M/s, plain broadcast formula {pr['combine'] / 1e6:.1f} M/s (bit-identical: {pr['bit_identical']}), "
+            print(f"target {verdict}: grid {r['target']}: grid path (combine, blocked) {pr['grid_path'] / 1e6:.1f} "
+                  f"M/s, "
+                  f"{REF_PLAIN} {pr['plain_broadcast'] / 1e6:.1f} M/s; max |d ln Q0| {pr['max_abs_diff']:.2e} "
+                  f"against the {REF_PLAIN} ({pr['n_compared']} cells with a finite Q0); "
                   f"load average {r['load_average'][0]:.2f}")
             if "grids.grid_log_discharge" in pr:
-                print(f"  pipeline.grids.grid_log_discharge: {pr['grids.grid_log_discharge'] / 1e6:.1f} M/s "
-                      f"(bit-identical to combine: {pr['grids_bit_identical']})")
+                print(f"  pipeline.grids.grid_log_discharge: {pr['grids.grid_log_discharge'] / 1e6:.1f} M/s, "
+                      f"max |d ln Q0| {pr['grids_max_abs_diff']:.2e} against the {REF_PLAIN}")
             print("  ns per cell: " + ", ".join(f"{k} {v:.2f}" for k, v in pr["ns_per_cell"].items())
                   + f"; zone B share {pr['zone_b_share']:.2f}; SIMD-exp logaddexp would differ by up to "
                   f"{pr['vector_exp_max_ulp']} ulp")
             print(f"  BLAS: {json.dumps(pr['blas'])}")
-            if "combine" in un:
-                print(f"  without OPENBLAS_CORETYPE/L2_SIZE: plain {un['combine'] / 1e6:.1f} M/s, combine "
-                      f"{un['combine_blocked'] / 1e6:.1f} M/s; BLAS {json.dumps(un['blas'])}")
+            if "grid_path" in un:
+                print(f"  without OPENBLAS_CORETYPE/L2_SIZE: grid path {un['grid_path'] / 1e6:.1f} M/s, plain "
+                      f"{un['plain_broadcast'] / 1e6:.1f} M/s; BLAS {json.dumps(un['blas'])}")
             else:
                 print(f"  without OPENBLAS_CORETYPE/L2_SIZE: probe failed: {un}")
     return ok
@@ -530,8 +696,9 @@ def main(quick: bool = False, json_path: Path | None = None, out: Path = Path("o
          cases: tuple[str, ...] = CASES) -> int:
     """Run the cases; tables to stdout, JSON (``json_path``, default out/bench.json) and PNGs.
 
-    Returns 0, or 1 when an accuracy check fails (closed form error, bit identity of the
-    candidate). Speed targets are reported, not enforced: they depend on the machine's load.
+    Every row with an error figure names what it is measured against (``reference``).
+    Returns 0, or 1 when an accuracy check fails (``ACCURACY_LIMITS``). Speed targets are
+    reported, not enforced: they depend on the machine's load.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -543,6 +710,9 @@ def main(quick: bool = False, json_path: Path | None = None, out: Path = Path("o
     for case in cases:
         t0 = time.perf_counter()
         mine = RUNNERS[case](quick)
+        for r in mine:
+            if r.get("max_rel_error") is not None and case in DEFAULT_REFERENCE:
+                r.setdefault("reference", DEFAULT_REFERENCE[case])
         rows.extend(mine)
         print_table(f"{case} ({time.perf_counter() - t0:.1f} s)", mine, COLUMNS[case])
         print(f"plot: {plot_case(case, mine, out)}")
@@ -550,7 +720,7 @@ def main(quick: bool = False, json_path: Path | None = None, out: Path = Path("o
     ok = report_targets(rows)
     json_path.parent.mkdir(parents=True, exist_ok=True)
     json_path.write_text(json.dumps(rows, indent=1, default=str) + "\n", encoding="utf-8")
-    print(f"rows: {json_path}; total {time.perf_counter() - t_start:.1f} s")
+    print(f"rows: {json_path}; total {time.perf_counter() - t_start:.1f} s, load average {os.getloadavg()[0]:.2f}")
     return 0 if ok else 1
 
 
@@ -564,6 +734,6 @@ if __name__ == "__main__":
     args = parser.parse_args()
     if args.grid_probe:
         r = grid_throughput(1000, 5)
-        print(json.dumps({k: r[k] for k in ("combine", "combine_blocked", "blas", "bit_identical")}))
+        print(json.dumps({k: r[k] for k in ("grid_path", "plain_broadcast", "blas", "max_abs_diff")}))
         sys.exit(0)
     sys.exit(main(args.quick, args.json, args.out, tuple(args.case or CASES)))
