@@ -1,11 +1,13 @@
 """Theoretical grid throughput: a 1000 x 1000 scene of every variable for one scheme.
 
-Run: /work/venv/bin/python benchmarks/bench_grid.py [--cells 1000] [--repeats 5]
+Run: python benchmarks/bench_grid.py [--cells 1000] [--repeats 5]
      [--db sqlite:///drawlab.db --scheme D55-W40]
 Without --db the model is Table 1's 55 degree / 40 cm scheme (lengths in dm, z_L 2.5 dm)
 over the sample data's marker domain and draw heights. Prints compute and write times
 (best of --repeats), points per second, the share of cells whose velocities were
-skipped, and the naive route (pipeline.theory on every cell) for comparison.
+skipped, the naive route (pipeline.theory on every cell) for comparison, and the largest
+|d ln Q0| of the grid's log_discharge against the plain broadcast formula written in
+pipeline.bench (independent of the grid path), over cells where Q0 is a finite double.
 Targets on the 2-core reference machine: compute <= 0.5 s, write <= 1 s.
 """
 
@@ -18,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.bench import REF_PLAIN, grid_difference, plain_broadcast_log_discharge
 from pipeline.grids import GridCounters, compute_grid
 from pipeline.gridstore import read_all_inputs, scheme_dataset, write_grid
 from pipeline.scene import default_scene
@@ -80,6 +83,11 @@ def main() -> None:
           f"(cutoff ln Q0 <= {ds.attrs['velocity_cutoff_log_discharge']:.3f}); zone B levels {work.zone_b_levels}"
           f"/{work.levels}; outline pairs {work.outline_pairs}")
     print(f"naive (pipeline.theory on every cell): {naive_s:.3f} s ({naive_s / compute_s:.1f} x the grid route)")
+    if "log_discharge" in ds:
+        with np.errstate(all="ignore"):
+            plain = plain_broadcast_log_discharge(scene.x, scene.z, params)
+        diff, compared = grid_difference(ds["log_discharge"].values, plain)
+        print(f"values:  max |d ln Q0| {diff:.2e} against the {REF_PLAIN} ({compared:,} cells with a finite Q0)")
 
 
 if __name__ == "__main__":
