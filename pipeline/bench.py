@@ -176,9 +176,10 @@ def bench_discharge(quick: bool) -> list[dict]:
     closed = [float(log_discharge(x, z, p)) for x, z, p in ref_pts]
     unit = dict(error_unit="|d ln Q0|", repeats=repeats)
     cf = row("discharge", "closed_form", None, n_total, seconds, _max_diff(closed, truth),
-             n_error_points=len(ref_pts), reference=REF_NUMERICAL, **unit)
+             n_error_points=len(ref_pts), reference=REF_NUMERICAL, label="closed form vs the numerical route", **unit)
     cf_float = row("discharge", "closed_form_float64", None, n_total, seconds, max(float_errs),
-                   n_error_points=len(float_errs), reference=REF_50_DIGITS, **unit)
+                   n_error_points=len(float_errs), reference=REF_50_DIGITS,
+                   label="closed form, float64 vs 50 digits", **unit)
     rows = [cf, cf_float]
     for rtol in RTOLS:
         got, sec = by_rtol[rtol]
@@ -666,7 +667,7 @@ def report_targets(rows: list[dict]) -> bool:
         if r["case"] == "discharge":
             print(f"target {verdict}: closed form {r['target']}: min speedup {r['speedup_min']:.0f}x; max |d ln Q0| "
                   f"{r['max_rel_error']:.2e} against the {r['reference']} ({r['n_error_points']} points), "
-                  f"{r['max_float_error']:.2e} against the {REF_50_DIGITS}")
+                  f"{r['max_float_error']:.2e} against the {REF_50_DIGITS}, i.e. closed form, float64 vs 50 digits")
         else:
             pr, un = r["probe"], r["probe_without_openblas_env"]
             print(f"target {verdict}: grid {r['target']}: grid path (combine, blocked) {pr['grid_path'] / 1e6:.1f} "

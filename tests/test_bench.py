@@ -16,7 +16,7 @@ from tests.theory.mp_reference import ln_q0_mp
 P_55_40 = table1_schemes()[0].params  # dm
 
 
-def _one(rows, **match):
+def _rows(rows, **match):
     found = [r for r in rows if all(r.get(k) == v for k, v in match.items())]
     assert found, f"no row with {match}"
     return found
@@ -31,27 +31,27 @@ def test_quick_discharge_and_outline_rows_name_their_independent_references(tmp_
     # every error figure says what it was measured against
     assert all(r.get("reference") for r in rows if r["max_rel_error"] is not None)
 
-    closed = _one(rows, case="discharge", method="closed_form")[0]
+    closed = _rows(rows, case="discharge", method="closed_form")[0]
     assert closed["reference"] == REF_NUMERICAL == "numerical route (solve_ivp, rtol 1e-12)"
     assert closed["n_points"] >= 100_000 and closed["n_error_points"] >= 5
     assert 0.0 < closed["max_rel_error"] <= 1e-10  # the numerical route is never bit-equal
-    floating = _one(rows, case="discharge", method="closed_form_float64")[0]
+    floating = _rows(rows, case="discharge", method="closed_form_float64")[0]
     assert floating["reference"] == REF_50_DIGITS == "closed form at 50 digits (float error only)"
     assert floating["max_rel_error"] <= 1e-13
     # the numerical route's convergence: each rtol against the tightest, the tightest against a tighter run
-    numerical = {r["tolerance"]: r for r in _one(rows, case="discharge", method="reference")}
+    numerical = {r["tolerance"]: r for r in _rows(rows, case="discharge", method="reference")}
     assert set(numerical) == {1e-6, 1e-9, 1e-12}
     assert numerical[1e-6]["reference"] == numerical[1e-9]["reference"] == REF_NUMERICAL
     assert numerical[1e-12]["reference"] == numerical_reference(1e-13)
     assert numerical[1e-6]["max_rel_error"] > numerical[1e-9]["max_rel_error"] > numerical[1e-12]["max_rel_error"]
 
-    direct = _one(rows, case="outline", method="direct")
+    direct = _rows(rows, case="outline", method="direct")
     assert {r["reference"] for r in direct} == {REF_BISECTION} and REF_BISECTION == "bisection on the numerical route"
     assert {r["height_dm"] for r in direct} == {2.0, 5.5}  # apex in zone A and in zone B
     assert all(0.0 <= r["max_rel_error"] <= 1e-10 and r["n_error_points"] >= 2 for r in direct)
     assert all(r["tolerance"] is None for r in direct)  # no stopping rule dressed up as an error
-    assert _one(rows, case="outline", method="bisection")
-    contour = _one(rows, case="outline", method="contour")
+    assert _rows(rows, case="outline", method="bisection")
+    contour = _rows(rows, case="outline", method="contour")
     assert {r["reference"] for r in contour} == {REF_DIRECT}
     assert (out / "bench_discharge.png").stat().st_size > 0 and (out / "bench_outline.png").stat().st_size > 0
 
