@@ -16,10 +16,10 @@ import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
 from sqlalchemy import inspect, text
 from sqlalchemy.orm import Session
 
-from pipeline.export import recorded_decimals
 
 #: The fitted quantities a scheme's detail lists, with the unit of each ("L" = length_unit).
 PARAMETERS = (("alpha", "1"), ("beta", "L^(2-alpha)"), ("alpha1", "1"), ("beta1", "L^(2-alpha1)"), ("f", "1"),
@@ -28,6 +28,7 @@ TEST_COLUMNS = ("test_id", "scheme", "repetition", "n_markers", "n_drawn", "n_st
 FIT_COLUMNS = ("method", "status", "z_l", "z_l_source", "length_unit", "alpha", "beta", "alpha1", "beta1", "f",
                "sigma", "r_a", "r_b")
 NOT_ANALYSED = "not analysed"
+MASS_DECIMALS_MAX = 9  # recorded masses are never given finer than this (kg)
 
 
 class CatalogError(LookupError):
@@ -75,6 +76,20 @@ def utc_text(value) -> str | None:
     if value.tzinfo is not None:
         value = value.astimezone(dt.UTC)
     return f"{value:%Y-%m-%d %H:%M:%S}Z"
+
+
+def recorded_decimals(values: np.ndarray, most: int = MASS_DECIMALS_MAX) -> int:
+    """The fewest decimals that write every value as recorded (``most`` at the most).
+
+    A value counts as written with d decimals when rounding it to d decimals changes it by
+    no more than float noise (relative 1e-12), e.g. a mass converted from grams.
+    """
+    values = np.asarray(values, float)
+    values = values[np.isfinite(values)]
+    for decimals in range(most + 1):
+        if np.allclose(np.round(values, decimals), values, rtol=1e-12, atol=0.0):
+            return decimals
+    return most
 
 
 def _mass_decimals(session: Session, test_id: str | None = None) -> dict[str, int]:

@@ -49,6 +49,7 @@ from sqlalchemy import Engine
 
 from pipeline import __version__
 from pipeline.analysis import scheme_label
+from pipeline.catalog import MASS_DECIMALS_MAX, recorded_decimals
 from pipeline.db import display_url, resolve_url
 from pipeline.fits.observations import LENGTH_UNITS_M
 from pipeline.grids import CONVENTIONS
@@ -67,11 +68,10 @@ VALUE_RULES = {
     "integers": "integer columns are written as integers; NULL is an empty CSV cell, a null in Parquet "
                 "(nullable int64) and the variable's _FillValue in netCDF",
     "masses": "columns ending in _kg are rounded to the decimals of the test's recorded step masses "
-              "(at most 9 decimals): the database keeps cumulative masses as running sums, whose binary "
-              "float noise the rounding removes",
+              f"(at most {MASS_DECIMALS_MAX} decimals): the database keeps cumulative masses as running sums, "
+              "whose binary float noise the rounding removes",
     "other_floats": "written as the shortest decimal that reads back to the same float",
 }
-MASS_DECIMALS_MAX = 9
 INT_FILL = np.int64(-2147483647)  # netCDF's default int fill: NULL in an integer column
 FLAG_COLUMNS = frozenset({"stale", "is_default"})
 GRIDS_FILE = "theoretical_grids.nc"
@@ -110,20 +110,6 @@ def read_table(engine: Engine, sql: str) -> pd.DataFrame:
         if values and all(isinstance(v, int) and not isinstance(v, bool) for v in values):
             df[name] = pd.array([row[i] for row in rows], dtype="Int64")
     return df
-
-
-def recorded_decimals(values: np.ndarray, most: int = MASS_DECIMALS_MAX) -> int:
-    """The fewest decimals that write every value as recorded (``most`` at the most).
-
-    A value counts as written with d decimals when rounding it to d decimals changes it by
-    no more than float noise (relative 1e-12), e.g. a mass converted from grams.
-    """
-    values = np.asarray(values, float)
-    values = values[np.isfinite(values)]
-    for decimals in range(most + 1):
-        if np.allclose(np.round(values, decimals), values, rtol=1e-12, atol=0.0):
-            return decimals
-    return most
 
 
 def mass_decimals(engine: Engine) -> dict[str, int]:

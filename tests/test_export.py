@@ -22,8 +22,9 @@ from xarray.testing import assert_identical
 
 from pipeline import __version__
 from pipeline.db import display_url, make_engine, upgrade_to_head
-from pipeline.export import (GRIDS_FILE, GRIDS_LAYOUT, MANIFEST_FILE, TABLE_SQL, VALUE_RULES, column_unit,
-                             export_all, export_command, read_grid, recorded_decimals, collect_grids)
+from pipeline.catalog import recorded_decimals
+from pipeline.export import (GRIDS_FILE, GRIDS_LAYOUT, MANIFEST_FILE, TABLE_SQL, VALUE_RULES, collect_grids,
+                             column_unit, export_all, export_command, read_grid)
 from pipeline.gridstore import write_default_grids
 from pipeline.ingest import ingest_paths
 from pipeline.simulate import table1_schemes
