@@ -21,7 +21,8 @@ group named after its scheme, exactly as in its own file (skipped, with a note, 
 are none). Every table has the scheme's label in its ``scheme`` column.
 ``manifest.json`` lists the files with row counts, sha256 and the unit of every column,
 the tests' content hashes, the grid files read, the drawlab version, the (password-free)
-database URL, the time, and the rules below (``layout``).
+database URL, the time, the grids file's layout (its entry's ``layout``) and the rules
+below (``values``).
 
 Values as recorded (``VALUE_RULES``): integer columns stay integers (a NULL is an empty
 CSV cell, a nullable integer in Parquet, a fill value in netCDF); masses in kg, which the

@@ -238,7 +238,7 @@ def test_grids_in_different_units_keep_their_own_and_one_label_twice_names_group
     assert groups["b"].attrs["length_unit"] == "cm"
 
 
-def test_no_grids_is_a_note_not_an_error_and_a_stale_stack_is_removed(url, tmp_path):
+def test_no_grids_is_a_note_not_an_error_and_a_stale_grids_file_is_removed(url, tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     (out / GRIDS_FILE).write_bytes(b"old")
