@@ -1,7 +1,7 @@
 """Discharged quantity Q0: the drawn amount at which a particle reaches the drawpoint.
 
 Everything here is in log space. Along a trace the exponent of 1/P is constant, so
-Eq. (9) integrates in closed form in both zones (see ``shared/THEORY.md``)::
+Eq. (9) integrates in closed form in both zones (derived in ``docs/theory.md``)::
 
     zone A (z0 <= z_l):  ln Q0 = a_A(z0) + k_A(z0) x0**2
     zone B (z0 >  z_l):  ln Q0 = logaddexp(a_L(z0) + k_L(z0) s0**2, a_B(z0) + k_B(z0) s0**2)
@@ -58,7 +58,7 @@ def level_coefficients(z, params: TwoZoneParams) -> LevelCoefficients:
     in_b = z > p.z_l
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         ln_z = np.log(np.where(z > 0.0, z, np.nan))
-        # Zone A (THEORY.md, Q0 in zone A): a = ln(2/(alpha+2) sqrt(pi beta)) + (alpha/2+1) ln z
+        # Zone A (docs/theory.md, Q0 in zone A): a = ln(2/(alpha+2) sqrt(pi beta)) + (alpha/2+1) ln z
         a1 = log_prefactor(p.alpha, p.beta) + (0.5 * p.alpha + 1.0) * ln_z
         k1 = np.exp(-p.alpha * ln_z) / p.beta
         u = np.zeros_like(ln_z)

@@ -1,4 +1,4 @@
-"""THEORY.md's closed forms evaluated verbatim in 50-digit arithmetic (mpmath)."""
+"""The closed forms of docs/theory.md evaluated verbatim in 50-digit arithmetic (mpmath)."""
 
 import mpmath as mp
 
