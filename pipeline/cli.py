@@ -49,7 +49,10 @@ def init(db: DbOption = None) -> None:
 
     url = dbmod.resolve_url(db)
     engine = dbmod.make_engine(url)
-    dbmod.upgrade_to_head(engine)
+    try:
+        dbmod.upgrade_to_head(engine)
+    finally:
+        engine.dispose()
     typer.echo(f"database at head: {dbmod.display_url(url)}")
 
 
@@ -411,5 +414,30 @@ def simulate(
     typer.echo(f"wrote {len(folders)} tests of {len(specs)} schemes to {out} (truth in {out / 'TRUTH.csv'})")
 
 
+def entry() -> None:
+    """The ``drawlab`` console script: ``app`` behind the error boundary.
+
+    A ``pipeline.errors.UserError`` raised anywhere below, a missing optional extra and a
+    file the user's options point at that cannot be written become one line on stderr
+    (``error: ...``) and exit status 2; other exceptions are bugs and keep their traceback.
+    """
+    from pipeline.errors import USER_ERROR_EXIT, UserError, missing_extra, unwritable
+
+    try:
+        app()
+    except UserError as err:
+        problem = err
+    except ImportError as err:
+        if (problem := missing_extra(err)) is None:
+            raise
+    except OSError as err:
+        if (problem := unwritable(err)) is None:
+            raise
+    else:
+        return
+    typer.echo(f"error: {problem}", err=True)
+    sys.exit(USER_ERROR_EXIT)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(app())
+    entry()

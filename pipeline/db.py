@@ -33,8 +33,85 @@ _PG_MIGRATION_LOCK = 0x64726177  # "draw": advisory lock key held while migratin
 
 
 def resolve_url(url: str | None = None) -> str:
-    """The database URL to use: ``url`` if given, else ``$DRAWLAB_DB``, else the default."""
-    return url or os.environ.get(DB_URL_ENV) or DEFAULT_DB_URL
+    """The database URL to use: ``url`` if given, else ``$DRAWLAB_DB``, else the default.
+
+    A plain path (``drawlab.db``, ``/data/lab.sqlite``) means that SQLite file. The URL is
+    checked before anything starts; ``UserError`` says what is wrong with it in one line
+    (not a URL, an unknown or uninstalled driver, a folder that does not exist, a file
+    that is not a SQLite database).
+    """
+    given = url or os.environ.get(DB_URL_ENV)
+    source = "--db" if url else f"${DB_URL_ENV}" if given else "the default database"
+    resolved = _as_url(given or DEFAULT_DB_URL, source)
+    _check_url(resolved, source)
+    return resolved
+
+
+_SQLITE_SUFFIXES = (".db", ".sqlite", ".sqlite3", ".db3")
+_SQLITE_HEADER = b"SQLite format 3\x00"
+
+
+def _as_url(text: str, source: str) -> str:
+    """``text`` as a URL: a plain path becomes a SQLite URL; anything else must parse."""
+    from pipeline.errors import UserError
+
+    if "://" not in text:
+        path = Path(text).expanduser()
+        if path.suffix.lower() in _SQLITE_SUFFIXES or os.sep in text or "/" in text or path.is_file():
+            return f"sqlite:///{path.as_posix()}"
+        raise UserError(
+            f"{source} {text!r} is neither a database URL (sqlite:///drawlab.db, "
+            "postgresql+psycopg://user@host/name) nor the path of a .db file"
+        )
+    try:
+        make_url(text)
+    except Exception:  # sqlalchemy raises ArgumentError or ValueError here
+        raise UserError(f"{source} {_hide_password(text)!r} is not a valid database URL") from None
+    return text
+
+
+def _hide_password(text: str) -> str:
+    scheme, _, rest = text.partition("://")
+    if "@" in rest and ":" in rest.split("@", 1)[0]:
+        user = rest.split("@", 1)[0].split(":", 1)[0]
+        return f"{scheme}://{user}:***@{rest.split('@', 1)[1]}"
+    return text
+
+
+def _check_url(url: str, source: str) -> None:
+    """Raise UserError for a URL whose driver is missing or whose SQLite file is unusable."""
+    from sqlalchemy.exc import NoSuchModuleError
+
+    from pipeline.errors import UserError, missing_extra
+
+    sa_url = make_url(url)
+    shown = f"{source} {display_url(url)}"
+    try:
+        sa_url.get_dialect().import_dbapi()
+    except NoSuchModuleError:
+        raise UserError(f"{shown}: unknown database kind {sa_url.drivername!r} (use sqlite or postgresql+psycopg)") from None
+    except ImportError as err:
+        extra = missing_extra(err)
+        raise (UserError(f"{shown}: {extra}") if extra else UserError(f"{shown}: driver {err.name} is not installed")) from None
+    if sa_url.get_backend_name() != "sqlite":
+        return
+    database = sa_url.database or ""
+    if database in ("", ":memory:") or database.startswith("file:") or sa_url.query.get("uri"):
+        return
+    path = Path(database)
+    if path.is_dir():
+        raise UserError(f"{shown}: {path} is a folder, not a database file")
+    if not path.exists():
+        if not path.parent.is_dir():
+            raise UserError(f"{shown}: folder {path.parent} does not exist (create it, or choose another --db)")
+        return
+    try:
+        with path.open("rb") as file:
+            header = file.read(len(_SQLITE_HEADER))
+    except OSError as err:
+        raise UserError(f"{shown}: cannot be read ({err.strerror or err})") from None
+    if header and header != _SQLITE_HEADER:
+        raise UserError(f"{shown}: {path} is not a SQLite database (its first bytes are not 'SQLite format 3')")
 
 
 def display_url(url: str) -> str:

@@ -1,4 +1,4 @@
-"""Reader and validator of the lab's test folders (see FORMAT.md); pure, no database.
+"""Reader and validator of the lab's test folders (see docs/format.md); pure, no database.
 
 ``read_test_folder(path)`` returns a ``TestRecord`` in SI units (lengths in m, masses in
 kg, angles in degrees) or raises ``RecordError`` naming the file, line and field of the
@@ -37,6 +37,12 @@ MAX_REPETITION = 1_000_000
 MARKER_COLUMNS = ("marker_id", "x0", "z0", "step")
 DRAW_COLUMNS = ("step", "mass")
 _SPACES = frozenset(" \t\f\v")
+#: Column separators a CSV file may use, with the names messages give them.
+DELIMITERS = {",": "comma", ";": "semicolon", "\t": "tab"}
+#: What people write in the step column of markers.csv for "never drawn" (instead of nothing).
+_UNDRAWN_WORDS = frozenset({"na", "n/a", "nan", "none", "null", "-", "--", "never", "not drawn", "undrawn"})
+_UNDRAWN_HINT = "leave the cell empty for a marker that was never drawn"
+FORMAT_DOC = "docs/format.md"
 
 
 class RecordError(ValueError):
@@ -108,6 +114,12 @@ class TestRecord:
     cumulative_mass_kg: np.ndarray  # kg drawn in steps 1 .. i + 1
     draw_extra: list[dict[str, str]] | None  # unrecognised columns, per step
     content_sha256: str  # see content_sha256()
+    # the physical model's box (optional keys; x from the drawpoint's centre line), m
+    model_x_min_m: float | None = None
+    model_x_max_m: float | None = None
+    model_height_m: float | None = None
+    marker_lines: list[int] | None = None  # line of each marker in markers.csv
+    draw_lines: list[int] | None = None  # line of each step (in step order) in draws.csv
 
     @property
     def n_markers(self) -> int:
@@ -194,6 +206,8 @@ def read_test_folder(path: Path | str) -> TestRecord:
         cumulative_mass_kg=np.cumsum(draws["mass"]),
         draw_extra=draws["extra"],
         content_sha256=content_sha256(files),
+        marker_lines=markers["lines"],
+        draw_lines=draws["lines"],
     )
 
 
@@ -210,14 +224,23 @@ def _read_bytes(path: Path, name: str, test_id: str | None) -> bytes:
 
 
 def _decode(path: Path, name: str, data: bytes, test_id: str | None) -> str:
-    """The file's text; UTF-8 (a leading byte-order mark is dropped), no NUL characters."""
+    """The file's text, no NUL characters: UTF-8 (with or without a byte-order mark) or
+    UTF-16 with a byte-order mark (what Excel's "Unicode text" writes)."""
+    utf16 = data[:2] in (b"\xff\xfe", b"\xfe\xff")
     try:
-        text = data.decode("utf-8-sig")
+        text = data.decode("utf-16") if utf16 else data.decode("utf-8-sig")
     except UnicodeDecodeError as err:
-        line = data[: err.start].count(b"\n") + 1
+        encoding = "UTF-16 (it starts with a UTF-16 byte-order mark)" if utf16 else "UTF-8 or UTF-16"
+        line = None if utf16 else data[: err.start].count(b"\n") + 1
         byte = data[err.start : err.start + 1]
-        reason = f"is not UTF-8 text (byte {byte!r} at offset {err.start})"
+        reason = (
+            f"is not {encoding} text (byte {byte!r} at offset {err.start}); "
+            f'save it as "CSV UTF-8" (see {FORMAT_DOC})'
+        )
         raise RecordError(path, name, line, None, reason, test_id) from None
+    if "\0" in text and data.count(b"\0") * 3 >= len(data):  # every other byte: UTF-16 sans BOM
+        reason = f'looks like UTF-16 text without a byte-order mark; save it as "CSV UTF-8" (see {FORMAT_DOC})'
+        raise RecordError(path, name, None, None, reason, test_id)
     if "\0" in text:
         line = text[: text.index("\0")].count("\n") + 1
         raise RecordError(path, name, line, None, "contains a NUL character", test_id=test_id)
@@ -251,7 +274,17 @@ _REQUIRED_KEYS = (
     "scale",
     "date",
 )
-_OPTIONAL_KEYS = ("z_demarcation", "drawpoint_width", "operator", "notes")
+_OPTIONAL_KEYS = (
+    "z_demarcation",
+    "drawpoint_width",
+    "model_x_min",
+    "model_x_max",
+    "model_height",
+    "operator",
+    "notes",
+)
+#: Every key of test.toml the reader knows (docs/format.md describes each one).
+TEST_KEYS = _REQUIRED_KEYS + _OPTIONAL_KEYS
 # `key =`, `key.sub =` or a `[key]` table header: where a top-level key is defined
 _KEY_LINE = re.compile(r"""^\s*(?:\[+\s*)?(["']?)([A-Za-z0-9_-]+)\1\s*[=.\]]""")
 _TOML_POSITION = re.compile(r"\s*\(at line (\d+), column (\d+)\)")
@@ -312,6 +345,11 @@ class _TomlFields:
             raise self.fail(key, f"{value} is too small")
         return value / per_m
 
+    def signed_length_m(self, key: str, per_m: float) -> float | None:
+        """A length in length_unit that may be negative (an x coordinate), in m."""
+        value = self.number(key)
+        return None if value is None else value / per_m
+
     def integer(self, key: str, *, low: int, high: int) -> int | None:
         value = self.doc.get(key)
         if value is None:
@@ -359,7 +397,7 @@ def _parse_test_toml(path: Path, data: bytes) -> dict[str, Any]:
     known = set(_REQUIRED_KEYS) | set(_OPTIONAL_KEYS)
     unknown = sorted((k for k in doc if k not in known), key=lambda k: key_lines.get(k, 0))
     if unknown:
-        raise fields.fail(unknown[0], "unknown key (a typo? see FORMAT.md for the keys of test.toml)")
+        raise fields.fail(unknown[0], f"unknown key (a typo? see {FORMAT_DOC} for the keys of test.toml)")
     for key in _REQUIRED_KEYS:
         if key not in doc:
             raise fields.fail(key, "required key is missing")
@@ -379,6 +417,10 @@ def _parse_test_toml(path: Path, data: bytes) -> dict[str, Any]:
     thickness_m = fields.length_m("model_thickness", per_m)
     if not 0.0 < density * thickness_m < math.inf:  # Q divides by this
         raise fields.fail("model_thickness", "bulk_density_kg_m3 * model_thickness is not a usable number")
+    x_min = fields.signed_length_m("model_x_min", per_m)
+    x_max = fields.signed_length_m("model_x_max", per_m)
+    if x_min is not None and x_max is not None and not x_min < x_max:
+        raise fields.fail("model_x_max", f"must be above model_x_min ({doc['model_x_min']}), found {doc['model_x_max']}")
     return {
         "test_id": test_id,
         "dip_deg": dip,
@@ -393,6 +435,9 @@ def _parse_test_toml(path: Path, data: bytes) -> dict[str, Any]:
         "date": fields.date("date"),
         "z_demarcation_m": fields.length_m("z_demarcation", per_m),
         "drawpoint_width_m": fields.length_m("drawpoint_width", per_m),
+        "model_x_min_m": x_min,
+        "model_x_max_m": x_max,
+        "model_height_m": fields.length_m("model_height", per_m),
         "operator": fields.text("operator"),
         "notes": fields.text("notes"),
     }
@@ -411,6 +456,7 @@ class _Table:
     columns: dict[str, tuple[str, ...]]
     lines: list[int]
     extra_names: list[str]
+    delimiter: str = ","
 
     def fail(self, row: int | None, field: str | None, reason: str) -> RecordError:
         line = None if row is None else self.lines[row]
@@ -424,9 +470,18 @@ class _Table:
         return [dict(zip(names, values)) for values in zip(*(self.columns[n] for n in names))]
 
     def floats(self, name: str, divisor: float = 1.0) -> np.ndarray:
-        """Column ``name`` as finite float64 values divided by ``divisor``."""
+        """Column ``name`` as finite float64 values divided by ``divisor``.
+
+        In a semicolon- or tab-separated file a decimal comma (``1,816``) is a decimal
+        point; a value with more than one comma, or a comma and a point, stays refused.
+        """
         values = self.columns[name]
         joined = "".join(values)
+        if "," in joined and self.delimiter != ",":
+            values = tuple(
+                v.replace(",", ".") if v.count(",") == 1 and "." not in v else v for v in values
+            )
+            joined = "".join(values)
         try:
             if not joined.isascii() or "_" in joined:
                 raise ValueError
@@ -440,7 +495,7 @@ class _Table:
                         raise ValueError
                     float(value)
                 except ValueError:
-                    raise self.fail(row, name, f"{_show(value)} is not a number") from None
+                    raise self.fail(row, name, self._not_a_number(value)) from None
             raise  # pragma: no cover (numpy and float() disagree)
         bad = np.flatnonzero(~np.isfinite(array))
         if bad.size:
@@ -448,14 +503,29 @@ class _Table:
             raise self.fail(row, name, f"{_show(values[row])} is not a finite number")
         return array / divisor if divisor != 1.0 else array
 
+    def _not_a_number(self, value: str) -> str:
+        reason = f"{_show(value)} is not a number"
+        if "," in value and self.delimiter == ",":
+            reason += " (write decimals with a point, 1.816, or separate the columns with semicolons)"
+        return reason
+
     def step(self, row: int, name: str, value: str, n_steps: int | None) -> int:
-        """One step number: a whole number 1..n_steps (any positive one if n_steps is None)."""
+        """One step number: a whole number 1..n_steps (any positive one if n_steps is None).
+
+        ``n_steps`` is given for markers.csv, whose empty cells mean "never drawn" (the
+        caller handles them); the messages then say so for NA, 0 or "-".
+        """
         text = value.strip()
+        markers = n_steps is not None
         if not (text.isascii() and text.isdigit()):
-            raise self.fail(row, name, f"{_show(value)} is not a whole step number (1, 2, 3 ...)")
+            reason = f"{_show(value)} is not a whole step number (1, 2, 3 ...)"
+            if markers and text.lower() in _UNDRAWN_WORDS:
+                reason = f"{_show(value)} is not a step number: {_UNDRAWN_HINT}"
+            raise self.fail(row, name, reason)
         step = int(text)
         if step < 1:
-            raise self.fail(row, name, f"step {step} is below 1 (steps count from 1)")
+            hint = f"; {_UNDRAWN_HINT}" if markers else ""
+            raise self.fail(row, name, f"step {step} is below 1 (steps count from 1{hint})")
         if n_steps is not None and step > n_steps:
             raise self.fail(
                 row, name, f"step {step} does not exist in {DRAWS_FILE} (its steps are 1..{n_steps})"
@@ -466,6 +536,8 @@ class _Table:
 def _read_table(path: Path, file: str, data: bytes, test_id: str, required: Sequence[str]) -> _Table:
     """Parse one CSV file: comments (#) and blank lines skipped, columns in any order."""
     text = _decode(path, file, data, test_id)
+    if "\r" in text and "\n" not in text:  # old Mac line endings
+        text = text.replace("\r", "\n")
     raw = text.split("\n")
     if "\r" in text:
         raw = [line[:-1] if line.endswith("\r") else line for line in raw]
@@ -479,10 +551,11 @@ def _read_table(path: Path, file: str, data: bytes, test_id: str, required: Sequ
     if not content:
         raise RecordError(path, file, None, None, "is empty (no header line)", test_id=test_id)
 
+    delimiter = _delimiter(content[0], required)
     if '"' not in text and "\r" not in text:  # nothing the csv module would treat specially
-        header, *rows = [line.split(",") for line in content]
-        return _make_table(path, file, test_id, required, header, rows, lines)
-    reader = csv.reader(content, strict=True)
+        header, *rows = [line.split(delimiter) for line in content]
+        return _make_table(path, file, test_id, required, header, rows, lines, delimiter)
+    reader = csv.reader(content, delimiter=delimiter, strict=True)
     try:
         header = next(reader)
         rows = list(reader)
@@ -490,13 +563,28 @@ def _read_table(path: Path, file: str, data: bytes, test_id: str, required: Sequ
         line = lines[max(1, min(reader.line_num, len(lines))) - 1]
         raise RecordError(path, file, line, None, f"is not valid CSV: {err}", test_id=test_id) from None
     if reader.line_num != len(rows) + 1:  # a quoted field spanned lines: redo, row by row
-        reader = csv.reader(content, strict=True)
+        reader = csv.reader(content, delimiter=delimiter, strict=True)
         header, rows, row_lines = next(reader), [], []
         for row in reader:
             rows.append(row)
             row_lines.append(lines[reader.line_num - 1])
         lines = [lines[0], *row_lines]
-    return _make_table(path, file, test_id, required, header, rows, lines)
+    return _make_table(path, file, test_id, required, header, rows, lines, delimiter)
+
+
+def _delimiter(header: str, required: Sequence[str]) -> str:
+    """The column separator of a file, from its header line: the one of comma, semicolon
+    and tab that yields the most required column names, then the most columns."""
+
+    def score(delimiter: str) -> tuple[int, int, bool]:
+        names = {name.strip().strip('"').lower() for name in header.split(delimiter)}
+        return sum(n in names for n in required), header.count(delimiter), delimiter == ","
+
+    return max(DELIMITERS, key=score)
+
+
+def _separated(delimiter: str) -> str:
+    return f"{DELIMITERS[delimiter]}-separated"
 
 
 def _make_table(
@@ -507,11 +595,16 @@ def _make_table(
     header: list[str],
     rows: list[list[str]],
     lines: list[int],
+    delimiter: str = ",",
 ) -> _Table:
-    """Check the header and the width of every row; ``lines`` holds the header's line first."""
-    table = _Table(path, file, test_id, {}, lines[1:], [])
+    """Check the header and the width of every row; ``lines`` holds the header's line first.
+
+    Required column names match whatever their case and surrounding spaces.
+    """
+    table = _Table(path, file, test_id, {}, lines[1:], [], delimiter)
     names = [name.strip() for name in header]
-    header_error = _header_problem(names, required)
+    names = [name.lower() if name.lower() in required else name for name in names]
+    header_error = _header_problem(names, required, delimiter)
     if header_error:
         field, reason = header_error
         raise RecordError(path, file, lines[0], field, reason, test_id=test_id)
@@ -520,18 +613,27 @@ def _make_table(
     width = len(names)
     if min(map(len, rows)) != width or max(map(len, rows)) != width:
         row = next(i for i, r in enumerate(rows) if len(r) != width)
+        found = len(rows[row])
+        if found < width:
+            hint = "truncated line?"
+        elif delimiter == ",":
+            hint = "decimal commas? write decimals with a point (1.816), or separate the columns with semicolons"
+        else:
+            hint = "an extra separator?"
         raise table.fail(
             row,
             None,
-            f"has {_count(len(rows[row]), 'field')}, the header has {width} ({', '.join(names)});"
-            " truncated line?",
+            f"has {_count(found, 'field')}, the header has {width} ({', '.join(names)};"
+            f" {_separated(delimiter)}); {hint}",
         )
     table.columns = dict(zip(names, zip(*rows)))
     table.extra_names = [name for name in names if name not in required]
     return table
 
 
-def _header_problem(names: list[str], required: Sequence[str]) -> tuple[str | None, str] | None:
+def _header_problem(
+    names: list[str], required: Sequence[str], delimiter: str = ","
+) -> tuple[str | None, str] | None:
     """(field, reason) for a bad header line, or None."""
     for position, name in enumerate(names, start=1):
         if not name:
@@ -541,7 +643,9 @@ def _header_problem(names: list[str], required: Sequence[str]) -> tuple[str | No
         return duplicated, f"column {duplicated!r} appears twice in the header"
     for name in required:
         if name not in names:
-            return name, f"required column {name!r} is missing from the header ({', '.join(names)})"
+            found = ", ".join(names) if len(names) > 1 else repr(names[0])
+            reason = f"required column {name!r} is missing from the header ({found}; read as {_separated(delimiter)})"
+            return name, f"{reason}; columns are {', '.join(required)} (see {FORMAT_DOC})"
     return None
 
 
@@ -577,10 +681,12 @@ def _parse_draws(path: Path, data: bytes, test_id: str, mass_divisor: float) -> 
         )
     order = np.argsort(np.array(steps)) if steps != sorted(steps) else None
     extra = table.extra()
+    lines = table.lines
     if order is not None:
         mass = mass[order]
         extra = None if extra is None else [extra[i] for i in order]
-    return {"mass": mass, "extra": extra}
+        lines = [lines[i] for i in order]
+    return {"mass": mass, "extra": extra, "lines": lines}
 
 
 def _parse_markers(
@@ -615,7 +721,7 @@ def _parse_markers(
             row, "z0", f"must be above 0 (above the drawpoint), found {table.columns['z0'][row].strip()!r}"
         )
     steps = _marker_steps(table, n_steps)
-    return {"ids": list(ids), "x0": x0, "z0": z0, "steps": steps, "extra": table.extra()}
+    return {"ids": list(ids), "x0": x0, "z0": z0, "steps": steps, "extra": table.extra(), "lines": table.lines}
 
 
 def _marker_steps(table: _Table, n_steps: int) -> list[int | None]:
@@ -639,6 +745,7 @@ __all__ = [
     "RecordError",
     "TEST_FILE",
     "TEST_FILES",
+    "TEST_KEYS",
     "TestRecord",
     "content_sha256",
     "find_test_folders",

@@ -329,3 +329,79 @@ def test_garbled_files_raise_only_record_error(mutations):
             assert err.line is None or err.line >= 1
         else:
             check_record(record)
+
+
+# --- files from Excel and European locales ---------------------------------------------
+
+EXCEL_MARKERS = "Marker_ID;X0;Z0;Step\nA;-300,5;50,25;2\nB;0;120,5;\n"
+EXCEL_DRAWS = "STEP ; Mass \n1;1,816\n2;2,5\n"
+
+
+def test_semicolons_and_decimal_commas_are_read(tmp_path):
+    record = read_test_folder(write_test_folder(tmp_path, markers_text=EXCEL_MARKERS, draws_text=EXCEL_DRAWS))
+    np.testing.assert_allclose(record.x0_m, [-0.3005, 0.0])
+    np.testing.assert_allclose(record.z0_m, [0.05025, 0.1205])
+    assert record.marker_steps == [2, None]
+    np.testing.assert_allclose(record.draw_mass_kg, [1.816, 2.5])
+
+
+def test_utf16_tab_separated_excel_unicode_text(tmp_path):
+    markers = EXCEL_MARKERS.replace(";", "\t").replace("\n", "\r\n")
+    draws = EXCEL_DRAWS.replace(";", "\t").replace("\n", "\r\n")
+    folder = write_test_folder(
+        tmp_path, markers_text=markers.encode("utf-16"), draws_text=draws.encode("utf-16-be").join([b"\xfe\xff", b""])
+    )
+    record = read_test_folder(folder)
+    assert record.marker_ids == ["A", "B"] and record.marker_steps == [2, None]
+    np.testing.assert_allclose(record.draw_mass_kg, [1.816, 2.5])
+
+
+def test_utf8_bom_and_old_mac_line_endings(tmp_path):
+    markers = ("\ufeff" + HEADER + MARKER_ROWS).replace("\n", "\r")
+    record = read_test_folder(write_test_folder(tmp_path, markers_text=markers, draws_text=DRAWS))
+    assert record.marker_ids == ["A", "B", "C"] and record.marker_lines == [2, 3, 4]
+
+
+def test_header_case_and_spaces_do_not_matter(tmp_path):
+    markers = " Marker_ID , x0,Z0 ,STEP,Note\nA,1,50,1,kept\n"
+    record = read_test_folder(write_test_folder(tmp_path, markers_text=markers, draws_text=DRAWS))
+    assert record.marker_ids == ["A"] and record.marker_extra == [{"Note": "kept"}]
+
+
+EXCEL_CASES = {
+    # name: (overrides, file, line, field, words in the reason)
+    "decimal comma in a comma file": ({"markers_text": HEADER + "A,1,50,\nB,-300,5,50,\n"}, M, 3, None, "write decimals with a point (1.816), or separate the columns with semicolons"),
+    "quoted decimal comma in a comma file": ({"draws_text": 'step,mass\n1,"1,816"\n'}, D, 2, "mass", "write decimals with a point"),
+    "two commas in a semicolon file": ({"draws_text": "step;mass\n1;1,816,5\n"}, D, 2, "mass", "'1,816,5' is not a number"),
+    "step NA": ({"markers_text": HEADER + "A,1,50,NA\n"}, M, 2, "step", "leave the cell empty for a marker that was never drawn"),
+    "step dash": ({"markers_text": HEADER + "A,1,50,1\nB,1,60,-\n"}, M, 3, "step", "leave the cell empty for a marker that was never drawn"),
+    "step zero": ({"markers_text": HEADER + "A,1,50,0\n"}, M, 2, "step", "leave the cell empty for a marker that was never drawn"),
+    "latin-1": ({"markers_text": (HEADER + "A\xe9,1,50,\n").encode("latin-1")}, M, 2, None, 'not UTF-8 or UTF-16 text (byte b\'\\xe9\' at offset 22); save it as "CSV UTF-8" (see docs/format.md)'),
+    "utf-16 without bom": ({"markers_text": (HEADER + "A,1,50,\n").encode("utf-16-le")}, M, None, None, "UTF-16 text without a byte-order mark"),
+    "semicolon header missing a column": ({"draws_text": "step;weight\n1;2\n"}, D, 1, "mass", "(step, weight; read as semicolon-separated)"),
+    "unknown separator": ({"draws_text": "step|mass\n1|2\n"}, D, 1, "step", "('step|mass'; read as comma-separated); columns are step, mass (see docs/format.md)"),
+}
+
+
+@pytest.mark.parametrize("case", list(EXCEL_CASES), ids=list(EXCEL_CASES))
+def test_excel_and_locale_mistakes_say_what_to_do(tmp_path, case):
+    overrides, file, line, field, words = EXCEL_CASES[case]
+    overrides = {"markers_text": HEADER + MARKER_ROWS, "draws_text": DRAWS, **overrides}
+    err = read_error(write_test_folder(tmp_path, "folder", **overrides))
+    assert (err.file, err.line, err.field) == (file, line, field), str(err)
+    assert words in err.reason, err.reason
+    assert "\n" not in str(err)
+
+
+def test_docs_format_names_every_key_and_messages_point_at_it():
+    from pipeline import labformat
+
+    doc = (Path(__file__).parents[1] / labformat.FORMAT_DOC).read_text()
+    for key in labformat.TEST_KEYS:
+        assert f"`{key}`" in doc, key
+    for unit in (*labformat.LENGTH_UNITS, *labformat.MASS_UNITS):
+        assert f"`{unit}`" in doc, unit
+    for column in (*labformat.MARKER_COLUMNS, *labformat.DRAW_COLUMNS):
+        assert f"`{column}`" in doc, column
+    source = Path(labformat.__file__).read_text()
+    assert "FORMAT.md" not in source
