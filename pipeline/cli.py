@@ -414,6 +414,18 @@ def simulate(
     typer.echo(f"wrote {len(folders)} tests of {len(specs)} schemes to {out} (truth in {out / 'TRUTH.csv'})")
 
 
+def _unreachable(err: Exception):
+    """A UserError for a failed connection (no statement ran yet), else None."""
+    from sqlalchemy.exc import OperationalError
+
+    from pipeline.errors import UserError
+
+    if not isinstance(err, OperationalError) or err.statement is not None:
+        return None
+    reason = " ".join(str(err.orig).split()) if err.orig is not None else "connection failed"
+    return UserError(f"cannot connect to the database given by --db or $DRAWLAB_DB: {reason}")
+
+
 def entry() -> None:
     """The ``drawlab`` console script: ``app`` behind the error boundary.
 
@@ -432,6 +444,9 @@ def entry() -> None:
             raise
     except OSError as err:
         if (problem := unwritable(err)) is None:
+            raise
+    except Exception as err:  # a database that cannot be reached is the user's to fix
+        if (problem := _unreachable(err)) is None:
             raise
     else:
         return

@@ -12,6 +12,8 @@ Any other exception is a bug and keeps its traceback. Bad test folders are not
 
 from __future__ import annotations
 
+import errno
+
 #: Exit status of a command stopped by the user's mistake (as click's usage errors).
 USER_ERROR_EXIT = 2
 
@@ -23,6 +25,12 @@ EXTRA_OF_MODULE = {
     "psycopg": "postgres",
     "pyarrow": "parquet",
 }
+
+
+# read-only or not permitted, a file where a folder belongs (or the reverse), disk full
+_USER_PATH_ERRNOS = frozenset(
+    {errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOTDIR, errno.EEXIST, errno.EISDIR, errno.ENOSPC}
+)
 
 
 class UserError(Exception):
@@ -45,13 +53,11 @@ def missing_extra(err: ImportError) -> UserError | None:
 
 
 def unwritable(err: OSError) -> UserError | None:
-    """The UserError for a file or folder the user pointed at that cannot be written."""
-    import errno
-
-    if not (isinstance(err, PermissionError) or err.errno in (errno.EROFS, errno.ENOSPC)):
+    """The UserError for a path the user gave that cannot be written (read-only, a file
+    where a folder belongs, a full disk); None for any other OSError, which stays a bug."""
+    if err.errno not in _USER_PATH_ERRNOS or not err.filename:
         return None
-    where = err.filename or "a file"
-    return UserError(f"{where}: {err.strerror or err} (a read-only --out folder? choose another one)")
+    return UserError(f"cannot write {err.filename}: {err.strerror or err} (choose another --out folder)")
 
 
 __all__ = ["EXTRA_OF_MODULE", "USER_ERROR_EXIT", "UserError", "missing_extra", "unwritable"]

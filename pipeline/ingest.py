@@ -2,7 +2,10 @@
 
 A test is stored whole or not at all. Identical content already stored is skipped;
 other content under a stored ``test_id`` is refused unless ``replace=True``. Every
-refusal is reported in one line and recorded in ``refused_input``. Masses in kg,
+refusal is reported in one line and recorded in ``refused_input``. A stored test's
+plausibility warnings (``pipeline.plausibility``, plus a repetition number used twice in
+one scheme) are stored with it in ``ingest_warning``, in the same transaction, and
+printed one line each after the test's line; they never refuse a test. Masses in kg,
 lengths in m (converted by ``pipeline.labformat``).
 """
 
@@ -20,10 +23,11 @@ from sqlalchemy import Engine, Table, bindparam, delete, insert, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from models import DrawStep, Marker, RefusedInput, Scheme, Test
+from models import DrawStep, Marker, RefusedInput, Scheme, Test, TestWarning
 from models.tables import utc_now
 from pipeline.db import session_factory
 from pipeline.labformat import TEST_FILE, RecordError, TestRecord, find_test_folders, read_test_folder
+from pipeline.plausibility import PlausibilityWarning, check_test
 
 Status = Literal["stored", "replaced", "skipped", "refused"]
 Echo = Callable[[str], object]
@@ -37,6 +41,7 @@ class IngestOutcome:
     path: Path
     status: Status
     message: str
+    warnings: tuple[str, ...] = ()  # one line each, stored in ingest_warning
 
 
 _TESTS = Test.__table__
@@ -86,6 +91,8 @@ def ingest_paths(
                 outcome = ingest_folder(session, folder, replace=replace, source_path=source_path)
                 outcomes.append(outcome)
                 (echo_err if outcome.status == "refused" else echo)(outcome.message)
+                for line in outcome.warnings:
+                    echo(line)
     counts = {status: sum(o.status == status for o in outcomes) for status in get_args(Status)}
     echo(", ".join(f"{n} {status}" for status, n in counts.items()))
     return outcomes
@@ -114,8 +121,11 @@ def ingest_folder(
     for attempt in (1, 2):
         try:
             with session.begin():
-                status, message = store_record(session, record, replace=replace, source_path=source_path)
-            return IngestOutcome(record.test_id, folder, status, message)
+                status, message, warnings = store_record(
+                    session, record, replace=replace, source_path=source_path
+                )
+            lines = tuple(w.describe(record.test_id) for w in warnings)
+            return IngestOutcome(record.test_id, folder, status, message, lines)
         except RecordError as err:
             return _refuse(session, err)
         except IntegrityError:  # another process stored the same test or scheme meanwhile
@@ -126,14 +136,16 @@ def ingest_folder(
 
 def store_record(
     session: Session, record: TestRecord, *, replace: bool = False, source_path: str | None = None
-) -> tuple[Status, str]:
-    """Store ``record`` in ``session`` (no commit). Returns (status, message).
+) -> tuple[Status, str, list[PlausibilityWarning]]:
+    """Store ``record`` in ``session`` (no commit). Returns (status, message, warnings stored).
 
     Raises ``RecordError`` when the test id is stored with other content and not ``replace``.
+    A stored or replaced test gets its plausibility warnings stored too (replacing those
+    it had).
     """
     existing = session.execute(_SELECT_TEST, {"test_id": record.test_id}).one_or_none()
     if existing is not None and existing.content_sha256 == record.content_sha256:
-        return "skipped", f"skipped {record.test_id}: already stored with identical content"
+        return "skipped", f"skipped {record.test_id}: already stored with identical content", []
     if existing is not None and not replace:
         raise RecordError(
             record.path,
@@ -153,12 +165,18 @@ def store_record(
         test_pk = existing.id
         session.execute(delete(Marker.__table__).where(Marker.test_pk == test_pk))
         session.execute(delete(DrawStep.__table__).where(DrawStep.test_pk == test_pk))
+        session.execute(delete(_WARNINGS).where(_WARNINGS.c.test_pk == test_pk))
         update_test = update(_TESTS).where(_TESTS.c.id == test_pk)
         session.execute(update_test, {**fields, "ingested_at": utc_now()})
         mark_stale(session, [record.test_id])
         status = "replaced"
     _insert_markers(session, test_pk, record)
     _insert_draws(session, test_pk, record)
+    warnings = [*check_test(record), *_duplicate_repetition(session, record, scheme_id, test_pk)]
+    if warnings:
+        rows = [{"test_pk": test_pk, "kind": w.kind, "file": w.file, "line": w.line, "field": w.field,
+                 "message": w.message, "created_at": utc_now()} for w in warnings]
+        session.execute(insert(_WARNINGS), rows)
     n_drawn = record.n_markers - record.marker_steps.count(None)
     total = float(record.cumulative_mass_kg[-1])
     message = (
@@ -167,7 +185,33 @@ def store_record(
     )
     if status == "replaced":
         message += "; its derived results are marked stale"
-    return status, message
+    if warnings:
+        message += f"; {len(warnings)} plausibility warning{'s' if len(warnings) > 1 else ''}"
+    return status, message, warnings
+
+
+_WARNINGS = TestWarning.__table__
+
+
+def _duplicate_repetition(
+    session: Session, record: TestRecord, scheme_id: int, test_pk: int
+) -> list[PlausibilityWarning]:
+    """A warning when a test of the scheme stored earlier has this test's repetition number
+    (the warning belongs to the later test: replacing the earlier one raises none)."""
+    others = session.execute(
+        select(_TESTS.c.test_id).where(
+            _TESTS.c.scheme_id == scheme_id, _TESTS.c.repetition == record.repetition, _TESTS.c.id < test_pk
+        ).order_by(_TESTS.c.id)
+    ).scalars().all()
+    if not others:
+        return []
+    reason = (
+        f"repetition {record.repetition} is also that of {', '.join(others)} in the same scheme"
+        " (a copied test.toml?)"
+    )
+    return [PlausibilityWarning("duplicate_repetition", reason, TEST_FILE, None, "repetition")]
+
+
 
 
 def mark_stale(session: Session, test_ids: Iterable[str]) -> None:

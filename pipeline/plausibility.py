@@ -31,7 +31,7 @@ from pipeline.labformat import DRAWS_FILE, LENGTH_UNITS, MARKERS_FILE, TestRecor
 
 KINDS = ("none_drawn", "all_drawn", "step_mass", "outside_model", "inconsistent_step", "duplicate_repetition")
 STEP_MASS_FACTOR = 10.0
-RAY_ANGLE_DEG = 5.0
+RAY_ANGLE_DEG = 2.0
 RAY_NEAR_FRACTION = 0.7
 INCONSISTENT_FACTOR = 5.0
 

@@ -338,3 +338,39 @@ def test_two_processes_ingesting_at_once(db_url, tmp_path):
     engine.dispose()
     assert_sqlite_intact(db_url)
 
+
+
+# --- plausibility warnings ------------------------------------------------------------
+
+
+def warning_rows(engine) -> list[tuple]:
+    with engine.connect() as connection:
+        query = "SELECT test_id, kind, file, line, field FROM test_warning ORDER BY test_id, kind, line"
+        return [tuple(r) for r in connection.execute(text(query))]
+
+
+def test_warnings_are_stored_with_the_test_printed_and_replaced(engine, tmp_path):
+    draws = [(1, 2.0), (2, 2.0), (3, 2000.0), (4, 2.0), (5, 2.0), (6, 2.0)]
+    folder = write_test_folder(tmp_path / "a", draws=draws)
+    copy = write_test_folder(tmp_path / "b", test_id="D55-W40-R1-copy")  # same scheme, same repetition
+    outcomes, out, err = ingest(engine, folder, copy)
+    assert [o.status for o in outcomes] == ["stored", "stored"] and not err
+    assert "; 1 plausibility warning" in out[0]
+    assert out[1].startswith("warning D55-W40-R1: draws.csv line 4, field mass: step 3 weighs 2000 kg")
+    assert out[3].startswith("warning D55-W40-R1-copy: test.toml, field repetition: repetition 1 is also that of D55-W40-R1")
+    assert warning_rows(engine) == [
+        ("D55-W40-R1", "step_mass", "draws.csv", 4, "mass"),
+        ("D55-W40-R1-copy", "duplicate_repetition", "test.toml", None, "repetition"),
+    ]
+    write_test_folder(tmp_path / "a")  # the fixed weighing replaces the warning
+    outcomes, out, _ = ingest(engine, folder, replace=True)
+    assert outcomes[0].status == "replaced" and not any(line.startswith("warning") for line in out)
+    assert warning_rows(engine) == [("D55-W40-R1-copy", "duplicate_repetition", "test.toml", None, "repetition")]
+    with engine.connect() as connection:  # the view names the scheme
+        assert connection.scalar(text("SELECT scheme FROM test_warning")) == "D55-W40"
+
+
+def test_a_refused_test_stores_no_warning(engine, tmp_path):
+    folder = write_test_folder(tmp_path, draws=[(1, 2.0), (2, 2000.0), (3, 2.0)], markers_text="marker_id,x0,z0,step\nA,1,-5,\n")
+    outcomes, _, _ = ingest(engine, folder)
+    assert outcomes[0].status == "refused" and warning_rows(engine) == []
