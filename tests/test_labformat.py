@@ -293,7 +293,7 @@ MUTATION = st.tuples(
     st.integers(0, 10_000),
     st.one_of(
         st.binary(max_size=12),
-        st.sampled_from([b"nan", b"inf", b"-1", b"0", b"1e400", b"", b"#", b'"', b"\xff", b"\r", b"\x00", b"99", b"1.5", b"=", b"[x]"]),
+        st.sampled_from([b"nan", b"inf", b"-1", b"0", b"1e400", b"", b"#", b'"', b"\xff", b"\r", b"\x00", b"99", b"1.5", b"=", b"[x]", b";", b"\t", b"\xff\xfe", b"\xef\xbb\xbf", b"NA", b"1,5", b"Step"]),
         st.text(max_size=8).map(str.encode),
     ),
 )
@@ -405,3 +405,19 @@ def test_docs_format_names_every_key_and_messages_point_at_it():
         assert f"`{column}`" in doc, column
     source = Path(labformat.__file__).read_text()
     assert "FORMAT.md" not in source
+
+
+def test_the_example_in_docs_format_reads(tmp_path):
+    import re
+
+    from pipeline.labformat import FORMAT_DOC
+    from pipeline.plausibility import check_test
+
+    doc = (Path(__file__).parents[1] / FORMAT_DOC).read_text()
+    example = doc.split("## A complete small example")[1]
+    toml, markers, draws, excel = re.findall(r"```(?:toml)?\n(.*?)```", example, flags=re.S)[:4]
+    folder = write_test_folder(tmp_path, toml_text=toml, markers_text=markers, draws_text=draws)
+    record = read_test_folder(folder)
+    assert record.marker_steps == [1, 2, 3, None] and check_test(record) == []
+    (folder / "markers.csv").write_text(excel)
+    assert read_test_folder(folder).x0_m.tolist() == [0.0]
