@@ -67,14 +67,21 @@ def ingest(
     """Validate and store recorded tests, each in its own transaction.
 
     A refused test is reported on stderr (test, file, line, field, reason) and recorded;
-    the other tests are still stored. Exit status 1 when anything was refused.
+    the other tests are still stored. Plausibility warnings are printed one line each
+    after their test and stored with it (view test_warning); they refuse nothing. Exit
+    status 1 when anything was refused. The format: docs/format.md.
     """
     from pipeline import db as dbmod
     from pipeline.ingest import ingest_paths
 
     engine = dbmod.make_engine(dbmod.resolve_url(db))
-    dbmod.upgrade_to_head(engine)
-    outcomes = ingest_paths(engine, paths, replace=replace, echo=typer.echo, echo_err=lambda m: typer.echo(m, err=True))
+    try:
+        dbmod.upgrade_to_head(engine)
+        outcomes = ingest_paths(
+            engine, paths, replace=replace, echo=typer.echo, echo_err=lambda m: typer.echo(m, err=True)
+        )
+    finally:
+        engine.dispose()
     refused = sum(o.status == "refused" for o in outcomes)
     raise typer.Exit(1 if refused else 0)
 

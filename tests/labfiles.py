@@ -1,4 +1,4 @@
-"""Write small, valid test folders (FORMAT.md) for the tests; override anything.
+"""Write small, valid test folders (docs/format.md) for the tests; override anything.
 
 ``write_test_folder(tmp_path, dip_deg=60.0)`` writes ``tmp_path/D55-W40-R1/`` with the
 three files. A metadata override of ``None`` deletes the key; ``Raw("...")`` is written

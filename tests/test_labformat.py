@@ -1,4 +1,4 @@
-"""The reader/validator of test folders (FORMAT.md): good input in SI units, bad input
+"""The reader/validator of test folders (docs/format.md): good input in SI units, bad input
 refused with file, line and field; garbled files never raise anything but RecordError."""
 
 from __future__ import annotations
