@@ -191,6 +191,15 @@ def store_record(
 
 
 _WARNINGS = TestWarning.__table__
+_SELECT_SAME_REPETITION = (
+    select(_TESTS.c.test_id)
+    .where(
+        _TESTS.c.scheme_id == bindparam("scheme_id"),
+        _TESTS.c.repetition == bindparam("repetition"),
+        _TESTS.c.id < bindparam("test_pk"),
+    )
+    .order_by(_TESTS.c.id)
+)
 
 
 def _duplicate_repetition(
@@ -198,11 +207,8 @@ def _duplicate_repetition(
 ) -> list[PlausibilityWarning]:
     """A warning when a test of the scheme stored earlier has this test's repetition number
     (the warning belongs to the later test: replacing the earlier one raises none)."""
-    others = session.execute(
-        select(_TESTS.c.test_id).where(
-            _TESTS.c.scheme_id == scheme_id, _TESTS.c.repetition == record.repetition, _TESTS.c.id < test_pk
-        ).order_by(_TESTS.c.id)
-    ).scalars().all()
+    parameters = {"scheme_id": scheme_id, "repetition": record.repetition, "test_pk": test_pk}
+    others = session.execute(_SELECT_SAME_REPETITION, parameters).scalars().all()
     if not others:
         return []
     reason = (

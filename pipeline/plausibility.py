@@ -130,23 +130,19 @@ def _limit(record: TestRecord, value_m: float | None) -> str:
 
 def _inconsistent_steps(record: TestRecord) -> list[PlausibilityWarning]:
     steps = np.array([0 if s is None else s for s in record.marker_steps])
-    drawn = np.flatnonzero(steps > 0)
-    if drawn.size == 0:
+    if not steps.any():
         return []
     total = float(record.cumulative_mass_kg[-1])
     left_at = np.where(steps > 0, record.cumulative_mass_kg[np.maximum(steps, 1) - 1], total)  # kg
     r = np.hypot(record.x0_m, record.z0_m)
-    angle = np.arctan2(record.x0_m, record.z0_m)
-    # pairs (A drawn, B any): B between A and the drawpoint, left much later than A
-    between = (np.abs(angle[drawn, None] - angle[None, :]) <= np.radians(RAY_ANGLE_DEG)) & (
-        r[None, :] <= RAY_NEAR_FRACTION * r[drawn, None]
-    )
-    late = left_at[None, :] > INCONSISTENT_FACTOR * left_at[drawn, None]
-    flagged = np.flatnonzero((between & late).any(axis=1))
-    if flagged.size == 0:
+    a, b = _pairs_along_rays(np.arctan2(record.x0_m, record.z0_m), np.radians(RAY_ANGLE_DEG))
+    # A drawn, B between A and the drawpoint, B left much later than A
+    bad = (steps[a] > 0) & (r[b] <= RAY_NEAR_FRACTION * r[a]) & (left_at[b] > INCONSISTENT_FACTOR * left_at[a])
+    if not bad.any():
         return []
-    first = int(drawn[flagged[0]])
-    partner = int(np.flatnonzero(between[flagged[0]] & late[flagged[0]])[0])
+    flagged = np.unique(a[bad])
+    first = int(flagged[0])
+    partner = int(b[bad][a[bad] == first].min())
     partner_step = record.marker_steps[partner]
     partner_text = f"in step {partner_step}" if partner_step is not None else "never drawn"
     count = "1 drawn marker" if flagged.size == 1 else f"{flagged.size} drawn markers"
@@ -157,6 +153,21 @@ def _inconsistent_steps(record: TestRecord) -> list[PlausibilityWarning]:
         " a mistyped step or position?"
     )
     return [PlausibilityWarning("inconsistent_step", reason, MARKERS_FILE, _line(record.marker_lines, first), "step")]
+
+
+def _pairs_along_rays(angle: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (a, b), a != b, whose directions from the drawpoint differ by at most
+    ``tolerance`` (radians); found in angle order, so the cost follows the pairs found."""
+    order = np.argsort(angle, kind="stable")
+    sorted_angle = angle[order]
+    low = np.searchsorted(sorted_angle, sorted_angle - tolerance, side="left")
+    high = np.searchsorted(sorted_angle, sorted_angle + tolerance, side="right")
+    counts = high - low
+    a_sorted = np.repeat(np.arange(angle.size), counts)
+    starts = np.repeat(low - np.cumsum(counts) + counts, counts)
+    b_sorted = starts + np.arange(a_sorted.size)
+    keep = a_sorted != b_sorted
+    return order[a_sorted[keep]], order[b_sorted[keep]]
 
 
 __all__ = ["INCONSISTENT_FACTOR", "KINDS", "STEP_MASS_FACTOR", "PlausibilityWarning", "check_test"]
