@@ -57,7 +57,7 @@ def _as_url(text: str, source: str) -> str:
 
     if "://" not in text:
         path = Path(text).expanduser()
-        if path.suffix.lower() in _SQLITE_SUFFIXES or os.sep in text or "/" in text or path.is_file():
+        if path.suffix.lower() in _SQLITE_SUFFIXES or os.sep in text or "/" in text or path.exists():
             return f"sqlite:///{path.as_posix()}"
         raise UserError(
             f"{source} {text!r} is neither a database URL (sqlite:///drawlab.db, "

@@ -118,3 +118,10 @@ def test_a_bug_keeps_its_traceback(tmp_path):
     )
     done = run_cli(cwd=tmp_path, python=python)
     assert done.returncode == 1 and "Traceback" in done.stderr
+
+
+def test_db_naming_a_folder(tmp_path, monkeypatch):
+    (tmp_path / "results").mkdir()
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(UserError, match=r"^--db sqlite:///results: results is a folder, not a database file$"):
+        resolve_url("results")

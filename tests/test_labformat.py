@@ -421,3 +421,31 @@ def test_the_example_in_docs_format_reads(tmp_path):
     assert record.marker_steps == [1, 2, 3, None] and check_test(record) == []
     (folder / "markers.csv").write_text(excel)
     assert read_test_folder(folder).x0_m.tolist() == [0.0]
+
+
+def _locale_variants(text: str) -> dict[str, bytes]:
+    """The same CSV as Excel saves it in other locales and encodings."""
+    european = text.replace(",", ";").replace(".", ",")
+    return {
+        "utf-8 bom crlf": ("\ufeff" + text).replace("\n", "\r\n").encode(),
+        "semicolons, decimal commas": european.encode(),
+        "tabs, decimal commas, utf-16 le": european.replace(";", "\t").encode("utf-16"),
+        "tabs, utf-16 be": b"\xfe\xff" + text.replace(",", "\t").encode("utf-16-be"),
+        "upper-case header, cr": text.replace("marker_id,x0,z0,step", "MARKER_ID, X0 ,Z0,Step").replace("\n", "\r").encode(),
+    }
+
+
+@pytest.mark.parametrize("variant", list(_locale_variants("")), ids=str)
+def test_locale_variants_read_as_the_plain_file(tmp_path, variant):
+    plain = read_test_folder(write_test_folder(tmp_path / "plain"))
+    files = {name: (plain.path / name).read_text() for name in ("markers.csv", "draws.csv")}
+    folder = write_test_folder(
+        tmp_path / "variant",
+        markers_text=_locale_variants(files["markers.csv"])[variant],
+        draws_text=_locale_variants(files["draws.csv"])[variant],
+    )
+    record = read_test_folder(folder)
+    assert record.marker_ids == plain.marker_ids and record.marker_steps == plain.marker_steps
+    np.testing.assert_array_equal(record.x0_m, plain.x0_m)
+    np.testing.assert_array_equal(record.z0_m, plain.z0_m)
+    np.testing.assert_array_equal(record.draw_mass_kg, plain.draw_mass_kg)
