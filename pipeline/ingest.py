@@ -66,11 +66,15 @@ def ingest_paths(
     echo: Echo = print,
     echo_err: Echo = _print_err,
     source_root: Path | str | None = None,
+    echo_warn: Echo | None = None,
 ) -> list[IngestOutcome]:
     """Ingest every test folder under ``paths``; one line per test, then a summary line.
 
     ``source_root``: store ``test.source_path`` relative to it (else absolute).
+    ``echo_warn`` prints each plausibility warning line (default: ``echo``, after the
+    test's line).
     """
+    echo_warn = echo if echo_warn is None else echo_warn
     outcomes: list[IngestOutcome] = []
     seen: set[Path] = set()
     with session_factory(engine)() as session:
@@ -92,7 +96,7 @@ def ingest_paths(
                 outcomes.append(outcome)
                 (echo_err if outcome.status == "refused" else echo)(outcome.message)
                 for line in outcome.warnings:
-                    echo(line)
+                    echo_warn(line)
     counts = {status: sum(o.status == status for o in outcomes) for status in get_args(Status)}
     echo(", ".join(f"{n} {status}" for status, n in counts.items()))
     return outcomes
