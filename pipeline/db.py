@@ -89,10 +89,11 @@ def _check_url(url: str, source: str) -> None:
     try:
         sa_url.get_dialect().import_dbapi()
     except NoSuchModuleError:
-        raise UserError(f"{shown}: unknown database kind {sa_url.drivername!r} (use sqlite or postgresql+psycopg)") from None
+        kind = sa_url.drivername
+        raise UserError(f"{shown}: unknown database kind {kind!r} (use sqlite or postgresql+psycopg)") from None
     except ImportError as err:
         extra = missing_extra(err)
-        raise (UserError(f"{shown}: {extra}") if extra else UserError(f"{shown}: driver {err.name} is not installed")) from None
+        raise UserError(f"{shown}: {extra or f'driver {err.name} is not installed'}") from None
     if sa_url.get_backend_name() != "sqlite":
         return
     database = sa_url.database or ""

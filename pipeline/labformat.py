@@ -420,7 +420,8 @@ def _parse_test_toml(path: Path, data: bytes) -> dict[str, Any]:
     x_min = fields.signed_length_m("model_x_min", per_m)
     x_max = fields.signed_length_m("model_x_max", per_m)
     if x_min is not None and x_max is not None and not x_min < x_max:
-        raise fields.fail("model_x_max", f"must be above model_x_min ({doc['model_x_min']}), found {doc['model_x_max']}")
+        reason = f"must be above model_x_min ({doc['model_x_min']}), found {doc['model_x_max']}"
+        raise fields.fail("model_x_max", reason)
     return {
         "test_id": test_id,
         "dip_deg": dip,

@@ -101,26 +101,20 @@ def _step_masses(record: TestRecord) -> list[PlausibilityWarning]:
 
 def _outside_model(record: TestRecord) -> list[PlausibilityWarning]:
     x, z = record.x0_m, record.z0_m
-    limits = [
-        ("x0", record.model_x_min_m, x < (record.model_x_min_m if record.model_x_min_m is not None else -np.inf)),
-        ("x0", record.model_x_max_m, x > (record.model_x_max_m if record.model_x_max_m is not None else np.inf)),
-        ("z0", record.model_height_m, z > (record.model_height_m if record.model_height_m is not None else np.inf)),
-    ]
-    outside = np.zeros(record.n_markers, dtype=bool)
-    for _, _, beyond in limits:
-        outside |= beyond
+    low, high, top = record.model_x_min_m, record.model_x_max_m, record.model_height_m
+    no = np.zeros(record.n_markers, dtype=bool)
+    beyond_x = (no if low is None else x < low) | (no if high is None else x > high)
+    beyond_z = no if top is None else z > top
+    outside = beyond_x | beyond_z
     if not outside.any():
         return []
     first = int(np.flatnonzero(outside)[0])
-    field = next(name for name, _, beyond in limits if beyond[first])
-    box = (
-        f"x {_limit(record, record.model_x_min_m)} .. {_limit(record, record.model_x_max_m)},"
-        f" z 0 .. {_limit(record, record.model_height_m)}"
-    )
+    box = f"x {_limit(record, low)} .. {_limit(record, high)}, z 0 .. {_limit(record, top)}"
     reason = (
         f"{int(outside.sum())} of {record.n_markers} markers lie outside the model ({box} in test.toml),"
         f" first {record.marker_ids[first]} at x0 = {_in_unit(record, x[first])}, z0 = {_in_unit(record, z[first])}"
     )
+    field = "x0" if beyond_x[first] else "z0"
     return [PlausibilityWarning("outside_model", reason, MARKERS_FILE, _line(record.marker_lines, first), field)]
 
 
