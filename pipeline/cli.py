@@ -49,7 +49,10 @@ def init(db: DbOption = None) -> None:
 
     url = dbmod.resolve_url(db)
     engine = dbmod.make_engine(url)
-    dbmod.upgrade_to_head(engine)
+    try:
+        dbmod.upgrade_to_head(engine)
+    finally:
+        engine.dispose()
     typer.echo(f"database at head: {dbmod.display_url(url)}")
 
 
@@ -64,14 +67,21 @@ def ingest(
     """Validate and store recorded tests, each in its own transaction.
 
     A refused test is reported on stderr (test, file, line, field, reason) and recorded;
-    the other tests are still stored. Exit status 1 when anything was refused.
+    the other tests are still stored. Plausibility warnings are printed one line each
+    after their test and stored with it (view test_warning); they refuse nothing. Exit
+    status 1 when anything was refused. The format: docs/format.md.
     """
     from pipeline import db as dbmod
     from pipeline.ingest import ingest_paths
 
     engine = dbmod.make_engine(dbmod.resolve_url(db))
-    dbmod.upgrade_to_head(engine)
-    outcomes = ingest_paths(engine, paths, replace=replace, echo=typer.echo, echo_err=lambda m: typer.echo(m, err=True))
+    try:
+        dbmod.upgrade_to_head(engine)
+        outcomes = ingest_paths(
+            engine, paths, replace=replace, echo=typer.echo, echo_err=lambda m: typer.echo(m, err=True)
+        )
+    finally:
+        engine.dispose()
     refused = sum(o.status == "refused" for o in outcomes)
     raise typer.Exit(1 if refused else 0)
 
@@ -530,5 +540,45 @@ def simulate(
     typer.echo(f"wrote {len(folders)} tests of {len(specs)} schemes to {out} (truth in {out / 'TRUTH.csv'})")
 
 
+def _unreachable(err: Exception):
+    """A UserError for a failed connection (no statement ran yet), else None."""
+    from sqlalchemy.exc import OperationalError
+
+    from pipeline.errors import UserError
+
+    if not isinstance(err, OperationalError) or err.statement is not None:
+        return None
+    reason = " ".join(str(err.orig).split()) if err.orig is not None else "connection failed"
+    return UserError(f"cannot connect to the database given by --db or $DRAWLAB_DB: {reason}")
+
+
+def entry() -> None:
+    """The ``drawlab`` console script: ``app`` behind the error boundary.
+
+    A ``pipeline.errors.UserError`` raised anywhere below, a missing optional extra and a
+    file the user's options point at that cannot be written become one line on stderr
+    (``error: ...``) and exit status 2; other exceptions are bugs and keep their traceback.
+    """
+    from pipeline.errors import USER_ERROR_EXIT, UserError, missing_extra, unwritable
+
+    try:
+        app()
+    except UserError as err:
+        problem = err
+    except ImportError as err:
+        if (problem := missing_extra(err)) is None:
+            raise
+    except OSError as err:
+        if (problem := unwritable(err)) is None:
+            raise
+    except Exception as err:  # a database that cannot be reached is the user's to fix
+        if (problem := _unreachable(err)) is None:
+            raise
+    else:
+        return
+    typer.echo(f"error: {problem}", err=True)
+    sys.exit(USER_ERROR_EXIT)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(app())
+    entry()
