@@ -419,6 +419,8 @@ def export_command(fmt: str, out: Path, db: str | None) -> int:
     """
     from sqlalchemy.exc import SQLAlchemyError
 
+    from pipeline.errors import unwritable
+
     url = resolve_url(db)
     target = Path(out) / "export" / fmt
     try:
@@ -427,6 +429,9 @@ def export_command(fmt: str, out: Path, db: str | None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except (SQLAlchemyError, ImportError, OSError) as exc:
+        if isinstance(exc, OSError) and (problem := unwritable(exc)) is not None:
+            print(f"error: {problem}", file=sys.stderr)  # the user's --out, not a failure of ours
+            return 2
         print(f"error: export from {display_url(url)} failed: {exc}", file=sys.stderr)
         return 1
     manifest = json.loads(paths[-1].read_text(encoding="utf-8"))

@@ -85,6 +85,8 @@ def test_environment_url_is_checked_too(tmp_path, monkeypatch):
 def test_out_where_nothing_can_be_written(tmp_path, command):
     (tmp_path / "a_file").write_text("")
     out = str(tmp_path / "a_file" / "sub")
+    if command[0] == "export":  # a database to export from, so the output folder is what fails
+        assert run_cli("init", "--db", str(tmp_path / "lab.db"), cwd=tmp_path).returncode == 0
     done = run_cli(*[part.format(out=out) for part in command], "--db", str(tmp_path / "lab.db"), cwd=tmp_path) \
         if command[0] == "export" else run_cli(*[part.format(out=out) for part in command], cwd=tmp_path)
     assert_one_line_error(done, "cannot write", "a_file", "choose another --out folder")
