@@ -79,60 +79,101 @@ def _outline(points: dict, apex: tuple[float, float]) -> tuple[np.ndarray, np.nd
     return xs, zs
 
 
-def iez_figure(title: str, dip_deg: float, z_l: float, unit: str, experimental: dict[float, dict],
-               theoretical: dict[float, dict]) -> bytes:
-    """Fig. 4 of the paper, our way: experimental IEZ boundary points and theoretical outlines.
+def ore_body_walls(z: np.ndarray, dip_deg: float, z_l: float, ore_width: float) -> dict[str, np.ndarray]:
+    """The ore body's walls in the IEZ figure's frame: x of the hanging wall and the footwall at heights z.
+
+    Both walls dip at ``dip_deg`` and are parallel to the upper flow axis
+    u(z) = (z − z_L) cot(dip), which the experiments found parallel to the upper (hanging)
+    wall; the ore body between them is ``ore_width`` wide horizontally. The lab files do
+    not say where the walls sit relative to the drawpoint, so they are drawn centred on the
+    upper flow axis: hanging wall at u − W/2 (the side the body leans away from), footwall
+    at u + W/2. Lengths in one unit [L]; z, the result, z_l and ore_width all in it.
+    """
+    cot = 0.0 if dip_deg >= 90 else 1.0 / math.tan(math.radians(dip_deg))
+    u = (np.asarray(z, float) - z_l) * cot
+    return {"hanging": u - 0.5 * ore_width, "footwall": u + 0.5 * ore_width}
+
+
+def _iez_extent(z_l: float, cot: float, experimental: dict, theoretical: dict,
+                ore_width: float | None) -> tuple[float, float]:
+    """Top of the IEZ figure and its half width: every outline, point and wall fits in."""
+    top = 1.1 * max([*experimental, *theoretical, z_l])
+    xs_all = [np.concatenate([d["x_left"], d["x_right"]]) for d in [*experimental.values(), *theoretical.values()]]
+    reach = [(top - z_l) * cot + 0.5 * (ore_width or 0.0), 0.5 * z_l]
+    return top, 1.12 * max([float(np.nanmax(np.abs(x))) for x in xs_all if x.size] + reach)
+
+
+WALL = "#7a7a7a"
+
+
+def draw_iez(ax, title: str, dip_deg: float, z_l: float, unit: str, experimental: dict[float, dict],
+             theoretical: dict[float, dict], ore_width: float | None = None) -> None:
+    """Fig. 4 of the paper, our way, on ``ax``: experimental IEZ points, theoretical outlines, axes, walls.
 
     ``experimental``/``theoretical``: {draw height: {"z", "x_left", "x_right": arrays}}, all
     lengths in ``unit`` (theoretical ones dense enough to draw as a line). z_L is a
     horizontal line; the lower flow axis is x = 0 below it and the upper flow axis
-    u(z) = (z − z_L) cot(dip) above it, parallel to the inclined wall. Equal aspect.
+    u(z) = (z − z_L) cot(dip) above it. ``ore_width`` [unit]: when given, the hanging wall
+    and the footwall of the ore body are drawn above z_L (``ore_body_walls``). Equal aspect.
     """
     heights = sorted(set(experimental) | set(theoretical))
     colours = height_colours(heights) if heights else {}
     cot = 0.0 if dip_deg >= 90 else 1.0 / math.tan(math.radians(dip_deg))
-    top = 1.1 * max([*heights, z_l])
-    xs_all = [np.concatenate([d["x_left"], d["x_right"]]) for d in [*experimental.values(), *theoretical.values()]]
-    x_reach = max([float(np.nanmax(np.abs(x))) for x in xs_all if x.size] + [(top - z_l) * cot, 0.5 * z_l])
-    x_lim = 1.12 * x_reach
-    width = float(np.clip(5.6 * 2 * x_lim / top + 1.4, 4.8, 9.5))
+    top, x_lim = _iez_extent(z_l, cot, experimental, theoretical, ore_width)
+    for h in heights:
+        colour = colours[h]
+        apex_x = (h - z_l) * cot if h > z_l else 0.0
+        if h in theoretical and len(theoretical[h]["z"]):
+            xs, zs = _outline(theoretical[h], (apex_x, h))
+            ax.plot(xs, zs, color=colour, lw=2.0, label=f"H = {h:g} {unit}", zorder=2)
+        if h in experimental and len(experimental[h]["z"]):
+            pts = experimental[h]
+            ax.scatter(np.concatenate([pts["x_left"], pts["x_right"]]), np.concatenate([pts["z"], pts["z"]]),
+                       s=26, color=colour, edgecolor="white", linewidth=0.7, zorder=3)
+    zl_line = ax.axhline(z_l, color=AXIS, lw=1.1, ls="--", zorder=1)
+    low_axis, = ax.plot([0, 0], [0, z_l], color=AXIS, lw=1.0, ls=":", zorder=1)
+    z_axis = np.array([z_l, top])
+    up_axis, = ax.plot((z_axis - z_l) * cot, z_axis, color=AXIS, lw=1.5, ls="-.", zorder=1)
+    extra = []
+    if ore_width:
+        walls = ore_body_walls(z_axis, dip_deg, z_l, ore_width)
+        hanging, = ax.plot(walls["hanging"], z_axis, color=WALL, lw=3.0, solid_capstyle="butt", zorder=1,
+                           label="_hanging wall")
+        footwall, = ax.plot(walls["footwall"], z_axis, color=WALL, lw=3.0, ls=(0, (6, 2)), zorder=1,
+                            label="_footwall")
+        ax.fill_betweenx(z_axis, walls["hanging"], walls["footwall"], color=WALL, alpha=0.07, lw=0, zorder=0)
+        extra = [(hanging, "hanging wall (upper inclined wall)"),
+                 (footwall, f"footwall; ore body {ore_width:g} {unit} wide horizontally")]
+    ax.set_xlim(-x_lim, x_lim)
+    ax.set_ylim(0, top)
+    ax.set_aspect("equal", adjustable="box")
+    ax.annotate("z_L", xy=(1.0, z_l), xycoords=("axes fraction", "data"), xytext=(4, 0),
+                textcoords="offset points", color=AXIS, ha="left", va="center", fontsize=9, fontweight="bold")
+    ax.annotate("upper flow axis", xy=((top - z_l) * cot, top), xytext=(-6, -4), textcoords="offset points",
+                rotation=dip_deg if cot else 90.0, rotation_mode="anchor", color=AXIS, fontsize=8,
+                ha="right", va="bottom", zorder=4)
+    ax.scatter([0], [0], marker="v", s=70, color="black", zorder=4, clip_on=False)
+    ax.set_xlabel(f"x, horizontal distance from the drawpoint axis [{unit}]")
+    ax.set_ylabel(f"z, height above the drawpoint [{unit}]")
+    ax.set_title(f"{title}: isolated extraction zone (dip {dip_deg:g}°)")
+    handles, labels = ax.get_legend_handles_labels()
+    dot = matplotlib.lines.Line2D([], [], ls="", marker="o", color="0.35", markeredgecolor="white")
+    line = matplotlib.lines.Line2D([], [], color="0.35", lw=2.0)
+    extra = [(dot, "experimental (pooled)"), (line, "theoretical (fit)"),
+             (zl_line, f"demarcation level z_L = {z_l:.3g} {unit}"), (low_axis, "lower flow axis x = 0"),
+             (up_axis, f"upper flow axis u(z) = (z − z_L)·cot {dip_deg:g}°"), *extra]
+    ax.legend([*handles, *(h for h, _ in extra)], [*labels, *(t for _, t in extra)],
+              loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7.5)  # beside the axes: hides no wall
+
+
+def iez_figure(title: str, dip_deg: float, z_l: float, unit: str, experimental: dict[float, dict],
+               theoretical: dict[float, dict], ore_width: float | None = None) -> bytes:
+    """``draw_iez`` on a new figure, as PNG bytes."""
+    cot = 0.0 if dip_deg >= 90 else 1.0 / math.tan(math.radians(dip_deg))
+    top, x_lim = _iez_extent(z_l, cot, experimental, theoretical, ore_width)
     with matplotlib.rc_context(STYLE):
-        fig = _new_figure(width, 6.6)
-        ax = fig.add_subplot()
-        for h in heights:
-            colour = colours[h]
-            apex_x = (h - z_l) * cot if h > z_l else 0.0
-            if h in theoretical and len(theoretical[h]["z"]):
-                xs, zs = _outline(theoretical[h], (apex_x, h))
-                ax.plot(xs, zs, color=colour, lw=2.0, label=f"H = {h:g} {unit}", zorder=2)
-            if h in experimental and len(experimental[h]["z"]):
-                pts = experimental[h]
-                ax.scatter(np.concatenate([pts["x_left"], pts["x_right"]]), np.concatenate([pts["z"], pts["z"]]),
-                           s=26, color=colour, edgecolor="white", linewidth=0.7, zorder=3)
-        zl_line = ax.axhline(z_l, color=AXIS, lw=1.1, ls="--", zorder=1)
-        low_axis, = ax.plot([0, 0], [0, z_l], color=AXIS, lw=1.0, ls=":", zorder=1)
-        z_axis = np.array([z_l, top])
-        up_axis, = ax.plot((z_axis - z_l) * cot, z_axis, color=AXIS, lw=1.5, ls="-.", zorder=1)
-        ax.set_xlim(-x_lim, x_lim)
-        ax.set_ylim(0, top)
-        ax.set_aspect("equal", adjustable="box")
-        ax.annotate("z_L", xy=(1.0, z_l), xycoords=("axes fraction", "data"), xytext=(4, 0),
-                    textcoords="offset points", color=AXIS, ha="left", va="center", fontsize=9, fontweight="bold")
-        ax.annotate("∥ inclined wall", xy=((top - z_l) * cot, top), xytext=(-6, -4), textcoords="offset points",
-                    rotation=dip_deg if cot else 90.0, rotation_mode="anchor", color=AXIS, fontsize=8,
-                    ha="right", va="bottom", zorder=4)
-        ax.scatter([0], [0], marker="v", s=70, color="black", zorder=4, clip_on=False)
-        ax.set_xlabel(f"x, horizontal distance from the drawpoint axis [{unit}]")
-        ax.set_ylabel(f"z, height above the drawpoint [{unit}]")
-        ax.set_title(f"{title}: isolated extraction zone (dip {dip_deg:g}°)")
-        handles, labels = ax.get_legend_handles_labels()
-        dot = matplotlib.lines.Line2D([], [], ls="", marker="o", color="0.35", markeredgecolor="white")
-        line = matplotlib.lines.Line2D([], [], color="0.35", lw=2.0)
-        extra = [(dot, "experimental (pooled)"), (line, "theoretical (fit)"),
-                 (zl_line, f"demarcation level z_L = {z_l:.3g} {unit}"), (low_axis, "lower flow axis x = 0"),
-                 (up_axis, f"upper flow axis u(z) = (z − z_L)·cot {dip_deg:g}°,\nparallel to the inclined wall")]
-        ax.legend([*handles, *(h for h, _ in extra)], [*labels, *(t for _, t in extra)],
-                  loc="upper left", fontsize=7.5)
+        fig = _new_figure(float(np.clip(5.6 * 2 * x_lim / top + 3.4, 6.8, 11.5)), 6.6)
+        draw_iez(fig.add_subplot(), title, dip_deg, z_l, unit, experimental, theoretical, ore_width)
         return png_bytes(fig)
 
 

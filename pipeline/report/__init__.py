@@ -1,0 +1,66 @@
+"""``drawlab report``: the results as one self-contained HTML page and the same in Markdown.
+
+Three layers: ``data`` reads the SQL views through a session into plain rows and
+numbers; ``document`` turns them into tables and figures (``pipeline.figures``);
+``render`` lays the document out with the Jinja2 templates in ``templates/`` and writes
+``report.html``, ``report.md`` and ``figures/*.png``. This module holds the two entry
+points: ``write_report_if_changed`` (the pipeline's report step) and ``report_command``
+(the CLI).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from pipeline.db import display_url, resolve_url
+from pipeline.report.data import PAPER_LENGTH_UNIT, PAPER_TABLE1, ReportData, SchemeReport, in_unit, \
+    load_report_data, paper_values, read_report_data
+from pipeline.report.render import report_code_version, report_key, stored_report_key, to_html, to_markdown, \
+    write_report
+
+__all__ = [
+    "PAPER_LENGTH_UNIT", "PAPER_TABLE1", "ReportData", "SchemeReport", "build_report", "in_unit",
+    "load_report_data", "paper_values", "read_report_data", "report_code_version", "report_command", "report_key",
+    "stored_report_key", "to_html", "to_markdown", "write_report", "write_report_if_changed",
+]
+
+
+def build_report(url: str, out_dir: Path, grids_dir: Path | None = None) -> tuple[Path, Path]:
+    """Write ``out_dir/report.html`` (self-contained) and ``out_dir/report.md`` (+ ``figures/*.png``)."""
+    return write_report(read_report_data(url, grids_dir), Path(out_dir))
+
+
+def write_report_if_changed(url: str, out: Path, force: bool = False) -> tuple[str, str]:
+    """The pipeline's report step: ``out/report/`` from the database (grids listed from ``out/grids``).
+
+    Returns ("ran", what was written) or ("skipped", why): an existing report made from the
+    same results, inputs and report code (``report_key``) is left alone.
+    """
+    out_dir = Path(out) / "report"
+    data = read_report_data(url, Path(out) / "grids")
+    unchanged = stored_report_key(out_dir / "report.html") == report_key(data) and (out_dir / "report.md").exists()
+    if unchanged and not force:
+        return "skipped", "results, inputs and report code unchanged"
+    html_path, md_path = write_report(data, out_dir)
+    n_figures = len(list((out_dir / "figures").glob("*.png")))
+    return "ran", f"wrote {html_path} and {md_path} ({n_figures} figures)"
+
+
+def report_command(out: Path, db: str | None) -> int:
+    """CLI entry: the report into ``out/report/`` (grids listed from ``out/grids/``); exit code."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    url = resolve_url(db)
+    try:
+        html_path, md_path = build_report(url, Path(out) / "report", Path(out) / "grids")
+    except FileNotFoundError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except SQLAlchemyError as exc:
+        print(f"error: report from {display_url(url)} failed: {exc}", file=sys.stderr)
+        return 1
+    n_figures = len(list((html_path.parent / "figures").glob("*.png")))
+    print(f"wrote {html_path} (self-contained)")
+    print(f"wrote {md_path} (+ {n_figures} figures in {html_path.parent / 'figures'})")
+    return 0

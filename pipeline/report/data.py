@@ -1,0 +1,212 @@
+"""What the report shows, read from the SQL views through a session: plain rows and numbers.
+
+No HTML, no figures: ``load_report_data(session, ...)`` returns a ``ReportData`` of dicts
+and numpy arrays; ``read_report_data(url, ...)`` opens the database read-only for it.
+
+Units: model lengths in the fits' length unit (``fit_result.length_unit``, default dm);
+the paper's Table 1 states no unit and is read in dm (``PAPER_LENGTH_UNIT``, the reading
+the sample data assume, see sample_data/README.md and docs/theory.md).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from sqlalchemy import inspect, text
+
+from pipeline.db import display_url
+from pipeline.fits.observations import LENGTH_UNITS_M
+
+PAPER_LENGTH_UNIT = "dm"
+#: Table 1 of Zhang, Tao & Zhu: dip_deg, width_cm, alpha, beta, r_a, alpha1, beta1, f, r_b
+PAPER_TABLE1 = (
+    (55, 40, 1.427, 0.663, 0.955, 0.420, 1.027, 3.40, 0.989),
+    (55, 32, 1.039, 2.494, 0.947, 0.481, 0.982, 3.59, 0.969),
+    (55, 24, 1.151, 1.523, 0.935, 0.326, 0.974, 3.51, 0.973),
+    (55, 16, 0.685, 5.761, 0.990, 0.234, 0.955, 3.02, 0.993),
+    (50, 40, 1.418, 0.683, 0.952, 0.479, 0.969, 2.64, 0.955),
+    (45, 40, 1.334, 0.960, 0.910, 0.468, 0.864, 2.92, 0.964),
+)
+LIST_LIMIT = 50  # rows of refused inputs, warnings, suspect markers shown
+
+WARNING_COLUMNS = ("scheme", "test_id", "kind", "file", "line", "field", "message")
+SUSPECT_COLUMNS = ("scheme", "test_id", "marker_id", "kind", "recorded_step", "expected_step_low",
+                   "expected_step_high", "probability")
+
+
+def paper_values(dip_deg: float, ore_width_m: float) -> dict | None:
+    """The paper's Table 1 row for a scheme (lengths read in dm), or None."""
+    for d, w, a, b, ra, a1, b1, f, rb in PAPER_TABLE1:
+        if math.isclose(d, dip_deg) and math.isclose(w / 100.0, ore_width_m):
+            return dict(alpha=a, beta=b, r_a=ra, alpha1=a1, beta1=b1, f=f, r_b=rb)
+    return None
+
+
+def in_unit(fit: dict, unit: str) -> dict:
+    """A fit row with z_L and beta/beta1 (values and interval bounds) converted to ``unit``."""
+    factor = LENGTH_UNITS_M[fit["length_unit"]] / LENGTH_UNITS_M[unit]
+    if factor == 1.0:
+        return dict(fit)
+    out = dict(fit, length_unit=unit)
+    for key in ("z_l", "z_l_low", "z_l_high"):
+        out[key] = None if fit.get(key) is None else fit[key] * factor
+    for beta, alpha in (("beta", "alpha"), ("beta1", "alpha1")):
+        if fit.get(alpha) is None:
+            continue
+        for stat in ("", "_se", "_ci_low", "_ci_high"):
+            if fit.get(beta + stat) is not None:
+                out[beta + stat] = fit[beta + stat] * factor ** (2.0 - fit[alpha])
+    return out
+
+
+@dataclass
+class SchemeReport:
+    label: str
+    dip_deg: float
+    ore_width_m: float
+    fit: dict  # scheme_fit row (default method, pooled), lengths in fit["length_unit"]
+    repetitions: list[dict]
+    paper: dict | None
+    experimental: dict[float, dict] = field(default_factory=dict)  # height -> z, x_left, x_right [unit]
+    theoretical: dict[float, dict] = field(default_factory=dict)
+    residuals: dict | None = None  # level, observed, fitted arrays
+    agreement: list[dict] = field(default_factory=list)
+
+    @property
+    def unit(self) -> str:
+        return self.fit["length_unit"]
+
+    @property
+    def ok(self) -> bool:
+        return self.fit["status"] == "ok"
+
+    @property
+    def usable(self) -> bool:
+        """Figures can be drawn: the fit did not fail and has parameters."""
+        return self.fit["status"] != "failed" and self.fit["alpha"] is not None
+
+
+@dataclass
+class ReportData:
+    database: str
+    schemes: list[SchemeReport]
+    tests: list[dict]
+    refused: list[dict]
+    skipped: list[dict]
+    runs: list[dict]
+    code_versions: list[dict]
+    grid_files: list[Path]
+    generated_at: str
+    warnings: list[dict] | None = None  # None: the database has no test_warning view
+    suspects: list[dict] | None = None  # None: no suspect_marker view
+
+
+def _rows(session, sql: str) -> list[dict]:
+    return [dict(row._mapping) for row in session.execute(text(sql))]
+
+
+def _boundaries(points: list[dict], unit: str) -> dict[float, dict]:
+    per_m = 1.0 / LENGTH_UNITS_M[unit]
+    out: dict[float, dict] = {}
+    for p in points:
+        h = round(p["height_m"] * per_m, 9)
+        entry = out.setdefault(h, {"z": [], "x_left": [], "x_right": []})
+        entry["z"].append(p["z_m"] * per_m)
+        entry["x_left"].append(p["x_left_m"] * per_m)
+        entry["x_right"].append(p["x_right_m"] * per_m)
+    return {h: {k: np.asarray(v) for k, v in e.items()} for h, e in out.items()}
+
+
+def _residuals(session, scheme_id: int, fit: dict) -> dict:
+    """Observed ln(step midpoint) of drawn markers and the fitted ln Q0, in the fit's unit."""
+    from pipeline.analysis import load_scheme
+    from pipeline.theory import TwoZoneParams, log_discharge
+
+    data = load_scheme(session, scheme_id, fit["length_unit"])
+    obs = data.observations
+    params = TwoZoneParams(fit["alpha"], fit["beta"], fit["alpha1"], fit["beta1"], fit["f"], fit["z_l"],
+                           data.dip_deg)
+    drawn = obs.drawn
+    return dict(level=obs.z[drawn], observed=obs.ln_midpoint()[drawn],
+                fitted=log_discharge(obs.x[drawn], obs.z[drawn], params))
+
+
+def _same_scheme(row: dict, fit: dict) -> bool:
+    return math.isclose(row["dip_deg"], fit["dip_deg"]) and math.isclose(row["ore_width_m"], fit["ore_width_m"])
+
+
+def _optional_view(session, name: str, columns: tuple[str, ...], order: str) -> list[dict] | None:
+    """Rows of a view that older databases lack (None when it is not there)."""
+    inspector = inspect(session.connection())
+    if name not in {*inspector.get_view_names(), *inspector.get_table_names()}:
+        return None
+    return _rows(session, f"SELECT {', '.join(columns)} FROM {name} ORDER BY {order} LIMIT {LIST_LIMIT}")
+
+
+def _scheme_reports(session) -> list[SchemeReport]:
+    from pipeline.analysis import scheme_label
+
+    fits = _rows(session, "SELECT * FROM scheme_fit ORDER BY dip_deg DESC, ore_width_m DESC")
+    per_rep = _rows(session, "SELECT * FROM scheme_fit_all WHERE test_id IS NOT NULL ORDER BY repetition, test_id")
+    points = _rows(session, "SELECT * FROM iez_point WHERE test_id IS NULL ORDER BY height_m, z_m")
+    agreement = _rows(session, "SELECT * FROM iez_agreement ORDER BY height_m")
+    ids = {(r["dip_deg"], r["ore_width_m"]): r["id"] for r in _rows(session, "SELECT * FROM scheme")}
+    schemes = []
+    for fit in fits:
+        mine = [p for p in points if _same_scheme(p, fit)]
+        scheme = SchemeReport(
+            scheme_label(fit["dip_deg"], fit["ore_width_m"]), fit["dip_deg"], fit["ore_width_m"], fit,
+            [r for r in per_rep if _same_scheme(r, fit) and r["method"] == fit["method"]],
+            paper_values(fit["dip_deg"], fit["ore_width_m"]),
+            _boundaries([p for p in mine if p["source"] == "experimental"], fit["length_unit"]),
+            _boundaries([p for p in mine if p["source"] == "theoretical" and p["method"] == fit["method"]],
+                        fit["length_unit"]),
+            agreement=[a for a in agreement if _same_scheme(a, fit) and a["method"] == fit["method"]],
+        )
+        if scheme.usable and (fit["dip_deg"], fit["ore_width_m"]) in ids:
+            scheme.residuals = _residuals(session, ids[(fit["dip_deg"], fit["ore_width_m"])], fit)
+        schemes.append(scheme)
+    return schemes
+
+
+def load_report_data(session, database: str, grids_dir: Path | None = None) -> ReportData:
+    """Everything the report shows, read through ``session`` (never written to)."""
+    return ReportData(
+        database=database,
+        schemes=_scheme_reports(session),
+        tests=_rows(session, "SELECT * FROM test_summary ORDER BY dip_deg DESC, ore_width_m DESC, repetition"),
+        refused=_rows(session, "SELECT test_id, path, file, line, field, reason, MAX(refused_at) AS last_refused_at, "
+                               "COUNT(*) AS times FROM refused_input GROUP BY test_id, path, file, line, field, "
+                               f"reason ORDER BY MAX(refused_at) DESC LIMIT {LIST_LIMIT}"),
+        skipped=_rows(session, "SELECT s.run_id, s.step, s.subject, s.reason FROM run_step s "
+                               "WHERE s.status = 'skipped' AND s.run_id = (SELECT MAX(run_id) FROM run_step) "
+                               "ORDER BY s.id"),
+        runs=_rows(session, "SELECT * FROM pipeline_run ORDER BY started_at DESC LIMIT 5"),
+        code_versions=_rows(session, "SELECT code_version, COUNT(*) AS fits, MIN(created_at) AS first_fit, "
+                                     "MAX(created_at) AS last_fit FROM scheme_fit_all GROUP BY code_version "
+                                     "ORDER BY MAX(created_at) DESC"),
+        grid_files=sorted(Path(grids_dir).glob("*.nc")) if grids_dir and Path(grids_dir).is_dir() else [],
+        generated_at=dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
+        warnings=_optional_view(session, "test_warning", WARNING_COLUMNS, "scheme, test_id, file, line"),
+        suspects=_optional_view(session, "suspect_marker", SUSPECT_COLUMNS, "scheme, test_id, marker_id"),
+    )
+
+
+def read_report_data(url: str, grids_dir: Path | None = None) -> ReportData:
+    """``load_report_data`` in a read-only transaction on the database at ``url``."""
+    from sqlalchemy.orm import Session
+
+    from pipeline.query import read_only_engine
+
+    engine = read_only_engine(url)
+    try:
+        with Session(engine) as session:  # closed without a commit: rolled back
+            if engine.dialect.name != "sqlite":
+                session.execute(text("SET TRANSACTION READ ONLY"))
+            return load_report_data(session, display_url(url), grids_dir)
+    finally:
+        engine.dispose()

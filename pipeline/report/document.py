@@ -1,0 +1,330 @@
+"""The report's content as plain objects for the templates: tables of text cells and PNG figures.
+
+``build_document(data)`` turns a ``ReportData`` into a ``Document``; the Jinja2 templates
+(``templates/report.html.j2``, ``report.md.j2``) lay the same document out twice.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline import __version__
+from pipeline import figures as fg
+from pipeline.fits.observations import LENGTH_UNITS_M
+from pipeline.report.data import LIST_LIMIT, PAPER_LENGTH_UNIT, SUSPECT_COLUMNS, WARNING_COLUMNS, ReportData, \
+    SchemeReport, in_unit
+
+
+@dataclass
+class Cell:
+    text: str
+    sub: str = ""  # secondary text (an interval), shown smaller
+    css: str = ""  # in | out | head | status | wrap
+    span: int = 1  # columns this cell covers
+
+
+@dataclass
+class Table:
+    columns: list[str]
+    rows: list[list[Cell]]
+    caption: str = ""
+    css: str = ""
+
+
+@dataclass
+class Image:
+    name: str  # file name in figures/
+    caption: str
+    png: bytes
+    css: str = "wide"  # wide | square
+
+
+@dataclass
+class Section:
+    """A list section: a table, or one sentence when there is nothing to list."""
+
+    title: str
+    table: Table | None
+    empty: str
+    note: str = ""
+
+
+@dataclass
+class SchemeSection:
+    title: str
+    facts: str
+    notes: list[str]
+    iez: Image | None = None
+    agreement: Table | None = None
+    residuals: Image | None = None
+    repeatability: Image | None = None
+
+
+@dataclass
+class Document:
+    title: str
+    facts: str
+    cards: list[tuple[str, str]]
+    overview: Image | None
+    table1: Table | None
+    table1_note: str
+    schemes: list[SchemeSection]
+    lists: list[Section]
+    provenance: list[Table]
+    grid_files: list[str] = field(default_factory=list)
+
+    def images(self) -> list[Image]:
+        found = [self.overview] + [i for s in self.schemes for i in (s.iez, s.residuals, s.repeatability)]
+        return [i for i in found if i is not None]
+
+
+def fmt(value, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    if isinstance(value, dt.datetime):
+        return value.isoformat(sep=" ", timespec="seconds")
+    if isinstance(value, dt.date):
+        return value.isoformat()
+    return str(value)
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", text)
+
+
+TABLE1_PARAMETERS = ("z_l", "alpha", "beta", "r_a", "alpha1", "beta1", "f", "r_b", "sigma")
+
+
+def _table1_header(unit: str) -> list[str]:
+    names = {"r_a": "r_A", "r_b": "r_B"}
+    return ["scheme", "source"] + [
+        fg.SYMBOLS.get(n, names.get(n, n)) + (f" [{fg.parameter_unit(n, unit)}]" if fg.parameter_unit(n, unit) else "")
+        for n in TABLE1_PARAMETERS]
+
+
+def _our_cells(s: SchemeReport, unit: str) -> list[Cell]:
+    if not s.ok:  # never numbers that look like a good fit
+        message = f": {s.fit['message']}" if s.fit.get("message") else ""
+        return [Cell(f"status {s.fit['status']}{message}", css="status", span=len(TABLE1_PARAMETERS))]
+    ours, cells = in_unit(s.fit, unit), []
+    for name in TABLE1_PARAMETERS:
+        low, high = ("_low", "_high") if name == "z_l" else ("_ci_low", "_ci_high")
+        lo, hi = ours.get(name + low), ours.get(name + high)
+        sub = f"[{fmt(lo)}, {fmt(hi)}]" if lo is not None and hi is not None else ""
+        if name == "z_l":
+            sub = sub or ("recorded" if ours.get("z_l_source") == "given" else "")
+        cells.append(Cell(fmt(ours.get(name)), sub))
+    return cells
+
+
+def _paper_cells(s: SchemeReport, unit: str) -> list[Cell]:
+    ours, cells = in_unit(s.fit, unit), []
+    for name in TABLE1_PARAMETERS:
+        value = (s.paper or {}).get(name)
+        lo, hi = ours.get(f"{name}_ci_low"), ours.get(f"{name}_ci_high")
+        if value is None:
+            cells.append(Cell("–"))
+        elif s.ok and lo is not None and hi is not None:
+            inside = lo <= value <= hi
+            cells.append(Cell(f"{fmt(value)} {'✓' if inside else '✗'}", css="in" if inside else "out"))
+        else:
+            cells.append(Cell(fmt(value)))
+    return cells
+
+
+def table1(schemes: list[SchemeReport]) -> tuple[Table, str]:
+    unit = PAPER_LENGTH_UNIT
+    rows = []
+    for s in schemes:
+        rows.append([Cell(f"{s.dip_deg:g}° / {s.ore_width_m * 100:g} cm", css="head"),
+                     Cell(f"drawlab ({s.fit['method']}, pooled)"), *_our_cells(s, unit)])
+        rows.append([Cell("", css="head"), Cell("paper, Table 1"), *_paper_cells(s, unit)])
+    units = sorted({s.unit for s in schemes})
+    note = (f"Lengths: our fits are in {', '.join(units) or '–'} (the length unit of each fit); the table states "
+            f"every length-bearing parameter in {unit}. The paper gives no unit for its parameters: its values "
+            f"are read in {unit}, the reading the sample data assume (sample_data/README.md, docs/theory.md). "
+            "f, α, α₁ and r are pure numbers. z_L: the paper gives none; ours is the mean of the tests' recorded "
+            "z_demarcation ('recorded') or estimated from the markers (with its 95 % profile interval). "
+            "σ: scatter of ln discharge. A fit whose status is not ok shows its status and message instead "
+            "of numbers.")
+    caption = ("Our value with its 95 % interval in brackets; the paper's value below it, ✓ when it lies inside "
+               "our 95 % interval, ✗ when not.")
+    return Table(_table1_header(unit), rows, caption, "table1"), note
+
+
+def dense_outline(stored: dict, height: float, fit: dict, dip_deg: float, n: int = 160) -> dict:
+    """A stored theoretical IEZ outline (at the marker levels) with the same model between them.
+
+    The fit's IEZ is evaluated at ``n`` more levels up to ``height`` [fit unit], so the line
+    is smooth and passes through every stored point.
+    """
+    from pipeline.theory import TwoZoneParams, iez_outline
+
+    params = TwoZoneParams(fit["alpha"], fit["beta"], fit["alpha1"], fit["beta1"], fit["f"], fit["z_l"], dip_deg)
+    z = np.union1d(np.linspace(0.0, height, n + 1)[1:], height * np.geomspace(1e-6, 0.05, 30))  # closes at 0
+    left, right = iez_outline(height, z, params)
+    keep = np.isfinite(left) & np.isfinite(right)
+    z_all = np.concatenate([stored["z"], z[keep]])
+    order = np.argsort(z_all, kind="stable")
+    return {"z": z_all[order], "x_left": np.concatenate([stored["x_left"], left[keep]])[order],
+            "x_right": np.concatenate([stored["x_right"], right[keep]])[order]}
+
+
+def agreement_table(rows: list[dict], unit: str) -> Table:
+    """Experimental against theoretical IEZ per draw height, every length in ``unit``."""
+    per_m = 1.0 / LENGTH_UNITS_M[unit]
+
+    def length(value):
+        return fmt(None if value is None else value * per_m, 3)
+
+    body = [[Cell(length(a["height_m"])), Cell(str(a["n_levels"])), Cell(length(a["mean_distance_m"])),
+             Cell(length(a["max_distance_m"])), Cell(fmt(a["overlap"], 3))] for a in rows]
+    return Table([f"H [{unit}]", "levels", f"mean dist. [{unit}]", f"max dist. [{unit}]", "overlap [–]"], body,
+                 f"Lengths in {unit}. Per draw height H: distance between the experimental boundary points and "
+                 "the theoretical outline on the same levels, and the overlap of the two zones (intersection over "
+                 "union, 1 = identical; view iez_agreement).")
+
+
+def scheme_section(s: SchemeReport) -> SchemeSection:
+    fit, unit = s.fit, s.unit
+    facts = (f"fit {fit['method']} (pooled over {fit['n_tests']} tests, {fit['n_markers']} markers, "
+             f"{fit['n_drawn']} drawn): status {fit['status']}; z_L = {fmt(fit['z_l'])} {unit} "
+             f"({'recorded' if fit['z_l_source'] == 'given' else 'estimated'})")
+    notes = []
+    if fit.get("stale"):
+        notes.append("STALE: a test changed since this fit, re-run the analysis.")
+    if not s.ok and fit.get("message"):
+        notes.append(f"fit message: {fit['message']}")
+    section = SchemeSection(f"{s.label}: dip {s.dip_deg:g}°, ore width {s.ore_width_m * 100:g} cm", facts, notes)
+    if not s.usable:
+        notes.append("No usable fit: no figures for this scheme.")
+        return section
+    heights = fg.pick_heights(list(s.experimental) or list(s.theoretical))
+    ore_width = s.ore_width_m / LENGTH_UNITS_M[unit]
+    png = fg.iez_figure(s.label, s.dip_deg, fit["z_l"], unit,
+                        {h: s.experimental[h] for h in heights if h in s.experimental},
+                        {h: dense_outline(s.theoretical[h], h, fit, s.dip_deg) for h in heights if h in s.theoretical},
+                        ore_width=ore_width)
+    section.iez = Image(
+        f"iez_{_slug(s.label)}.png",
+        f"{s.label}: experimental IEZ boundary (dots, pooled repetitions) and theoretical outline of the fit "
+        "(lines: the stored theoretical points at the marker levels, joined by the same model) for draw heights "
+        f"{', '.join(f'{h:g}' for h in heights)} {unit}; z_L dashed, lower flow axis dotted, upper flow axis "
+        f"dash-dotted; grey: the ore body's walls at dip {s.dip_deg:g}°, {ore_width:g} {unit} apart horizontally "
+        "(drawn centred on the upper flow axis, docs/theory.md).", png, "square")
+    if s.agreement:
+        section.agreement = agreement_table(s.agreement, unit)
+    if s.residuals is not None and s.residuals["observed"].size:
+        r = s.residuals
+        section.residuals = Image(
+            f"residuals_{_slug(s.label)}.png",
+            f"{s.label}: ln of each drawn marker's step midpoint against the fitted ln Q0 (Q0 in {unit}²), and the "
+            "residuals by level. Only drawn markers are shown: on the top levels only the early-drawn ones are, so "
+            "their residuals lean negative.",
+            fg.residual_figure(s.label, unit, r["level"], r["observed"], r["fitted"], fit["sigma"]))
+    if s.repetitions:
+        paper = s.paper if unit == PAPER_LENGTH_UNIT else None
+        section.repeatability = Image(
+            f"repeatability_{_slug(s.label)}.png",
+            f"{s.label}: each repetition fitted alone (dots, 95 % intervals) beside the pooled fit (diamond, shaded "
+            "95 % interval)" + ("; the paper's value dashed." if paper else "."),
+            fg.repeatability_figure(s.label, unit, s.repetitions, fit, paper))
+    return section
+
+
+def skipped_table(skipped: list[dict], shown: int = 8) -> Table:
+    """The latest run's skipped steps, one row per step and reason, with the subjects."""
+    groups: dict[tuple[str, str], list[str]] = {}
+    for row in skipped:  # a reason that names its subject is grouped with the same reason for others
+        reason = (row["reason"] or "").replace(row["subject"], "…") if row["subject"] else row["reason"] or ""
+        groups.setdefault((row["step"], reason), []).append(row["subject"])
+    rows = [[Cell(step), Cell(str(len(subjects))), Cell(reason, css="wrap"),
+             Cell(", ".join(subjects[:shown]) + (f" … (+{len(subjects) - shown})" if len(subjects) > shown else ""),
+                  css="wrap")]
+            for (step, reason), subjects in groups.items()]
+    return Table(["step", "skipped", "reason", "subjects"], rows,
+                 f"Steps that run {skipped[0]['run_id']}, the latest recorded run, skipped.")
+
+
+WRAPPED = {"path", "reason", "message", "content_sha256", "code_version", "file"}
+
+
+def plain_table(rows: list[dict], columns: tuple[str, ...] | list[str], caption: str) -> Table:
+    """One column per name; long free text and hashes wrap instead of widening the table."""
+    return Table(list(columns), [[Cell(fmt(r.get(c)), css="wrap" if c in WRAPPED else "") for c in columns]
+                                 for r in rows], caption)
+
+
+def _list_sections(data: ReportData) -> list[Section]:
+    sections = [
+        Section("Refused inputs",
+                plain_table(data.refused, ["test_id", "path", "file", "line", "field", "reason", "times",
+                                           "last_refused_at"],
+                            f"Newest refusals first (up to {LIST_LIMIT}); 'times' counts repeated refusals.")
+                if data.refused else None,
+                "None: every input offered was stored."),
+    ]
+    if data.warnings is not None:
+        sections.append(Section(
+            "Ingest warnings",
+            plain_table(data.warnings, WARNING_COLUMNS, f"Stored tests with implausible values, up to {LIST_LIMIT} "
+                                                         "(view test_warning); the tests were stored.")
+            if data.warnings else None,
+            "No test raised a warning."))
+    if data.suspects is not None:
+        sections.append(Section(
+            "Suspect markers",
+            plain_table(data.suspects, SUSPECT_COLUMNS,
+                        f"Markers whose recorded step the fit finds unlikely, up to {LIST_LIMIT} (view "
+                        "suspect_marker): misread = drawn in an unexpected step, lost = never recorded although "
+                        "expected; expected steps are the fit's 95 % range, probability its support for the kind.")
+            if data.suspects else None,
+            "No marker looks misread or lost."))
+    sections.append(Section("Skipped steps", skipped_table(data.skipped) if data.skipped else None,
+                            "None in the latest recorded run."))
+    return sections
+
+
+def _provenance(data: ReportData) -> list[Table]:
+    tables = [plain_table(data.code_versions, ["code_version", "fits", "first_fit", "last_fit"],
+                          "Code that made the stored fits (fit_result.code_version) and when (UTC).")]
+    if data.runs:
+        tables.append(plain_table(data.runs, ["run_id", "started_at", "finished_at", "status", "code_version"],
+                                  "Latest pipeline runs when this report was made (UTC)."))
+    tables.append(plain_table(data.tests, ["test_id", "repetition", "n_markers", "n_drawn", "total_mass_kg",
+                                           "content_sha256", "ingested_at"],
+                              "Inputs: every stored test and the SHA-256 of its files as ingested (UTC times)."))
+    return tables
+
+
+def build_document(data: ReportData) -> Document:
+    """The report's content (the same for HTML and Markdown)."""
+    schemes = data.schemes
+    ok = [s for s in schemes if s.ok]
+    overview = None
+    if ok:
+        converted = [in_unit(s.fit, PAPER_LENGTH_UNIT) for s in ok]
+        overview = Image("overview.png", "Pooled estimates of every scheme whose fit is ok (95 % intervals) and the "
+                         f"paper's Table 1 values; lengths in {PAPER_LENGTH_UNIT}.",
+                         fg.overview_figure([s.label for s in ok], converted, [s.paper for s in ok],
+                                            PAPER_LENGTH_UNIT))
+    table, note = table1(schemes) if schemes else (None, "")
+    cards = [(str(len(data.tests)), "tests stored"), (f"{len(ok)}/{len(schemes)}", "schemes fitted ok"),
+             (str(sum(r["times"] for r in data.refused)), "refusals recorded")]
+    if data.warnings is not None:
+        cards.append((str(len(data.warnings)), "ingest warnings"))
+    cards.append((str(len(data.skipped)), "steps skipped"))
+    return Document(
+        title="drawlab report: two-zone gravity-flow fits",
+        facts=f"database {data.database} · generated {data.generated_at} · drawlab {__version__}",
+        cards=cards, overview=overview, table1=table, table1_note=note,
+        schemes=[scheme_section(s) for s in schemes], lists=_list_sections(data), provenance=_provenance(data),
+        grid_files=[p.name for p in data.grid_files],
+    )

@@ -1,0 +1,119 @@
+"""The report's document rendered with Jinja2 (HTML with autoescape, Markdown) and written to disk.
+
+``report.html`` is self-contained: inline CSS, figures as base64 PNG data URIs, no
+external resource. ``report.md`` links the same figures as PNG files in ``figures/``.
+Files are written through a temporary file and a rename, figures first, the HTML (which
+carries the report key) last.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+import os
+import re
+from pathlib import Path
+
+import jinja2
+
+from pipeline import __version__
+from pipeline.report.data import ReportData
+from pipeline.report.document import Document, build_document
+
+TEMPLATES = Path(__file__).with_name("templates")
+
+
+def _md_cell(text) -> str:
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def _environment(autoescape: bool) -> jinja2.Environment:
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES), autoescape=autoescape,
+                             undefined=jinja2.StrictUndefined, keep_trailing_newline=True)
+    env.filters["b64"] = lambda data: base64.b64encode(data).decode("ascii")
+    env.filters["mdcell"] = _md_cell
+    return env
+
+
+_HTML = _environment(autoescape=True)
+_MARKDOWN = _environment(autoescape=False)
+
+
+def to_html(doc: Document, title: str = "drawlab report", key: str | None = None) -> str:
+    """A self-contained HTML page (autoescaped: text from the database is never markup)."""
+    return _HTML.get_template("report.html.j2").render(doc=doc, title=title, key=key)
+
+
+def to_markdown(doc: Document, figures_dir: str = "figures") -> str:
+    """The same document as Markdown; figures referenced as ``figures_dir/NAME``."""
+    text = _MARKDOWN.get_template("report.md.j2").render(doc=doc, figures_dir=figures_dir)
+    return re.sub(r"\n{3,}", "\n\n", text).strip() + "\n"
+
+
+def report_code_version() -> str:
+    """drawlab's version plus a digest of the code and templates that draw and render the report."""
+    import matplotlib
+
+    from pipeline import figures
+
+    digest = hashlib.sha256(matplotlib.__version__.encode() + jinja2.__version__.encode())
+    sources = [Path(figures.__file__), *sorted(Path(__file__).parent.glob("*.py")), *sorted(TEMPLATES.iterdir())]
+    for source in sources:
+        digest.update(source.name.encode() + source.read_bytes())
+    return f"{__version__}+{digest.hexdigest()[:12]}"
+
+
+def report_key(data: ReportData) -> str:
+    """SHA-256 of everything the report shows that a rerun can change, but not of times that
+    change on every run (generation time, run list, how often a refusal repeated)."""
+    content = dict(
+        code=report_code_version(), database=data.database,
+        schemes=[dict(fit=s.fit, repetitions=s.repetitions, agreement=s.agreement) for s in data.schemes],
+        tests=data.tests, code_versions=data.code_versions, grids=[p.name for p in data.grid_files],
+        refused=sorted({json.dumps([r[k] for k in ("test_id", "path", "file", "line", "field", "reason")], default=str)
+                        for r in data.refused}),
+        skipped=sorted((r["step"], r["subject"], r["reason"] or "") for r in data.skipped),
+        warnings=data.warnings, suspects=data.suspects,
+    )
+    return hashlib.sha256(json.dumps(content, default=str, sort_keys=True).encode()).hexdigest()
+
+
+_KEY_META = re.compile(r'<meta name="drawlab-report-key" content="([0-9a-f]{64})">')
+
+
+def stored_report_key(html_path: Path) -> str | None:
+    """The key an existing report.html was made from (None: no report, or not one of ours)."""
+    try:
+        with open(html_path, encoding="utf-8") as f:
+            head = f.read(4096)
+    except OSError:
+        return None
+    match = _KEY_META.search(head)
+    return match.group(1) if match else None
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename (never half a file)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def write_report(data: ReportData, out_dir: Path) -> tuple[Path, Path]:
+    """Render ``data`` into ``out_dir``: figures first, then report.md, then report.html (with its key)."""
+    out_dir = Path(out_dir)
+    doc = build_document(data)
+    figures_dir = out_dir / "figures"
+    figures_dir.mkdir(parents=True, exist_ok=True)
+    images = doc.images()
+    names = {image.name for image in images}
+    for stale in figures_dir.glob("*.png"):  # figures of an earlier report that this one has not
+        if stale.name not in names:
+            stale.unlink()
+    for image in images:
+        _write_atomic(figures_dir / image.name, image.png)
+    html_path, md_path = out_dir / "report.html", out_dir / "report.md"
+    _write_atomic(md_path, to_markdown(doc).encode("utf-8"))
+    _write_atomic(html_path, to_html(doc, key=report_key(data)).encode("utf-8"))
+    return html_path, md_path
