@@ -34,6 +34,8 @@ def db_path(tmp_path_factory):
                        "VALUES (1, '2024-05-01 10:00:00', '2024-05-01 10:01:00', 'done', 'test-code')"))
         c.execute(text("INSERT INTO run_step (run_id, step, subject, status, reason, seconds) "
                        "VALUES (1, 'analyse', 'D55-W40', 'skipped', 'inputs and code unchanged', 0.01)"))
+        c.execute(text("INSERT INTO refused_input (path, reason, refused_at) "
+                       "VALUES ('<b>odd</b>', 'a <script>alert(1)</script> & more', '2024-05-01 09:00:00')"))
     engine.dispose()
     return path
 
@@ -122,6 +124,12 @@ def test_content_table1_residuals_refusals_skips_and_provenance(report, db_path)
         assert "D55-W40" in doc and "repeatability" in doc.lower()
 
 
+def test_text_from_the_database_is_escaped_not_markup(report):
+    html_text = report[0].read_text(encoding="utf-8")
+    assert "a &lt;script&gt;alert(1)&lt;/script&gt; &amp; more" in html_text and "&lt;b&gt;odd&lt;/b&gt;" in html_text
+    assert "<script" not in html_text and "<b>odd" not in html_text
+
+
 def test_an_empty_database_gives_a_report_that_says_so(tmp_path):
     engine = make_engine(f"sqlite:///{tmp_path / 'empty.db'}")
     upgrade_to_head(engine)
@@ -159,13 +167,37 @@ def test_the_pipeline_step_skips_an_unchanged_report_and_redoes_a_changed_one(db
     assert not list((out / "report").glob(".*.tmp"))
 
 
-COUNT_IMAGES = """<script>
+PROBE = """<script>
+function decoded(i) {  // naturalWidth comes from the PNG header alone; a cut PNG leaves its last rows undrawn
+  const canvas = document.createElement("canvas");
+  canvas.width = i.naturalWidth; canvas.height = i.naturalHeight;
+  const g = canvas.getContext("2d");
+  g.drawImage(i, 0, 0);
+  const row = g.getImageData(0, canvas.height - 1, canvas.width, 1).data;  // our figures are opaque
+  for (let k = 3; k < row.length; k += 4) if (row[k] !== 255) return false;
+  return true;
+}
 window.addEventListener("load", () => {
   const images = Array.from(document.images);
-  const broken = images.filter(i => !i.complete || i.naturalWidth === 0).length;
-  document.title = `IMAGES total=${images.length} broken=${broken}`;
+  const broken = images.filter(i => !i.complete || !(i.naturalWidth > 0 && i.naturalHeight > 0) || !decoded(i));
+  const clipped = Array.from(document.querySelectorAll(".table-wrap"))
+    .filter(w => w.scrollWidth > w.clientWidth + 1)
+    .map(w => w.querySelector("th:last-child").textContent.replace(/\\s+/g, "_"));
+  document.title = `IMAGES total=${images.length} broken=${broken.length} clipped=${clipped.join(",") || "none"}`;
 });
 </script>"""
+PROBE_RESULT = re.compile(r"<title>IMAGES total=(\d+) broken=(\d+) clipped=(\S+)</title>")
+
+
+def probe_page(html_text: str, tmp_path, name: str = "probe.html") -> tuple[int, int, str]:
+    """(images, images that did not decode or have no size, last headers of tables wider than their box)
+    of the page as a 1280 px wide browser window shows it; the report itself carries no script."""
+    probe = tmp_path / name
+    probe.write_text(html_text.replace("</body>", PROBE + "\n</body>"), encoding="utf-8")
+    result = chromium("--virtual-time-budget=15000", "--window-size=1280,4000", "--dump-dom", probe.as_uri())
+    match = PROBE_RESULT.search(result.stdout)
+    assert match, f"no result from the page: {result.stderr[-2000:]}"
+    return int(match.group(1)), int(match.group(2)), match.group(3)
 
 
 def chromium(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
@@ -178,23 +210,124 @@ def chromium(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (apt-get install -y chromium)")
-def test_a_real_browser_loads_every_figure(report, tmp_path):
-    html_path = report[0]
-    html_text = html_path.read_text(encoding="utf-8")
-    n_images = html_text.count("<img ")
-    probe = tmp_path / "probe.html"  # a copy with a counting script; the report itself has none
-    probe.write_text(html_text.replace("</body>", COUNT_IMAGES + "\n</body>"), encoding="utf-8")
-    result = chromium("--virtual-time-budget=15000", "--dump-dom", probe.as_uri())
-    match = re.search(r"<title>IMAGES total=(\d+) broken=(\d+)</title>", result.stdout)
-    assert match, f"no result from the page: {result.stderr[-2000:]}"
-    assert (int(match.group(1)), int(match.group(2))) == (n_images, 0)
+def test_a_real_browser_decodes_every_figure_and_shows_every_column(report, tmp_path):
+    html_text = report[0].read_text(encoding="utf-8")
+    assert probe_page(html_text, tmp_path) == (html_text.count("<img "), 0, "none")
 
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (apt-get install -y chromium)")
+def test_the_browser_probe_catches_a_png_cut_to_half_its_base64(report, tmp_path):
+    html_text = report[0].read_text(encoding="utf-8")
+    start = html_text.index("data:image/png;base64,") + len("data:image/png;base64,")
+    end = html_text.index('"', start)
+    half = start + (end - start) // 8 * 4  # half the base64, still a whole number of 4-character groups
+    cut = html_text[:half] + html_text[end:]
+    assert probe_page(cut, tmp_path, "cut.html")[:2] == (html_text.count("<img "), 1)
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (apt-get install -y chromium)")
+def test_a_screenshot_of_the_report_is_not_blank(report, tmp_path):
     shot = tmp_path / "report_screenshot.png"
-    result = chromium(f"--screenshot={shot}", "--window-size=1280,4000", html_path.as_uri())
+    result = chromium(f"--screenshot={shot}", "--window-size=1280,4000", report[0].as_uri())
     assert shot.exists(), result.stderr[-2000:]
-    data = shot.read_bytes()
-    assert png_size(data) == (1280, 4000)
+    assert png_size(shot.read_bytes()) == (1280, 4000)
     import matplotlib.image
 
     pixels = matplotlib.image.imread(shot)
     assert pixels[..., :3].std() > 0.05  # not a blank page
+
+
+def copy_database(db_path, tmp_path):
+    db = tmp_path / "copy.db"
+    db.write_bytes(db_path.read_bytes())
+    return f"sqlite:///{db}"
+
+
+def section(md: str, title: str) -> str:
+    return md.split(f"\n## {title}\n", 1)[1].split("\n## ", 1)[0]
+
+
+def test_agreement_tables_state_every_length_in_one_unit(report, db_path):
+    md = report[1].read_text(encoding="utf-8")
+    engine = make_engine(f"sqlite:///{db_path}")
+    with engine.connect() as c:
+        row = dict(c.execute(text("SELECT a.*, f.length_unit FROM iez_agreement a JOIN scheme_fit f ON "
+                                  "f.dip_deg = a.dip_deg AND f.ore_width_m = a.ore_width_m AND f.method = a.method "
+                                  "WHERE a.mean_distance_m IS NOT NULL ORDER BY a.height_m DESC")).first()._mapping)
+    engine.dispose()
+    unit = row["length_unit"]
+    tables = md.split("### Experimental against theoretical IEZ\n")[1:]
+    assert len(tables) == 2
+    for table in tables:
+        header = table.strip().splitlines()[0]
+        assert header.count(f"[{unit}]") == 3 and "[mm]" not in header
+    per_unit = 1.0 / {"mm": 1e-3, "cm": 1e-2, "dm": 1e-1, "m": 1.0}[unit]
+    assert f"| {row['height_m'] * per_unit:.3f} | {row['n_levels']} | {row['mean_distance_m'] * per_unit:.3f} |" in md
+
+
+def test_the_iez_figure_draws_both_walls_and_names_the_flow_axis():
+    import math
+
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    from pipeline.figures import draw_iez
+
+    ax = Figure().add_subplot()
+    outline = {"z": np.array([1.0, 3.0]), "x_left": np.array([-1.0, -0.5]), "x_right": np.array([1.0, 2.0])}
+    draw_iez(ax, "D55-W40", 55.0, 2.5, "dm", {5.0: outline}, {5.0: outline}, ore_width=4.0)
+    texts = [t.get_text() for t in ax.texts] + [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "upper flow axis" in texts and not any(t.startswith("∥") for t in texts)
+    assert any(t.startswith("hanging wall") for t in texts) and any(t.startswith("footwall") for t in texts)
+    walls = {line.get_label(): line.get_xydata() for line in ax.lines if "wall" in line.get_label()}
+    hanging, footwall = walls["_hanging wall"], walls["_footwall"]
+    cot = 1.0 / math.tan(math.radians(55.0))
+    for xy in (hanging, footwall):  # parallel to the upper flow axis, from z_L up
+        assert xy[0, 1] == 2.5 and np.diff(xy[:, 0]) / np.diff(xy[:, 1]) == pytest.approx(cot)
+    assert footwall[:, 0] - hanging[:, 0] == pytest.approx([4.0, 4.0])  # the ore width, horizontally
+    assert (hanging[:, 0] + footwall[:, 0]) / 2 == pytest.approx((hanging[:, 1] - 2.5) * cot)
+
+
+def test_a_fit_that_is_not_ok_shows_its_status_in_table1_not_numbers(db_path, tmp_path):
+    url = copy_database(db_path, tmp_path)
+    engine = make_engine(url)
+    with engine.begin() as c:
+        fit = dict(c.execute(text("SELECT * FROM scheme_fit WHERE dip_deg = 50")).first()._mapping)
+        c.execute(text("UPDATE fit_result SET status = 'boundary', message = 'alpha1 at its lower bound' "
+                       "WHERE test_pk IS NULL AND is_default = TRUE AND scheme_id = "
+                       "(SELECT id FROM scheme WHERE dip_deg = 50)"))
+    engine.dispose()
+    html_path, md_path = build_report(url, tmp_path / "report")
+    table1 = section(md_path.read_text(encoding="utf-8"), "Table 1: fitted parameters beside the paper's")
+    row = next(line for line in table1.splitlines() if line.startswith("| **50° / 40 cm**"))
+    assert "status boundary: alpha1 at its lower bound" in row
+    assert f"{fit['alpha']:.3f}" not in row and f"{fit['f']:.3f}" not in row
+    assert row.count("|") == table1.strip().splitlines()[0].count("|")  # the status spans the parameter columns
+    lines = table1.splitlines()
+    paper_row = lines[lines.index(row) + 1]
+    assert "paper, Table 1" in paper_row and "1.418" in paper_row and not {"✓", "✗"} & set(paper_row)
+    assert 'colspan="9"' in html_path.read_text(encoding="utf-8")
+
+
+def test_ingest_warnings_and_suspect_markers_have_sections_with_an_empty_state(db_path, tmp_path):
+    url = copy_database(db_path, tmp_path)
+    md = build_report(url, tmp_path / "empty")[1].read_text(encoding="utf-8")
+    assert section(md, "Ingest warnings").strip() == "No test raised a warning."
+    assert section(md, "Suspect markers").strip() == "No marker looks misread or lost."
+    engine = make_engine(url)
+    with engine.begin() as c:
+        test_pk = c.execute(text("SELECT id FROM test WHERE test_id = 'D55-W40-R1'")).scalar_one()
+        fit_id = c.execute(text("SELECT fr.id FROM fit_result fr JOIN scheme s ON s.id = fr.scheme_id "
+                                "WHERE s.dip_deg = 55 AND fr.test_pk IS NULL AND fr.is_default = TRUE")).scalar_one()
+        c.execute(text("INSERT INTO ingest_warning (test_pk, kind, file, line, field, message, created_at) VALUES "
+                       f"({test_pk}, 'implausible', 'markers.csv', 17, 'z0', 'z0 of 5 m is above the model', "
+                       "'2024-05-01 10:00:00')"))
+        c.execute(text("INSERT INTO suspect_marker_row (fit_id, test_pk, marker_id, kind, recorded_step, "
+                       f"expected_step_low, expected_step_high, probability) VALUES ({fit_id}, {test_pk}, "
+                       "'L03-M07', 'misread', 4, 31, 40, 0.987)"))
+    engine.dispose()
+    md = build_report(url, tmp_path / "full")[1].read_text(encoding="utf-8")
+    warnings, suspects = section(md, "Ingest warnings"), section(md, "Suspect markers")
+    assert warnings.strip().splitlines()[0] == "| scheme | test_id | kind | file | line | field | message |"
+    assert "| D55-W40 | D55-W40-R1 | implausible | markers.csv | 17 | z0 | z0 of 5 m is above the model |" in warnings
+    assert "| D55-W40 | D55-W40-R1 | L03-M07 | misread | 4 | 31 | 40 | 0.987 |" in suspects

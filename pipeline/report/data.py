@@ -139,12 +139,12 @@ def _same_scheme(row: dict, fit: dict) -> bool:
     return math.isclose(row["dip_deg"], fit["dip_deg"]) and math.isclose(row["ore_width_m"], fit["ore_width_m"])
 
 
-def _optional_view(session, name: str, columns: tuple[str, ...], order: str) -> list[dict] | None:
-    """Rows of a view that older databases lack (None when it is not there)."""
+def _optional_view(session, name: str, columns: tuple[str, ...], order: str, where: str = "TRUE") -> list[dict] | None:
+    """Rows of a view that databases before schema 0003 lack (None when it is not there)."""
     inspector = inspect(session.connection())
     if name not in {*inspector.get_view_names(), *inspector.get_table_names()}:
         return None
-    return _rows(session, f"SELECT {', '.join(columns)} FROM {name} ORDER BY {order} LIMIT {LIST_LIMIT}")
+    return _rows(session, f"SELECT {', '.join(columns)} FROM {name} WHERE {where} ORDER BY {order} LIMIT {LIST_LIMIT}")
 
 
 def _scheme_reports(session) -> list[SchemeReport]:
@@ -192,7 +192,8 @@ def load_report_data(session, database: str, grids_dir: Path | None = None) -> R
         grid_files=sorted(Path(grids_dir).glob("*.nc")) if grids_dir and Path(grids_dir).is_dir() else [],
         generated_at=dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
         warnings=_optional_view(session, "test_warning", WARNING_COLUMNS, "scheme, test_id, file, line"),
-        suspects=_optional_view(session, "suspect_marker", SUSPECT_COLUMNS, "scheme, test_id, marker_id"),
+        suspects=_optional_view(session, "suspect_marker", SUSPECT_COLUMNS, "scheme, test_id, marker_id",
+                                 "is_default = TRUE"),  # the default fit's suspects, as in Table 1
     )
 
 
