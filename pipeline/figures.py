@@ -95,12 +95,17 @@ def ore_body_walls(z: np.ndarray, dip_deg: float, z_l: float, ore_width: float) 
 
 
 def _iez_extent(z_l: float, cot: float, experimental: dict, theoretical: dict,
-                ore_width: float | None) -> tuple[float, float]:
-    """Top of the IEZ figure and its half width: every outline, point and wall fits in."""
+                ore_width: float | None) -> tuple[float, float, float]:
+    """Top and x range of the IEZ figure: every outline, point and wall fits in, the drawpoint centred
+    as far as the content allows."""
     top = 1.1 * max([*experimental, *theoretical, z_l])
-    xs_all = [np.concatenate([d["x_left"], d["x_right"]]) for d in [*experimental.values(), *theoretical.values()]]
-    reach = [(top - z_l) * cot + 0.5 * (ore_width or 0.0), 0.5 * z_l]
-    return top, 1.12 * max([float(np.nanmax(np.abs(x))) for x in xs_all if x.size] + reach)
+    xs = [np.concatenate([d["x_left"], d["x_right"]]) for d in [*experimental.values(), *theoretical.values()]]
+    xs = np.concatenate([*xs, [-0.5 * z_l, 0.5 * z_l]])
+    if ore_width:
+        xs = np.concatenate([xs, [-0.5 * ore_width, (top - z_l) * cot + 0.5 * ore_width]])
+    lo, hi = float(np.nanmin(xs)), float(np.nanmax(xs))
+    margin = 0.06 * (hi - lo)
+    return top, lo - margin, hi + margin
 
 
 WALL = "#7a7a7a"
@@ -119,7 +124,7 @@ def draw_iez(ax, title: str, dip_deg: float, z_l: float, unit: str, experimental
     heights = sorted(set(experimental) | set(theoretical))
     colours = height_colours(heights) if heights else {}
     cot = 0.0 if dip_deg >= 90 else 1.0 / math.tan(math.radians(dip_deg))
-    top, x_lim = _iez_extent(z_l, cot, experimental, theoretical, ore_width)
+    top, x_lo, x_hi = _iez_extent(z_l, cot, experimental, theoretical, ore_width)
     for h in heights:
         colour = colours[h]
         apex_x = (h - z_l) * cot if h > z_l else 0.0
@@ -144,7 +149,7 @@ def draw_iez(ax, title: str, dip_deg: float, z_l: float, unit: str, experimental
         ax.fill_betweenx(z_axis, walls["hanging"], walls["footwall"], color=WALL, alpha=0.07, lw=0, zorder=0)
         extra = [(hanging, "hanging wall (upper inclined wall)"),
                  (footwall, f"footwall; ore body {ore_width:g} {unit} wide horizontally")]
-    ax.set_xlim(-x_lim, x_lim)
+    ax.set_xlim(x_lo, x_hi)
     ax.set_ylim(0, top)
     ax.set_aspect("equal", adjustable="box")
     ax.annotate("z_L", xy=(1.0, z_l), xycoords=("axes fraction", "data"), xytext=(4, 0),
@@ -163,16 +168,16 @@ def draw_iez(ax, title: str, dip_deg: float, z_l: float, unit: str, experimental
              (zl_line, f"demarcation level z_L = {z_l:.3g} {unit}"), (low_axis, "lower flow axis x = 0"),
              (up_axis, f"upper flow axis u(z) = (z − z_L)·cot {dip_deg:g}°"), *extra]
     ax.legend([*handles, *(h for h, _ in extra)], [*labels, *(t for _, t in extra)],
-              loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7.5)  # beside the axes: hides no wall
+              loc="upper center", bbox_to_anchor=(0.5, -0.09), ncols=2, fontsize=7.5)  # below: hides no wall
 
 
 def iez_figure(title: str, dip_deg: float, z_l: float, unit: str, experimental: dict[float, dict],
                theoretical: dict[float, dict], ore_width: float | None = None) -> bytes:
     """``draw_iez`` on a new figure, as PNG bytes."""
     cot = 0.0 if dip_deg >= 90 else 1.0 / math.tan(math.radians(dip_deg))
-    top, x_lim = _iez_extent(z_l, cot, experimental, theoretical, ore_width)
+    top, x_lo, x_hi = _iez_extent(z_l, cot, experimental, theoretical, ore_width)
     with matplotlib.rc_context(STYLE):
-        fig = _new_figure(float(np.clip(5.6 * 2 * x_lim / top + 3.4, 6.8, 11.5)), 6.6)
+        fig = _new_figure(float(np.clip(5.6 * (x_hi - x_lo) / top + 1.0, 5.6, 9.5)), 7.6)
         draw_iez(fig.add_subplot(), title, dip_deg, z_l, unit, experimental, theoretical, ore_width)
         return png_bytes(fig)
 
