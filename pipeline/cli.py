@@ -82,37 +82,59 @@ FitUnitOption = Annotated[
 
 
 def _summary_table(rows: list[dict], steps) -> str:
-    """A Table 1-like summary of the stored default fits (rows of the scheme_fit view)."""
+    """A Table 1-like summary of the stored default fits (rows of the scheme_fit view), as text.
+
+    A rich table, one column per quantity with value ± standard error, a status column, and
+    below it the message of every fit that is not ok. Without a terminal (a pipe, a log,
+    a test) it is laid out 200 columns wide, so nothing wraps.
+    """
+    import io
+    import shutil
+
+    from rich import box
+    from rich.console import Console
+    from rich.table import Table
+    from rich.text import Text
+
     from pipeline.analysis import scheme_label
 
     status = {s.subject: s.status for s in steps if s.step == "fit"}
-    head = (f"{'scheme':<10}{'this run':<10}{'fit':<9}{'z_L':>7} {'':<4}{'alpha':>14}{'beta':>14}{'r_A':>6}"
-            f"{'alpha1':>14}{'beta1':>14}{'f':>14}{'r_B':>6}{'sigma':>7}")
     units = sorted({r["length_unit"] for r in rows}) or ["-"]
-    lines = [f"fitted parameters (lengths in {', '.join(units)}; value+-standard error):", head, "-" * len(head)]
+    unit = units[0] if len(units) == 1 else "L"
+    table = Table(box=box.SIMPLE, title=Text(f"fitted parameters (lengths in {', '.join(units)}; value ± standard error)"),
+                  title_justify="left", pad_edge=False)
+    for name, justify in (("scheme", "left"), ("this run", "left"), ("status", "left"), (f"z_L [{unit}]", "right"),
+                          ("alpha", "right"), (f"beta [{unit}^(2-alpha)]", "right"), ("r_A", "right"),
+                          ("alpha1", "right"), (f"beta1 [{unit}^(2-alpha1)]", "right"), ("f", "right"),
+                          ("r_B", "right"), ("sigma", "right")):
+        table.add_column(Text(name), justify=justify, no_wrap=True)  # Text: "[mm]" is not markup
 
     def pm(row, name):
-        v, se = row[name], row[f"{name}_se"]
-        if v is None:
-            return f"{'-':>14}"
-        return f"{v:8.3f}+-{se:<5.3f}" if se is not None else f"{v:8.3f}{'':7}"
+        value, se = row[name], row.get(f"{name}_se")
+        if value is None:
+            return "-"
+        return f"{value:.3f} ± {se:.3f}" if se is not None else f"{value:.3f}"
 
-    def num(v, fmt):
-        return format(v, fmt) if v is not None else f"{'-':>{fmt[:-4] or 6}}"
+    def num(value):
+        return "-" if value is None else f"{value:.3f}"
 
+    messages = []
     for r in rows:
         label = scheme_label(r["dip_deg"], r["ore_width_m"])
-        ran = status.get(label, "-")
-        src = "est" if r["z_l_source"] == "estimated" else "rec"
-        lines.append(
-            f"{label:<10}{ran:<10}{r['status']:<9}{num(r['z_l'], '7.3f')} {src:<4}{pm(r, 'alpha')}{pm(r, 'beta')}"
-            f"{num(r['r_a'], '6.3f')}{pm(r, 'alpha1')}{pm(r, 'beta1')}{pm(r, 'f')}{num(r['r_b'], '6.3f')}"
-            f"{num(r['sigma'], '7.3f')}"
-        )
+        source = "est" if r["z_l_source"] == "estimated" else "rec"
+        table.add_row(label, status.get(label, "-"), r["status"], f"{num(r['z_l'])} {source}", pm(r, "alpha"),
+                      pm(r, "beta"), num(r["r_a"]), pm(r, "alpha1"), pm(r, "beta1"), pm(r, "f"), num(r["r_b"]),
+                      num(r["sigma"]))
         if r["status"] != "ok":
-            lines.append(f"{'':<10}{r['message']}")
-    lines.append("z_L: rec = mean of the tests' recorded z_demarcation, est = estimated from the markers")
-    return "\n".join(lines)
+            messages.append(f"{label} ({r['status']}): {r.get('message') or 'no message recorded'}")
+    width = shutil.get_terminal_size((200, 24)).columns if sys.stdout.isatty() else 200
+    buffer = io.StringIO()
+    console = Console(file=buffer, width=width, color_system=None, force_terminal=False, highlight=False)
+    console.print(table)
+    for message in messages:
+        console.print(message, markup=False, soft_wrap=True)
+    console.print("z_L: rec = mean of the tests' recorded z_demarcation, est = estimated from the markers")
+    return "\n".join(line.rstrip() for line in buffer.getvalue().rstrip().splitlines())
 
 
 def _absolute_url(url: str) -> str:
