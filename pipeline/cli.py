@@ -346,7 +346,12 @@ def report(
     out: Annotated[Path, typer.Option("--out", help="The report goes to OUT/report/.")] = Path("out"),
     db: DbOption = None,
 ) -> None:
-    """Write the HTML and Markdown report: Table 1 beside the paper, IEZ figures, residuals, provenance."""
+    """Write the HTML and Markdown report: Table 1 beside the paper, IEZ figures, residuals, provenance.
+
+    OUT/report/report.html is self-contained (figures inline); report.md links the same
+    figures in OUT/report/figures/. It also lists refused inputs, ingest warnings, suspect
+    markers and skipped steps. Reads the database only.
+    """
     from pipeline.report import report_command
 
     raise typer.Exit(report_command(out, db))
@@ -354,11 +359,15 @@ def report(
 
 @app.command()
 def bench(
-    quick: Annotated[bool, typer.Option("--quick", help="A short run (about a minute).")] = False,
+    quick: Annotated[bool, typer.Option("--quick", help="A short run: 10-25 s (a full run takes about a minute).")] = False,
     json_path: Annotated[Optional[Path], typer.Option("--json", help="Write the rows as JSON here.")] = None,
     out: Annotated[Path, typer.Option("--out", help="Folder for the PNG plots.")] = Path("out/bench"),
 ) -> None:
-    """Benchmark run time against error: discharge, outline, fit, scaling."""
+    """Benchmark run time against error: discharge, outline, fit, scaling.
+
+    Tables go to the terminal, the rows to OUT/bench.json (or --json) and one plot per case
+    to OUT/bench_CASE.png; OUT is out/bench unless --out says otherwise.
+    """
     from pipeline.bench import main as bench_main
 
     raise typer.Exit(bench_main(quick=quick, json_path=json_path, out=out))

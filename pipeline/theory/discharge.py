@@ -1,7 +1,7 @@
 """Discharged quantity Q0: the drawn amount at which a particle reaches the drawpoint.
 
 Everything here is in log space. Along a trace the exponent of 1/P is constant, so
-Eq. (9) integrates in closed form in both zones (see ``shared/THEORY.md``)::
+Eq. (9) integrates in closed form in both zones (see ``docs/theory.md``)::
 
     zone A (z0 <= z_l):  ln Q0 = a_A(z0) + k_A(z0) x0**2
     zone B (z0 >  z_l):  ln Q0 = logaddexp(a_L(z0) + k_L(z0) s0**2, a_B(z0) + k_B(z0) s0**2)
