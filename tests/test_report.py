@@ -331,3 +331,26 @@ def test_ingest_warnings_and_suspect_markers_have_sections_with_an_empty_state(d
     assert warnings.strip().splitlines()[0] == "| scheme | test_id | kind | file | line | field | message |"
     assert "| D55-W40 | D55-W40-R1 | implausible | markers.csv | 17 | z0 | z0 of 5 m is above the model |" in warnings
     assert "| D55-W40 | D55-W40-R1 | L03-M07 | misread | 4 | 31 | 40 | 0.987 |" in suspects
+
+
+def test_the_report_reads_sqlite_and_postgresql_alike_and_writes_nothing(db_url, tmp_path):
+    from pipeline.analysis import analyse_database
+    from pipeline.ingest import ingest_paths
+    from pipeline.simulate import simulate_batch
+
+    simulate_batch(tmp_path / "batch", [table1_schemes()[4]], repetitions=2, seed=3)
+    engine = make_engine(db_url)
+    upgrade_to_head(engine)
+    ingest_paths(engine, [tmp_path / "batch"], echo=lambda _: None, echo_err=lambda _: None)
+    analyse_database(engine, echo=lambda _: None)
+    count = "SELECT (SELECT COUNT(*) FROM fit_result) + (SELECT COUNT(*) FROM test) + (SELECT COUNT(*) FROM run_step)"
+    with engine.connect() as c:
+        before = c.execute(text(count)).scalar_one()
+    html_path, md_path = build_report(db_url, tmp_path / "report")
+    with engine.connect() as c:
+        assert c.execute(text(count)).scalar_one() == before
+    engine.dispose()
+    md = md_path.read_text(encoding="utf-8")
+    assert "| **50° / 40 cm** | drawlab (censored, pooled) |" in md and "1.418" in md
+    assert section(md, "Ingest warnings").strip() == "No test raised a warning."
+    assert "D50-W40: dip 50°, ore width 40 cm" in md and html_path.read_text(encoding="utf-8").count("<img ") == 4
