@@ -331,6 +331,22 @@ def test_ingest_warnings_and_suspect_markers_have_sections_with_an_empty_state(d
     assert warnings.strip().splitlines()[0] == "| scheme | test_id | kind | file | line | field | message |"
     assert "| D55-W40 | D55-W40-R1 | implausible | markers.csv | 17 | z0 | z0 of 5 m is above the model |" in warnings
     assert "| D55-W40 | D55-W40-R1 | L03-M07 | misread | 4 | 31 | 40 | 0.987 |" in suspects
+    assert "test_warning; 1 in all" in warnings and "suspect_marker; 1 in all" in suspects
+
+
+def test_long_lists_say_how_many_rows_they_leave_out(db_path, tmp_path):
+    url = copy_database(db_path, tmp_path)
+    engine = make_engine(url)
+    with engine.begin() as c:
+        test_pk = c.execute(text("SELECT id FROM test WHERE test_id = 'D55-W40-R1'")).scalar_one()
+        for line in range(2, 62):
+            c.execute(text("INSERT INTO ingest_warning (test_pk, kind, file, line, field, message, created_at) "
+                           f"VALUES ({test_pk}, 'implausible', 'markers.csv', {line}, 'z0', 'odd', '2024-05-01')"))
+    engine.dispose()
+    html_path, md_path = build_report(url, tmp_path / "report")
+    warnings = section(md_path.read_text(encoding="utf-8"), "Ingest warnings")
+    assert "60 in all, the first 50 shown" in warnings and warnings.count("| odd |") == 50
+    assert "<b>60</b><span>ingest warnings</span>" in html_path.read_text(encoding="utf-8")
 
 
 def test_the_report_reads_sqlite_and_postgresql_alike_and_writes_nothing(db_url, tmp_path):

@@ -103,6 +103,7 @@ class ReportData:
     generated_at: str
     warnings: list[dict] | None = None  # None: the database has no test_warning view
     suspects: list[dict] | None = None  # None: no suspect_marker view
+    counts: dict[str, int] = field(default_factory=dict)  # all rows of a listed view, not just those shown
 
 
 def _rows(session, sql: str) -> list[dict]:
@@ -139,11 +140,17 @@ def _same_scheme(row: dict, fit: dict) -> bool:
     return math.isclose(row["dip_deg"], fit["dip_deg"]) and math.isclose(row["ore_width_m"], fit["ore_width_m"])
 
 
-def _optional_view(session, name: str, columns: tuple[str, ...], order: str, where: str = "TRUE") -> list[dict] | None:
-    """Rows of a view that databases before schema 0003 lack (None when it is not there)."""
+def _optional_view(session, name: str, columns: tuple[str, ...], order: str, where: str = "TRUE",
+                   counts: dict | None = None) -> list[dict] | None:
+    """Up to LIST_LIMIT rows of a view that databases before schema 0003 lack (None when it is not there).
+
+    ``counts[name]`` gets the number of all its rows.
+    """
     inspector = inspect(session.connection())
     if name not in {*inspector.get_view_names(), *inspector.get_table_names()}:
         return None
+    if counts is not None:
+        counts[name] = session.execute(text(f"SELECT COUNT(*) FROM {name} WHERE {where}")).scalar_one()
     return _rows(session, f"SELECT {', '.join(columns)} FROM {name} WHERE {where} ORDER BY {order} LIMIT {LIST_LIMIT}")
 
 
@@ -175,6 +182,7 @@ def _scheme_reports(session) -> list[SchemeReport]:
 
 def load_report_data(session, database: str, grids_dir: Path | None = None) -> ReportData:
     """Everything the report shows, read through ``session`` (never written to)."""
+    counts: dict[str, int] = {}
     return ReportData(
         database=database,
         schemes=_scheme_reports(session),
@@ -191,9 +199,11 @@ def load_report_data(session, database: str, grids_dir: Path | None = None) -> R
                                      "ORDER BY MAX(created_at) DESC"),
         grid_files=sorted(Path(grids_dir).glob("*.nc")) if grids_dir and Path(grids_dir).is_dir() else [],
         generated_at=dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
-        warnings=_optional_view(session, "test_warning", WARNING_COLUMNS, "scheme, test_id, file, line"),
+        warnings=_optional_view(session, "test_warning", WARNING_COLUMNS, "scheme, test_id, file, line",
+                                counts=counts),
         suspects=_optional_view(session, "suspect_marker", SUSPECT_COLUMNS, "scheme, test_id, marker_id",
-                                 "is_default = TRUE"),  # the default fit's suspects, as in Table 1
+                                "is_default = TRUE", counts),  # the default fit's suspects, as in Table 1
+        counts=counts,
     )
 
 

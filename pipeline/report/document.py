@@ -262,6 +262,11 @@ def plain_table(rows: list[dict], columns: tuple[str, ...] | list[str], caption:
                                  for r in rows], caption)
 
 
+def _shown(data: ReportData, view: str) -> str:
+    total = data.counts.get(view, 0)
+    return f"{total} in all, the first {LIST_LIMIT} shown" if total > LIST_LIMIT else f"{total} in all"
+
+
 def _list_sections(data: ReportData) -> list[Section]:
     sections = [
         Section("Refused inputs",
@@ -274,17 +279,20 @@ def _list_sections(data: ReportData) -> list[Section]:
     if data.warnings is not None:
         sections.append(Section(
             "Ingest warnings",
-            plain_table(data.warnings, WARNING_COLUMNS, f"Stored tests with implausible values, up to {LIST_LIMIT} "
-                                                         "(view test_warning); the tests were stored.")
+            plain_table(data.warnings, WARNING_COLUMNS,
+                        f"Warnings on stored tests with implausible values (view test_warning; "
+                        f"{_shown(data, 'test_warning')}); the tests were stored.")
             if data.warnings else None,
             "No test raised a warning."))
     if data.suspects is not None:
         sections.append(Section(
             "Suspect markers",
             plain_table(data.suspects, SUSPECT_COLUMNS,
-                        f"Markers whose recorded step the fit finds unlikely, up to {LIST_LIMIT} (view "
-                        "suspect_marker): misread = drawn in an unexpected step, lost = never recorded although "
-                        "expected; expected steps are the fit's 95 % range, probability its support for the kind.")
+                        "Markers whose record the default fit finds unlikely (view suspect_marker; "
+                        f"{_shown(data, 'suspect_marker')}): misread = drawn in a step the fit does not expect, "
+                        "lost = recorded as undrawn although the fit expects it drawn; expected steps: where the fit "
+                        "expects the marker (empty high: beyond the last step); probability: the fit's posterior "
+                        "probability of that kind.")
             if data.suspects else None,
             "No marker looks misread or lost."))
     sections.append(Section("Skipped steps", skipped_table(data.skipped) if data.skipped else None,
@@ -319,7 +327,7 @@ def build_document(data: ReportData) -> Document:
     cards = [(str(len(data.tests)), "tests stored"), (f"{len(ok)}/{len(schemes)}", "schemes fitted ok"),
              (str(sum(r["times"] for r in data.refused)), "refusals recorded")]
     if data.warnings is not None:
-        cards.append((str(len(data.warnings)), "ingest warnings"))
+        cards.append((str(data.counts.get("test_warning", len(data.warnings))), "ingest warnings"))
     cards.append((str(len(data.skipped)), "steps skipped"))
     return Document(
         title="drawlab report: two-zone gravity-flow fits",
