@@ -359,7 +359,7 @@ def report(
 
 @app.command()
 def bench(
-    quick: Annotated[bool, typer.Option("--quick", help="A short run: 10-25 s (a full run takes about a minute).")] = False,
+    quick: Annotated[bool, typer.Option("--quick", help="A short run: 35-40 s on a loaded 2-core machine (a full run about 75 s).")] = False,
     json_path: Annotated[Optional[Path], typer.Option("--json", help="Write the rows as JSON here.")] = None,
     out: Annotated[Path, typer.Option("--out", help="Folder for the PNG plots.")] = Path("out/bench"),
 ) -> None:
