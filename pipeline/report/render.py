@@ -74,7 +74,7 @@ def report_key(data: ReportData) -> str:
         refused=sorted({json.dumps([r[k] for k in ("test_id", "path", "file", "line", "field", "reason")], default=str)
                         for r in data.refused}),
         skipped=sorted((r["step"], r["subject"], r["reason"] or "") for r in data.skipped),
-        warnings=data.warnings, suspects=data.suspects,
+        warnings=data.warnings, suspects=data.suspects, counts=data.counts,
     )
     return hashlib.sha256(json.dumps(content, default=str, sort_keys=True).encode()).hexdigest()
 
