@@ -1,0 +1,131 @@
+"""The comparison of flow laws: fitted with one likelihood, ranked, failures kept."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from pipeline.comparison import LawFit, compare_laws, fit_law, preference_sentence, rank
+from pipeline.fits import DEFAULT_METHOD, fit_scheme
+from pipeline.laws import LAW_NAMES, make_law
+from pipeline.laws.simulate import simulate_law_observations
+
+TRUTH = {"two_zone": [1.427, 0.663, 0.42, 1.027, 3.4], "one_zone": [1.427, 0.663], "kinematic": [0.7],
+         "ellipse": [0.93]}
+Z_L, DIP = 2.5, 55.0
+
+
+def _obs(name, seeds=(1, 2, 3)):
+    return simulate_law_observations(make_law(name, z_l=Z_L, dip_deg=DIP), TRUTH[name], list(seeds), dip_deg=DIP)
+
+
+@pytest.fixture(scope="module", params=LAW_NAMES)
+def compared(request):
+    return request.param, compare_laws(_obs(request.param), Z_L)
+
+
+def test_every_law_is_fitted_ranked_and_exactly_one_preferred(compared):
+    truth, fits = compared
+    assert [lf.model for lf in fits] == list(LAW_NAMES)
+    assert sum(lf.preferred for lf in fits) == 1
+    usable = [lf for lf in fits if lf.usable]
+    assert math.isclose(sum(lf.akaike_weight for lf in usable), 1.0, rel_tol=1e-12)
+    assert min(lf.delta_aic for lf in usable) == 0.0
+    for lf in fits:
+        assert lf.n_observations == 12 * 61 * 3
+        if lf.usable:
+            assert lf.aic == pytest.approx(2 * lf.n_parameters - 2 * lf.loglik)
+            assert lf.bic == pytest.approx(lf.n_parameters * math.log(lf.n_observations) - 2 * lf.loglik)
+        else:
+            assert lf.message and math.isnan(lf.aic) and lf.akaike_weight == 0.0 and not lf.preferred
+
+
+def test_the_generating_law_is_preferred_or_not_rejected(compared):
+    truth, fits = compared
+    by = {lf.model: lf for lf in fits}
+    if truth == "kinematic":
+        # nested in one_zone at alpha = 1: AIC may pick the larger law (P(chi2_1 > 2) = 0.157);
+        # the LRT must not reject the truth, and the preference stays in the family
+        assert by["kinematic"].lrt_p_value > 0.01
+        assert next(lf.model for lf in fits if lf.preferred) in ("kinematic", "one_zone")
+        assert by["one_zone"].estimate["alpha"] == pytest.approx(1.0, abs=0.05)
+    else:
+        assert by[truth].preferred, preference_sentence(fits)
+        others = [lf.delta_aic for lf in fits if lf.usable and lf.model != truth]
+        assert min(others) > 10
+    assert by[truth].estimate["sigma"] == pytest.approx(0.12, rel=0.15)
+
+
+def test_parameters_are_recovered_with_standard_errors():
+    for name in ("one_zone", "kinematic", "ellipse"):
+        lf = fit_law(make_law(name), _obs(name))
+        assert lf.status == "ok", lf.message
+        law = make_law(name)
+        for k, true in zip(law.names, TRUTH[name]):
+            assert abs(lf.estimate[k] - true) < 4 * lf.se[k], (name, k, lf.estimate[k], lf.se[k])
+        assert lf.parameters()["sigma"]["se"] > 0
+        assert lf.n_parameters == len(law.parameters) + 1
+
+
+def test_nested_pairs_get_a_likelihood_ratio_test(compared):
+    _, fits = compared
+    by = {lf.model: lf for lf in fits}
+    assert (by["kinematic"].lrt_against, by["kinematic"].lrt_df) == ("one_zone", 1)
+    assert (by["one_zone"].lrt_against, by["one_zone"].lrt_df) == ("two_zone", 3)
+    assert by["ellipse"].lrt_against is None and by["two_zone"].lrt_against is None
+    k, o = by["kinematic"], by["one_zone"]
+    assert k.lrt_statistic == pytest.approx(max(0.0, 2 * (o.loglik - k.loglik)))
+    assert k.lrt_p_value == pytest.approx(chi2.sf(k.lrt_statistic, 1))
+
+
+def test_two_zone_is_the_default_fit_reused_not_refitted():
+    obs = _obs("two_zone")
+    fit = fit_scheme(obs, DEFAULT_METHOD, Z_L)
+    fits = compare_laws(obs, Z_L, ("two_zone", "one_zone"), two_zone_fit=fit)
+    assert fits[0].loglik == -fit.objective
+    assert fits[0].n_parameters == 6 and fits[0].estimate["beta1"] == fit.estimate["beta1"]
+    assert fits[0].seconds == fit.seconds  # no second fit was made
+
+
+def test_an_estimated_z_l_counts_as_a_parameter():
+    obs = _obs("two_zone", seeds=(4,))
+    fits = compare_laws(obs, None, ("two_zone",))
+    assert fits[0].n_parameters == 7 and fits[0].usable
+    assert 1.5 < fits[0].estimate["z_l"] < 3.5
+
+
+def test_a_law_that_cannot_be_fitted_is_a_stored_failure_not_a_crash():
+    obs = _obs("ellipse", seeds=(1,))
+    few = obs.subset(obs.drawn.cumsum() <= 2)  # two drawn markers: nothing is identified
+    fits = compare_laws(few, Z_L)
+    assert all(lf.status == "failed" and lf.message for lf in fits)
+    assert not any(lf.preferred for lf in fits)
+    assert preference_sentence(fits).startswith("no law could be fitted (two_zone: too few drawn markers")
+    # markers at the drawpoint level: ln Q0 is not representable anywhere, every start fails
+    bad = type(obs)(obs.x, obs.z * 0.0, obs.ln_lo, obs.ln_hi, obs.test_index, obs.dip_deg, obs.unit)
+    lf = fit_law(make_law("ellipse"), bad)
+    assert lf.status == "failed" and "representable" in lf.message
+    with pytest.raises(ValueError, match="unknown flow law"):
+        compare_laws(obs, Z_L, ("cone",))
+
+
+def _lf(model, k, loglik, status="ok"):
+    return LawFit(model=model, status=status, message="", n_parameters=k, n_observations=100, loglik=loglik)
+
+
+def test_rank_numbers_and_the_sentence():
+    fits = rank([_lf("two_zone", 6, -100.0), _lf("one_zone", 3, -101.0), _lf("kinematic", 2, -110.0),
+                 _lf("ellipse", 2, math.nan, "failed")])
+    by = {lf.model: lf for lf in fits}
+    assert by["one_zone"].preferred and by["one_zone"].aic == 208.0
+    assert by["two_zone"].delta_aic == pytest.approx(4.0)
+    w = np.exp(-0.5 * np.array([0.0, 4.0, 16.0]))
+    assert by["one_zone"].akaike_weight == pytest.approx(w[0] / w.sum())
+    assert by["ellipse"].akaike_weight == 0.0 and math.isnan(by["ellipse"].delta_aic)
+    assert by["one_zone"].lrt_statistic == pytest.approx(2.0) and by["one_zone"].lrt_df == 3
+    assert preference_sentence(fits) == "one_zone preferred: ΔAIC 4.0 over two_zone (Akaike weight 0.881)"
+    only = rank([_lf("ellipse", 2, -5.0), _lf("kinematic", 2, math.nan, "failed")])
+    assert preference_sentence(only) == "ellipse preferred: the only law that could be fitted"
+    tie = rank([_lf("one_zone", 3, -50.0), _lf("kinematic", 2, -49.0)])
+    assert [lf.model for lf in tie if lf.preferred] == ["kinematic"]
