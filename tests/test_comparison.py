@@ -129,3 +129,10 @@ def test_rank_numbers_and_the_sentence():
     assert preference_sentence(only) == "ellipse preferred: the only law that could be fitted"
     tie = rank([_lf("one_zone", 3, -50.0), _lf("kinematic", 2, -49.0)])
     assert [lf.model for lf in tie if lf.preferred] == ["kinematic"]
+
+
+def test_ellipse_data_with_z_l_estimated_compare_without_a_crash():
+    """The issue's case: the two-zone fit of ellipse data used to raise 'beta1 must be finite'."""
+    fits = compare_laws(_obs("ellipse"), None, ("two_zone", "ellipse"))
+    assert [lf.model for lf in fits if lf.preferred] == ["ellipse"]
+    assert fits[0].n_parameters == 7 and (fits[0].usable or fits[0].message)
