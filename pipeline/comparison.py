@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import minimize
+from scipy.special import expit
 from scipy.stats import chi2
 
 from pipeline.fits import DEFAULT_METHOD, FLOW_PARAMETERS, FitResult, MarkerObservations, fit_scheme
@@ -27,6 +28,9 @@ from pipeline.stats.censored import censored_normal_loglik
 LIKELIHOOD_METHODS = ("censored", "robust")  # fits whose objective is -ln L of this likelihood
 SIGMA_BOX = (1e-3, 10.0)  # the scatter's plausible range, as the two-zone fit's
 START_SIGMA = 0.3  # as the two-zone fit's default start
+START_P = 0.01  # contamination terms' start, as the robust fit's
+P_MAX = 0.5  # p = P_MAX expit(eta), as the robust fit's
+CONTAMINATION = ("p_misread", "p_lost")
 _GTOL = 1e-3  # |gradient| of -ln L below this at a stop that BFGS calls a precision loss: converged
 
 
@@ -71,25 +75,49 @@ def _num(v) -> float | None:
 
 
 class _Objective:
-    """-ln L and its gradient in the free coordinates (law's u, ln sigma)."""
+    """-ln L and its gradient in the free coordinates (law's u, ln sigma[, eta_m, eta_l]).
 
-    def __init__(self, law: FlowLaw, obs: MarkerObservations):
-        self.law, self.obs = law, obs
+    With ``contamination`` the likelihood is the robust fit's (``stats.robust``): p_m and
+    p_l are fitted as P_MAX expit(eta), as there.
+    """
+
+    def __init__(self, law: FlowLaw, obs: MarkerObservations, contamination: bool = False):
+        self.law, self.obs, self.contamination = law, obs, contamination
         lo, hi = law.free_box()
         self.lower = np.append(lo, math.log(SIGMA_BOX[0]))
         self.upper = np.append(hi, math.log(SIGMA_BOX[1]))
+        if contamination:
+            from pipeline.fits.robust import ETA_BOX
+            from pipeline.stats.robust import contaminated_loglik
+
+            self.loglik = contaminated_loglik
+            self.ln_total, self.n_steps = obs.ln_total(), obs.n_steps()
+            self.lower = np.append(self.lower, [ETA_BOX[0]] * 2)
+            self.upper = np.append(self.upper, [ETA_BOX[1]] * 2)
+        self.k = len(law.parameters)
+
+    def contamination_of(self, u) -> np.ndarray:
+        return P_MAX * expit(np.asarray(u[self.k + 1:], float))
 
     def __call__(self, u):
-        k = u.size - 1
+        k = self.k
         if not np.all((u > self.lower) & (u < self.upper)):
             return 1e300, np.zeros(u.size)  # outside the plausible box: a wall the line search backs off
         theta = self.law.from_free(u[:k])
         sigma = math.exp(u[k])
+        obs = self.obs
         with np.errstate(all="ignore"):
-            mu, g = self.law.log_discharge_gradient(self.obs.x, self.obs.z, theta)
-            ll, d_mu, d_ls = censored_normal_loglik(mu, sigma, self.obs.ln_lo, self.obs.ln_hi)
+            mu, g = self.law.log_discharge_gradient(obs.x, obs.z, theta)
+            if self.contamination:
+                p = self.contamination_of(u)
+                ll, d_mu, d_ls, d_pm, d_pl = self.loglik(mu, sigma, obs.ln_lo, obs.ln_hi, self.ln_total,
+                                                         self.n_steps, p[0], p[1])
+                d_eta = np.array([d_pm, d_pl]) * p * (1.0 - p / P_MAX)
+            else:
+                ll, d_mu, d_ls = censored_normal_loglik(mu, sigma, obs.ln_lo, obs.ln_hi)
+                d_eta = np.zeros(0)
             used = d_mu != 0.0  # far-off markers: certain, and their gradient may have overflowed
-            grad = np.append((d_mu[used] @ g[used]) * self.law.dtheta_du(theta), d_ls)
+            grad = np.concatenate([(d_mu[used] @ g[used]) * self.law.dtheta_du(theta), [d_ls], d_eta])
         if not (np.isfinite(ll) and np.all(np.isfinite(grad))):
             return 1e300, np.zeros(u.size)
         return -ll, -grad
@@ -122,18 +150,27 @@ def _converged(sol) -> bool:
     return bool(sol.success) or bool(np.all(np.isfinite(sol.jac)) and np.max(np.abs(sol.jac)) < _GTOL)
 
 
-def fit_law(law: FlowLaw, obs: MarkerObservations) -> LawFit:
-    """Maximum likelihood fit of ``law`` and sigma to pooled markers; failures are returned."""
+def uses_contamination() -> bool:
+    """Whether the default fit's likelihood has the contamination terms (the robust fit)."""
+    return DEFAULT_METHOD == "robust"
+
+
+def fit_law(law: FlowLaw, obs: MarkerObservations, contamination: bool | None = None) -> LawFit:
+    """Maximum likelihood fit of ``law``, sigma (and the contamination terms, by default
+    when the default fit has them) to pooled markers; failures are returned."""
     t0 = time.perf_counter()
-    k = len(law.parameters) + 1
+    contamination = uses_contamination() if contamination is None else contamination
+    extra = CONTAMINATION if contamination else ()
+    k = len(law.parameters) + 1 + len(extra)
     base = dict(model=law.name, n_parameters=k, n_observations=int(obs.x.size))
     if int(obs.drawn.sum()) < k + 2:
         return LawFit(status="failed", message=f"too few drawn markers: {int(obs.drawn.sum())} (need {k + 2})",
                       **base)
-    objective = _Objective(law, obs)
+    objective = _Objective(law, obs, contamination)
     best = None
+    eta0 = [math.log(START_P / (P_MAX - START_P))] * len(extra)
     for theta0 in law.starts():
-        u0 = np.clip(np.append(law.to_free(theta0), math.log(START_SIGMA)),
+        u0 = np.clip(np.concatenate([law.to_free(theta0), [math.log(START_SIGMA)], eta0]),
                      objective.lower + 1e-3, objective.upper - 1e-3)
         sol = _minimise(objective, u0)
         if not _converged(sol):  # a restart re-measures the curvature where the last run stopped
@@ -144,31 +181,38 @@ def fit_law(law: FlowLaw, obs: MarkerObservations) -> LawFit:
         message = "did not converge" + (f": {best.message}" if best is not None else ": no start was representable")
         return LawFit(status="failed", message=message, seconds=time.perf_counter() - t0, **base)
     u = best.x
+    n_flow = len(law.parameters) + 1
     names = (*law.names, "sigma")
-    values = np.append(law.from_free(u[:-1]), math.exp(u[-1]))
-    hess = objective.hessian(u)
+    values = np.append(law.from_free(u[:len(law.parameters)]), math.exp(u[len(law.parameters)]))
+    # uncertainties of the flow parameters and sigma, conditional on the contamination terms
+    # (a p at its lower end 0 has no curvature in eta)
+    hess = objective.hessian(u)[:n_flow, :n_flow]
     try:
         cov = np.linalg.inv(hess) if np.linalg.eigvalsh(hess).min() > 0 else np.full_like(hess, np.nan)
     except np.linalg.LinAlgError:
         cov = np.full_like(hess, np.nan)
     se_u = np.sqrt(np.where(np.diag(cov) > 0, np.diag(cov), np.nan))
     jac = np.append(law.dtheta_du(values[:-1]), values[-1])  # d theta / d u, delta method
+    estimate = dict(zip(names, map(float, values)))
+    se = dict(zip(names, map(float, np.abs(jac) * se_u)))
+    for name, p in zip(extra, objective.contamination_of(u)):
+        estimate[name], se[name] = float(p), math.nan
     messages = [str(best.message)]
     margin = 0.01  # in the free coordinates, as the two-zone fit's edge
-    at_edge = [n for n, v, lo, hi in zip(names, u, objective.lower, objective.upper) if not lo + margin < v < hi - margin]
+    at_edge = [n for n, v, lo, hi in zip(names, u, objective.lower, objective.upper)
+               if not lo + margin < v < hi - margin]
     if at_edge:
         messages.append(f"at the edge of the plausible range: {', '.join(at_edge)}")
     if not np.all(np.isfinite(se_u)):
         messages.append("observed information not positive definite: no standard errors")
     return LawFit(status="boundary" if at_edge else "ok", message="; ".join(messages), loglik=-float(best.fun),
-                  estimate=dict(zip(names, map(float, values))), se=dict(zip(names, map(float, np.abs(jac) * se_u))),
-                  seconds=time.perf_counter() - t0, **base)
+                  estimate=estimate, se=se, seconds=time.perf_counter() - t0, **base)
 
 
 def _from_two_zone(fit: FitResult, n_observations: int) -> LawFit:
     """The default two-zone fit as a LawFit (its objective is -ln L of the same likelihood)."""
     flow = list(FLOW_PARAMETERS)
-    extra = [k for k in ("p_misread", "p_lost") if k in fit.estimate]  # contamination terms
+    extra = [k for k in CONTAMINATION if k in fit.estimate]  # contamination terms
     k = len(flow) + 1 + len(extra) + (1 if fit.z_l_source == "estimated" else 0)
     names = [*flow, "sigma", *extra] + (["z_l"] if fit.z_l_source == "estimated" else [])
     estimate = {n: float(fit.estimate.get(n, math.nan)) for n in names if n != "z_l"}
@@ -212,7 +256,7 @@ def compare_laws(observations: MarkerObservations, z_l: float | None, laws=LAW_N
             else:
                 lf = fit_law(make_law(name), observations)
         except Exception as exc:  # a numerical failure is a result to store, not a crash
-            k = len(make_law(name).parameters) + 1
+            k = len(make_law(name).parameters) + 1 + (2 if uses_contamination() else 0)
             lf = LawFit(model=name, status="failed", message=f"{type(exc).__name__}: {exc}", n_parameters=k,
                         n_observations=n, seconds=time.perf_counter() - t0)
         fits.append(lf)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from pipeline.comparison import LawFit, compare_laws, fit_law, preference_sentence, rank
+from pipeline.comparison import LawFit, compare_laws, fit_law, preference_sentence, rank, uses_contamination
 from pipeline.fits import DEFAULT_METHOD, fit_scheme
 from pipeline.laws import LAW_NAMES, make_law
 from pipeline.laws.simulate import simulate_law_observations
@@ -14,6 +14,7 @@ from pipeline.laws.simulate import simulate_law_observations
 TRUTH = {"two_zone": [1.427, 0.663, 0.42, 1.027, 3.4], "one_zone": [1.427, 0.663], "kinematic": [0.7],
          "ellipse": [0.93]}
 Z_L, DIP = 2.5, 55.0
+P = 2 if uses_contamination() else 0  # the contamination terms every law then fits too
 
 
 def _obs(name, seeds=(1, 2, 3)):
@@ -65,7 +66,7 @@ def test_parameters_are_recovered_with_standard_errors():
         for k, true in zip(law.names, TRUTH[name]):
             assert abs(lf.estimate[k] - true) < 4 * lf.se[k], (name, k, lf.estimate[k], lf.se[k])
         assert lf.parameters()["sigma"]["se"] > 0
-        assert lf.n_parameters == len(law.parameters) + 1
+        assert lf.n_parameters == len(law.parameters) + 1 + P
 
 
 def test_nested_pairs_get_a_likelihood_ratio_test(compared):
@@ -84,14 +85,14 @@ def test_two_zone_is_the_default_fit_reused_not_refitted():
     fit = fit_scheme(obs, DEFAULT_METHOD, Z_L)
     fits = compare_laws(obs, Z_L, ("two_zone", "one_zone"), two_zone_fit=fit)
     assert fits[0].loglik == -fit.objective
-    assert fits[0].n_parameters == 6 and fits[0].estimate["beta1"] == fit.estimate["beta1"]
+    assert fits[0].n_parameters == 6 + P and fits[0].estimate["beta1"] == fit.estimate["beta1"]
     assert fits[0].seconds == fit.seconds  # no second fit was made
 
 
 def test_an_estimated_z_l_counts_as_a_parameter():
     obs = _obs("two_zone", seeds=(4,))
     fits = compare_laws(obs, None, ("two_zone",))
-    assert fits[0].n_parameters == 7 and fits[0].usable
+    assert fits[0].n_parameters == 7 + P and fits[0].usable
     assert 1.5 < fits[0].estimate["z_l"] < 3.5
 
 
@@ -135,4 +136,4 @@ def test_ellipse_data_with_z_l_estimated_compare_without_a_crash():
     """The issue's case: the two-zone fit of ellipse data used to raise 'beta1 must be finite'."""
     fits = compare_laws(_obs("ellipse"), None, ("two_zone", "ellipse"))
     assert [lf.model for lf in fits if lf.preferred] == ["ellipse"]
-    assert fits[0].n_parameters == 7 and (fits[0].usable or fits[0].message)
+    assert fits[0].n_parameters == 7 + P and (fits[0].usable or fits[0].message)
