@@ -1,10 +1,11 @@
 """Which flow law do a scheme's markers support? Every law fitted with one likelihood, compared.
 
 Each law of ``pipeline.laws`` is fitted to the pooled markers by maximum likelihood with
-the default fit's censored likelihood (``stats.censored``: a drawn marker's ln discharge
-lies in its step's interval, an undrawn marker's beyond all that was drawn), so the
-log-likelihoods are comparable; ``two_zone`` is the default two-zone fit itself
-(``fits.fit_scheme``), not a second implementation. The laws are then ranked by AIC
+the default fit's likelihood: censored normal (``stats.censored``: a drawn marker's ln
+discharge lies in its step's interval, an undrawn marker's beyond all that was drawn),
+with the misread-step and lost-marker terms of ``stats.robust`` when the default fit is
+the robust one. So the log-likelihoods are comparable; ``two_zone`` is the default fit
+itself (``fits.fit_scheme``), not a second implementation. The laws are ranked by AIC
 (2k - 2 ln L), with BIC (k ln n - 2 ln L), Akaike weights and, for the nested pairs
 kinematic in one_zone in two_zone, a likelihood-ratio test (docs/laws.md). Pure: no
 storage, no I/O.
