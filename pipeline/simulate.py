@@ -222,10 +222,36 @@ def simulated_observations(spec: SchemeSpec, layout: Layout, seeds, unit: str = 
     """Pooled MarkerObservations of one repetition per seed (for recovery tests and benchmarks)."""
     from pipeline.fits.observations import MarkerObservations
 
-    parts = []
+    parts, cum = [], []
+    per_kg = 1.0 / (layout.bulk_density_kg_m3 * layout.model_thickness_mm * 1e-3)
     for i, seed in enumerate(seeds):
         test = simulate_test(spec, i + 1, layout, np.random.default_rng(seed))
         lo, hi = discharge_intervals_m2(test, layout)
-        parts.append((test.x0_mm * 1e-3, test.z0_mm * 1e-3, lo, hi, np.full(lo.size, i)))
-    x, z, lo, hi, idx = (np.concatenate(v) for v in zip(*parts))
-    return MarkerObservations.from_si(x, z, lo, hi, idx, spec.dip_deg, unit)
+        parts.append((test.x0_mm * 1e-3, test.z0_mm * 1e-3, lo, hi, np.full(lo.size, i), test.step,
+                      np.array(test.marker_id, object)))
+        cum.append(np.cumsum(test.mass_kg) * per_kg)
+    x, z, lo, hi, idx, step, ids = (np.concatenate(v) for v in zip(*parts))
+    return MarkerObservations.from_si(x, z, lo, hi, idx, spec.dip_deg, unit, step=step, cum_m2=cum, marker_id=ids)
+
+
+def contaminate_observations(obs, misread: float, lost: float, seed: int):
+    """A copy of ``obs`` with lab errors (pure, seeded): a share ``misread`` of the drawn
+    markers get a step drawn uniformly from their test's steps, then a share ``lost`` of
+    the drawn markers are recorded as never drawn. Intervals follow the recorded steps.
+    """
+    from dataclasses import replace as _replace
+
+    rng = np.random.default_rng(seed)
+    step, lo, hi = obs.step.copy(), obs.ln_lo.copy(), obs.ln_hi.copy()
+    drawn = np.flatnonzero(obs.drawn)
+    n_steps = obs.n_steps().astype(int)
+    wrong = rng.choice(drawn, size=int(round(misread * drawn.size)), replace=False)
+    step[wrong] = rng.integers(1, n_steps[wrong] + 1)
+    gone = rng.choice(drawn, size=int(round(lost * drawn.size)), replace=False)
+    step[gone] = 0
+    for i in np.flatnonzero(step != obs.step):
+        cum = obs.ln_cum[obs.test_index[i]]
+        k = step[i]
+        lo[i] = cum[-1] if k == 0 else (cum[k - 2] if k > 1 else -np.inf)
+        hi[i] = np.inf if k == 0 else cum[k - 1]
+    return _replace(obs, ln_lo=lo, ln_hi=hi, step=step)

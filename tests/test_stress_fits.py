@@ -80,10 +80,11 @@ CASES = ["one level", "nothing drawn", "everything drawn", "one repetition", "wi
 
 
 def check_result(res, obs: MarkerObservations, method: str) -> None:
-    """A FitResult with a known status, a message, consistent counts; estimates finite or NaN."""
+    """A FitResult with a known status, a message unless ok, consistent counts; estimates finite or NaN."""
     assert isinstance(res, FitResult)
     assert res.method == method and res.status in STATUSES
-    assert isinstance(res.message, str) and res.message.strip()
+    assert isinstance(res.message, str) and (res.ok or res.message.strip())
+    assert res.ok == (res.usable and not res.checks_failed)
     assert res.n_markers == obs.x.size and res.n_drawn == int(obs.drawn.sum())
     assert res.z_l_source in ("given", "estimated")
     if res.usable:
@@ -235,12 +236,12 @@ def test_degenerate_tests_through_ingest_and_analysis_store_no_nan_or_inf(sqlite
     _, bad_agreement = _numeric_problems(sqlite_engine, "iez_agreement")
     assert not bad + bad_points + bad_agreement
     assert len(fits) == len(cases) * len(METHODS) * 2  # pooled + the one repetition, per method
-    assert all(r["status"] in STATUSES and r["message"] for r in fits)
+    assert all(r["status"] in STATUSES and (r["status"] == "ok" or r["message"]) for r in fits)
     usable = [r for r in fits if r["status"] != "failed"]
     assert usable and points  # the sane cases did fit and produce IEZ points
-    for r in usable:  # "ok" lies inside the plausible box; "boundary" at or beyond its edge
+    for r in usable:  # "ok" lies inside the plausible box; at or beyond its edge is "suspect"
         inside = all(PLAUSIBLE[k][0] < r[k] < PLAUSIBLE[k][1] for k in FLOW_PARAMETERS)
-        assert inside or r["status"] == "boundary", r
+        assert inside or (r["status"] == "suspect" and "bounds" in r["failed_checks"]), r
     failed = {(r["ore_width_m"], r["method"]) for r in fits if r["status"] == "failed" and r["test_id"] is None}
     width_of = {case: round(0.1 + 0.01 * i, 6) for i, (case, rec) in enumerate(cases) if rec}
     for case in ("one level", "nothing drawn", "all in zone A", "only above z_L"):

@@ -13,9 +13,10 @@ from pipeline.fits.censored import fit_censored
 from pipeline.fits.demarcation import estimate_z_l
 from pipeline.fits.observations import LENGTH_UNITS_M, MarkerObservations
 from pipeline.fits.paper import fit_paper
+from pipeline.fits.robust import fit_robust
 from pipeline.fits.result import FLOW_PARAMETERS, FitResult, failed
 
-METHODS = ("censored", "paper")
+METHODS = ("censored", "paper", "robust")
 DEFAULT_METHOD = "censored"  # the winner of benchmarks/bench_recovery.py (README)
 
 
@@ -30,7 +31,14 @@ def _censored(obs, z_l, start=None):
     return fit_censored(obs, z_l, start=start)
 
 
-FITTERS = {"paper": _paper, "censored": _censored}
+def _robust(obs, z_l, start=None, fixed=None):
+    if start is None:  # the censored fit's estimates (themselves from the paper's) start it
+        first = _censored(obs, z_l)
+        start = first.estimate if first.usable else None
+    return fit_robust(obs, z_l, start=start, fixed=fixed)
+
+
+FITTERS = {"paper": _paper, "censored": _censored, "robust": _robust}
 
 
 def fit_scheme(obs: MarkerObservations, method: str, z_l: float | None = None) -> FitResult:
@@ -53,4 +61,4 @@ def fit_scheme(obs: MarkerObservations, method: str, z_l: float | None = None) -
 
 
 __all__ = ["DEFAULT_METHOD", "FLOW_PARAMETERS", "FitResult", "LENGTH_UNITS_M", "METHODS",
-           "MarkerObservations", "fit_censored", "fit_paper", "fit_scheme"]
+           "MarkerObservations", "fit_censored", "fit_paper", "fit_robust", "fit_scheme"]

@@ -5,7 +5,7 @@ interval of the marker's draw step (or, for an undrawn marker, as exceeding all 
 drawn): ``stats.censored``. theta = (alpha, beta, alpha1, beta1, f) and sigma are fitted
 as logs with BFGS, preconditioned by the observed information at the start, from the
 paper fit's estimates when that succeeded; an estimate outside generous bounds is a
-failure. Standard errors come from the inverse of the observed information (the
+failure. The status follows the checks of ``fits.status``. Standard errors come from the inverse of the observed information (the
 Hessian of -ln L, by central differences of the analytic gradient).
 """
 
@@ -17,8 +17,8 @@ import numpy as np
 from scipy.optimize import minimize
 
 from pipeline.fits.observations import MarkerObservations
-from pipeline.fits.result import (FLOW_PARAMETERS, PLAUSIBLE, FitResult, correlation_r, failed, log_scale_intervals,
-                                  outside_plausible)
+from pipeline.fits.result import FLOW_PARAMETERS, PLAUSIBLE, FitResult, correlation_r, failed, log_scale_intervals
+from pipeline.fits.status import run_checks, status_of
 from pipeline.stats.censored import censored_normal_loglik
 from pipeline.theory import TwoZoneParams, log_discharge
 from pipeline.theory.sensitivity import log_discharge_gradient
@@ -77,11 +77,6 @@ def _bfgs(x0, obs, z_l):
     return minimize(negative_loglik, x0, args=(obs, z_l), jac=True, method="BFGS", options=options)
 
 
-def _converged(sol) -> bool:
-    # BFGS's "precision loss" at a point with a vanishing gradient is convergence in practice
-    return bool(sol.success) or (np.all(np.isfinite(sol.jac)) and np.max(np.abs(sol.jac)) < 1e-3)
-
-
 def fit_censored(obs: MarkerObservations, z_l: float, *, start: dict | None = None,
                  z_l_source: str = "given") -> FitResult:
     """Fit both zones and sigma by censored maximum likelihood; failures are returned."""
@@ -94,13 +89,19 @@ def fit_censored(obs: MarkerObservations, z_l: float, *, start: dict | None = No
                      "(need 4)", obs.unit, obs.dip_deg, **counts)
         res.z_l, res.z_l_source = z_l, z_l_source
         return res
+    n_steps_used = np.unique(obs.step[obs.drawn]).size
+    if n_steps_used < 3:
+        res = failed("censored", f"the drawn markers lie in only {n_steps_used} draw step(s): the scatter is not "
+                     "identified", obs.unit, obs.dip_deg, **counts)
+        res.z_l, res.z_l_source = z_l, z_l_source
+        return res
     values = {**DEFAULT_START, **{k: v for k, v in (start or {}).items() if np.isfinite(v) and v > 0}}
     x0 = np.clip(np.log([values[k] for k in NAMES]), _LOWER + 1e-3, _UPPER - 1e-3)
     sol, n_eval = None, 0
     for _ in range(_RESTARTS):  # a restart re-measures the curvature where the last run stopped
         sol = _bfgs(x0, obs, z_l)
         n_eval += int(sol.nfev)
-        if _converged(sol):
+        if sol.success:
             break
         x0 = sol.x
     hess = _hessian(sol.x, obs, z_l)
@@ -110,25 +111,21 @@ def fit_censored(obs: MarkerObservations, z_l: float, *, start: dict | None = No
     except np.linalg.LinAlgError:
         cov = np.full_like(hess, np.nan)
     est, se, lo, hi = log_scale_intervals(NAMES, sol.x, cov)
-    messages = [str(sol.message)]
-    at_bound = outside_plausible(est)
-    if at_bound:
-        messages.append(f"at the edge of the plausible range: {', '.join(at_bound)}")
-    if not np.all(np.isfinite(np.diag(cov))):
-        messages.append("observed information not positive definite: no standard errors")
-    if not _converged(sol):  # a failed fit carries no estimates (stored as NULL)
-        res = failed("censored", "did not converge: " + "; ".join(messages), obs.unit, obs.dip_deg, **counts)
+    checks = run_checks(grad=sol.jac, hess=hess, estimate=est, start=DEFAULT_START)
+    if "converged" in checks:  # a failed fit carries no estimates (stored as NULL)
+        res = failed("censored", f"did not converge: {checks['converged']}", obs.unit, obs.dip_deg, **counts)
         res.z_l, res.z_l_source = z_l, z_l_source
         res.objective, res.n_evaluations, res.seconds = float(sol.fun), n_eval, time.perf_counter() - t0
         return res
-    status = "boundary" if at_bound else "ok"
+    status, message = status_of(checks)
     p = TwoZoneParams(*(est[k] for k in FLOW_PARAMETERS), z_l=z_l, dip_deg=obs.dip_deg)
     y = obs.ln_midpoint()
     fitted = log_discharge(obs.x, obs.z, p)
     in_a, in_b = obs.drawn & (obs.z <= z_l), obs.drawn & (obs.z > z_l)
     return FitResult(
-        "censored", status, "; ".join(messages), obs.unit, obs.dip_deg,
+        "censored", status, message, obs.unit, obs.dip_deg,
         z_l=z_l, z_l_source=z_l_source, estimate=est, se=se, ci_low=lo, ci_high=hi,
         r_a=correlation_r(y[in_a], fitted[in_a]), r_b=correlation_r(y[in_b], fitted[in_b]),
         objective=float(sol.fun), n_evaluations=n_eval, seconds=time.perf_counter() - t0, **counts,
+        checks_failed=tuple(checks),
     )

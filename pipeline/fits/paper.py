@@ -15,7 +15,8 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from pipeline.fits.observations import MarkerObservations
-from pipeline.fits.result import FLOW_PARAMETERS, FitResult, correlation_r, failed, log_scale_intervals, outside_plausible
+from pipeline.fits.result import FLOW_PARAMETERS, FitResult, correlation_r, failed, log_scale_intervals
+from pipeline.fits.status import bounds, scatter, status_of
 from pipeline.theory import TwoZoneParams, log_discharge
 from pipeline.theory.sensitivity import log_discharge_gradient
 
@@ -101,19 +102,19 @@ def fit_paper(obs: MarkerObservations, z_l: float, *, z_l_source: str = "given")
     lo["sigma"], hi["sigma"] = sigma - 1.96 * se["sigma"], sigma + 1.96 * se["sigma"]
     converged = sol_a.success and sol_b.success and all(np.isfinite(list(est.values())))
     messages = [f"zone {z}: {s.message}" for z, s in (("A", sol_a), ("B", sol_b))]
-    at_bound = outside_plausible(est)
-    if at_bound:
-        messages.append(f"at the edge of the plausible range: {', '.join(at_bound)}")
     if not converged:  # a failed fit carries no estimates (stored as NULL)
         res = failed("paper", "did not converge: " + "; ".join(messages), obs.unit, dip, **counts)
         res.z_l, res.z_l_source = z_l, z_l_source
         res.objective, res.seconds = sse_a + sse_b, time.perf_counter() - t0
         return res
-    status = "boundary" if at_bound else "ok"
+    checks = {k: v for k, v in (("information", None if np.all(np.isfinite(np.diag(cov))) and np.all(np.diag(cov) > 0)
+                                 else "J'J singular: no standard errors"),
+                                ("bounds", bounds(est)), ("scatter", scatter(sigma))) if v is not None}
+    status, message = status_of(checks)
     return FitResult(
-        "paper", status, "; ".join(messages), obs.unit, dip, z_l=z_l, z_l_source=z_l_source,
+        "paper", status, message, obs.unit, dip, z_l=z_l, z_l_source=z_l_source,
         estimate=est, se=se, ci_low=lo, ci_high=hi,
         r_a=correlation_r(ya, ya - sol_a.fun), r_b=correlation_r(yb, yb - sol_b.fun),
         objective=sse_a + sse_b, n_evaluations=int(sol_a.nfev + sol_b.nfev),
-        seconds=time.perf_counter() - t0, **counts,
+        seconds=time.perf_counter() - t0, **counts, checks_failed=tuple(checks),
     )

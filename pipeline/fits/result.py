@@ -1,7 +1,8 @@
 """The outcome of one fit: estimates with uncertainties, or a failure with its reason.
 
 A failed fit is a result, not an exception: it carries ``status = "failed"`` and a message,
-and NaN estimates (stored as NULL).
+and NaN estimates (stored as NULL). A fit that ended but fails one of the checks of
+``fits.status`` is ``suspect``, with the failed checks named in ``checks_failed``.
 """
 
 from __future__ import annotations
@@ -15,10 +16,11 @@ from pipeline.theory import TwoZoneParams
 
 FLOW_PARAMETERS = ("alpha", "beta", "alpha1", "beta1", "f")
 # Estimates outside this box are not physical draw (or are unidentified); a fit that ends
-# there is reported with status "boundary": usable, but its uncertainties are not.
+# there is reported as "suspect" (check "bounds"): usable, but its uncertainties are not.
 PLAUSIBLE = dict(alpha=(1e-3, 20.0), beta=(1e-6, 1e6), alpha1=(1e-3, 20.0), beta1=(1e-6, 1e6),
                  f=(1e-3, 1e3), sigma=(1e-3, 10.0))
-STATUSES = ("ok", "boundary", "failed")
+STATUSES = ("ok", "suspect", "failed")
+CONTAMINATION = ("p_misread", "p_lost")  # estimated by the robust fit only
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
 
 
@@ -27,7 +29,7 @@ class FitResult:
     """Estimates are in the fit's length unit ``unit``; sigma is in ln(discharge)."""
 
     method: str
-    status: str  # "ok", "boundary" (an estimate at the edge of PLAUSIBLE) or "failed"
+    status: str  # "ok", "suspect" (a check failed: ``checks_failed``) or "failed"
     message: str
     unit: str
     dip_deg: float
@@ -35,7 +37,7 @@ class FitResult:
     z_l_source: str = "given"  # "given" (mean of the tests' z_demarcation) or "estimated"
     z_l_low: float = math.nan  # 95 % profile interval when estimated
     z_l_high: float = math.nan
-    estimate: dict = field(default_factory=dict)  # FLOW_PARAMETERS and "sigma"
+    estimate: dict = field(default_factory=dict)  # FLOW_PARAMETERS, "sigma" (and CONTAMINATION)
     se: dict = field(default_factory=dict)
     ci_low: dict = field(default_factory=dict)
     ci_high: dict = field(default_factory=dict)
@@ -47,6 +49,8 @@ class FitResult:
     objective: float = math.nan  # -log-likelihood (censored) or sum of squares (paper)
     n_evaluations: int = 0
     seconds: float = 0.0
+    checks_failed: tuple[str, ...] = ()  # names of fits.status checks that failed
+    suspects: list = field(default_factory=list)  # SuspectMarker, robust fits only
 
     @property
     def ok(self) -> bool:
@@ -54,7 +58,7 @@ class FitResult:
 
     @property
     def usable(self) -> bool:
-        """Estimates exist (status ok or boundary)."""
+        """Estimates exist (status ok or suspect)."""
         return self.status != "failed"
 
     def params(self) -> TwoZoneParams:
@@ -62,6 +66,23 @@ class FitResult:
         if not self.usable:
             raise ValueError(f"{self.method} fit failed: {self.message}")
         return TwoZoneParams(*(self.estimate[k] for k in FLOW_PARAMETERS), z_l=self.z_l, dip_deg=self.dip_deg)
+
+
+@dataclass(frozen=True)
+class SuspectMarker:
+    """A marker the robust fit believes misread or lost.
+
+    ``expected_low``/``expected_high``: the steps bracketing the central 90 % of the
+    model's predictive distribution of its discharge; 0 means beyond the last step.
+    """
+
+    test_index: int
+    marker_id: str
+    kind: str  # "misread" or "lost"
+    recorded_step: int  # 0: recorded undrawn
+    expected_low: int
+    expected_high: int
+    probability: float
 
 
 def failed(method: str, message: str, unit: str, dip_deg: float, **counts) -> FitResult:

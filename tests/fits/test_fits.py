@@ -41,7 +41,7 @@ def test_paper_fit_runs_the_two_zones_in_turn(pooled):
     assert res.usable, res.message
     assert res.estimate["alpha"] == pytest.approx(SPEC.params.alpha, rel=0.05)
     assert res.estimate["beta"] == pytest.approx(SPEC.params.beta, rel=0.05)
-    assert "zone A" in res.message and "zone B" in res.message
+    assert res.status == "ok" and res.message == ""  # a good fit says nothing more
 
 
 def test_z_l_is_estimated_within_one_marker_level_when_not_given(pooled):
@@ -77,7 +77,7 @@ def test_degenerate_data_give_a_failed_result_with_a_reason(pooled, case, method
     assert res.status == "failed" and res.message
     assert all(math.isnan(v) for v in res.estimate.values())
     if case == "all zone A":  # estimating z_L may split them into two zones: a fit, not a crash
-        assert estimated.status in ("ok", "boundary", "failed") and estimated.message
+        assert estimated.status in ("ok", "suspect", "failed")
     else:
         assert estimated.status == "failed" and estimated.message
 

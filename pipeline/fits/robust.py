@@ -1,0 +1,219 @@
+"""The ``robust`` fit: censored maximum likelihood with misread-step and lost-marker terms.
+
+The likelihood is ``stats.robust``: with probability p_m a drawn marker's recorded step
+is unrelated to its discharge, with probability p_l a drawn marker is recorded undrawn.
+theta = (alpha, beta, alpha1, beta1, f) and sigma are fitted as logs, p_m and p_l as
+p = P_MAX expit(eta) (so 0 < p < 0.5: a record that is mostly wrong is not a record),
+with BFGS preconditioned by the observed information at the start. Uncertainties come
+from the observed information in (ln theta, ln sigma, p_m, p_l): there it stays positive
+definite when a p is at its lower end 0, where eta's curvature vanishes. p's intervals
+are Wald intervals clipped to [0, P_MAX].
+
+``fixed`` holds p_m and p_l fixed (the per-repetition fits use the pooled ones).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.optimize import minimize
+from scipy.special import expit
+
+from pipeline.fits.observations import MarkerObservations
+from pipeline.fits.result import (CONTAMINATION, FLOW_PARAMETERS, PLAUSIBLE, Z95, FitResult, SuspectMarker,
+                                  correlation_r, failed, log_scale_intervals)
+from pipeline.fits.status import run_checks, status_of
+from pipeline.stats.robust import contaminated_loglik, expected_step_interval, marker_posteriors
+from pipeline.theory import TwoZoneParams, log_discharge
+from pipeline.theory.sensitivity import log_discharge_gradient
+
+METHOD = "robust"
+NAMES = (*FLOW_PARAMETERS, "sigma")
+P_MAX = 0.5
+ETA_BOX = (-30.0, 8.0)  # eta beyond: p below 1e-13 or above 0.49983
+_LOWER = np.concatenate([np.log([PLAUSIBLE[k][0] for k in NAMES]), [ETA_BOX[0]] * 2])
+_UPPER = np.concatenate([np.log([PLAUSIBLE[k][1] for k in NAMES]), [ETA_BOX[1]] * 2])
+DEFAULT_START = dict(alpha=1.0, beta=1.0, alpha1=0.5, beta1=1.0, f=2.0, sigma=0.3)
+START_P = 0.01
+SUSPECT_PROBABILITY = 0.5  # a marker's posterior at or above this is reported
+ACTIVE_P = 1e-6  # a p below this with a gradient pushing it down sits on its constraint p >= 0
+
+
+def _p(eta):
+    return P_MAX * expit(eta)
+
+
+def _eta(p):
+    q = np.clip(np.asarray(p, float) / P_MAX, 1e-13, 1 - 1e-13)
+    return np.log(q / (1 - q))
+
+
+class _Model:
+    """-ln L of one scheme's markers at a given z_L, in the optimiser's and the natural coordinates."""
+
+    def __init__(self, obs: MarkerObservations, z_l: float):
+        self.obs, self.z_l = obs, z_l
+        self.ln_total, self.n_steps = obs.ln_total(), obs.n_steps()
+
+    def natural(self, v):
+        """-ln L and gradient in (ln theta, ln sigma, p_m, p_l); (inf, NaN) where not representable."""
+        theta = np.exp(v[:6])
+        p = TwoZoneParams(*theta[:5], z_l=self.z_l, dip_deg=self.obs.dip_deg)
+        with np.errstate(all="ignore"):
+            mu, g = log_discharge_gradient(self.obs.x, self.obs.z, p)
+            ll, d_mu, d_ls, d_pm, d_pl = contaminated_loglik(mu, theta[5], self.obs.ln_lo, self.obs.ln_hi,
+                                                             self.ln_total, self.n_steps, v[6], v[7])
+        used = d_mu != 0.0  # far-off markers: certain, and their gradient may have overflowed
+        grad = np.empty(8)
+        grad[:5] = (d_mu[used] @ g[used]) * theta[:5]
+        grad[5:] = d_ls, d_pm, d_pl
+        if not (np.isfinite(ll) and np.all(np.isfinite(grad))):
+            return np.inf, np.full(8, np.nan)
+        return -ll, -grad
+
+    def mu(self, v):
+        theta = np.exp(v[:5])
+        with np.errstate(all="ignore"):
+            return log_discharge(self.obs.x, self.obs.z, TwoZoneParams(*theta, z_l=self.z_l, dip_deg=self.obs.dip_deg))
+
+
+def _objective(u, model: _Model, fixed):
+    """-ln L and gradient in the optimiser's coordinates (ln theta, ln sigma[, eta_m, eta_l])."""
+    full = u if fixed is None else np.concatenate([u, _eta(fixed)])
+    if not np.all((full > _LOWER) & (full < _UPPER)):
+        return 1e300, np.zeros(u.size)  # outside the box: a wall the line search backs off
+    v = np.concatenate([full[:6], _p(full[6:])])
+    f, g = model.natural(v)
+    if not np.isfinite(f):
+        return 1e300, np.zeros(u.size)
+    g = g.copy()
+    g[6:] *= v[6:] * (1.0 - v[6:] / P_MAX)  # dp/d eta
+    return f, g[:u.size]
+
+
+def _hessian_natural(v, model: _Model, h=1e-5):
+    """Observed information in natural coordinates, by differences of the analytic gradient."""
+    n = v.size
+    hess = np.empty((n, n))
+    for j in range(n):
+        e = np.zeros(n)
+        step = h if j < 6 else max(1e-7, 1e-3 * v[j])
+        e[j] = step
+        if j >= 6 and v[j] - step <= 0:  # forward difference at p's lower end
+            hess[:, j] = (model.natural(v + e)[1] - model.natural(v)[1]) / step
+        else:
+            hess[:, j] = (model.natural(v + e)[1] - model.natural(v - e)[1]) / (2 * step)
+    return 0.5 * (hess + hess.T)
+
+
+def _bfgs(u0, model, fixed, hess0):
+    options = dict(maxiter=500, gtol=1e-6)
+    if np.all(np.isfinite(hess0)):
+        lam, vec = np.linalg.eigh(hess0)
+        lam = np.abs(lam)
+        if lam.max() > 0:
+            lam = np.maximum(lam, 1e-8 * lam.max())
+            inv = (vec / lam) @ vec.T
+            options["hess_inv0"] = 0.5 * (inv + inv.T)
+    return minimize(_objective, u0, args=(model, fixed), jac=True, method="BFGS", options=options)
+
+
+def _hessian_u(u, model, fixed, h=1e-5):
+    n = u.size
+    hess = np.empty((n, n))
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = h
+        hess[:, j] = (_objective(u + e, model, fixed)[1] - _objective(u - e, model, fixed)[1]) / (2 * h)
+    return 0.5 * (hess + hess.T)
+
+
+def _suspects(model: _Model, v, sigma) -> list[SuspectMarker]:
+    obs = model.obs
+    mu = model.mu(v)
+    post_m, post_l = marker_posteriors(mu, sigma, obs.ln_lo, obs.ln_hi, model.ln_total, model.n_steps, v[6], v[7])
+    out = []
+    for kind, post in (("misread", post_m), ("lost", post_l)):
+        for i in np.flatnonzero(post >= SUSPECT_PROBABILITY):
+            t = int(obs.test_index[i])
+            low, high = expected_step_interval(mu[i], sigma, obs.ln_cum[t])
+            out.append(SuspectMarker(t, str(obs.marker_id[i]), kind, int(obs.step[i]), int(low), int(high),
+                                     float(post[i])))
+    return out
+
+
+def fit_robust(obs: MarkerObservations, z_l: float, *, start: dict | None = None, fixed=None,
+               z_l_source: str = "given") -> FitResult:
+    """Fit both zones, sigma, p_m and p_l (or with ``fixed`` = (p_m, p_l)); failures are returned."""
+    t0 = time.perf_counter()
+    counts = dict(n_tests=obs.n_tests, n_markers=obs.x.size, n_drawn=int(obs.drawn.sum()))
+
+    def failure(message):
+        res = failed(METHOD, message, obs.unit, obs.dip_deg, **counts)
+        res.z_l, res.z_l_source = z_l, z_l_source
+        for d in (res.estimate, res.se, res.ci_low, res.ci_high):
+            d.update(dict.fromkeys(CONTAMINATION, np.nan))
+        return res
+
+    n_a = int((obs.drawn & (obs.z <= z_l)).sum())
+    n_b = int((obs.drawn & (obs.z > z_l)).sum())
+    if n_a < 3 or n_b < 4:
+        return failure(f"too few drawn markers: {n_a} in zone A (need 3), {n_b} in zone B (need 4)")
+    n_steps_used = np.unique(obs.step[obs.drawn]).size
+    if n_steps_used < 3:
+        return failure(f"the drawn markers lie in only {n_steps_used} draw step(s): the scatter is not identified")
+    values = {**DEFAULT_START, **{k: v for k, v in (start or {}).items()
+                                  if k in DEFAULT_START and np.isfinite(v) and v > 0}}
+    u0 = np.log([values[k] for k in NAMES])
+    if fixed is None:
+        p0 = [(start or {}).get(k, START_P) for k in CONTAMINATION]
+        p0 = [p if np.isfinite(p) else START_P for p in p0]
+        u0 = np.concatenate([u0, _eta(np.clip(p0, START_P / 10, CONTAMINATION_START_MAX))])
+    u0 = np.clip(u0, _LOWER[:u0.size] + 1e-3, _UPPER[:u0.size] - 1e-3)
+    model = _Model(obs, z_l)
+    sol, n_eval = None, 0
+    for _ in range(4):  # a restart re-measures the curvature where the last run stopped
+        sol = _bfgs(u0, model, fixed, _hessian_u(u0, model, fixed))
+        n_eval += int(sol.nfev)
+        if sol.success:
+            break
+        u0 = sol.x
+    v = np.concatenate([sol.x[:6], _p(sol.x[6:]) if fixed is None else np.asarray(fixed, float)])
+    f_v, g_v = model.natural(v)
+    if not np.isfinite(f_v):
+        return failure("did not converge: the fit left the range where the model is representable")
+    free = np.arange(8) if fixed is None else np.arange(6)
+    hess = _hessian_natural(v, model)[np.ix_(free, free)]
+    # p at its lower end with the gradient pushing it down: the constraint p >= 0 is active
+    active = [j for j in free if j >= 6 and v[j] < ACTIVE_P and g_v[j] > 0]
+    inner = [i for i, j in enumerate(free) if j not in active]
+    try:
+        cov = np.linalg.inv(hess) if np.linalg.eigvalsh(hess).min() > 0 else np.full_like(hess, np.nan)
+    except np.linalg.LinAlgError:
+        cov = np.full_like(hess, np.nan)
+    est, se, lo, hi = log_scale_intervals(NAMES, v[:6], cov[:6, :6])
+    for k, j in zip(CONTAMINATION, (6, 7)):
+        est[k] = float(v[j])
+        s = float(np.sqrt(cov[j, j])) if j in free and cov[j, j] > 0 else np.nan
+        se[k] = s if j in free else 0.0
+        lo[k] = max(0.0, v[j] - Z95 * s) if j in free else float(v[j])
+        hi[k] = min(P_MAX, v[j] + Z95 * s) if j in free else float(v[j])
+    checks = run_checks(grad=g_v[free][inner], hess=hess[np.ix_(inner, inner)], estimate=est, start=DEFAULT_START)
+    if "converged" in checks and not np.isfinite(g_v).all():
+        return failure(f"did not converge: {checks['converged']}")
+    status, message = status_of(checks)
+    p = TwoZoneParams(*(est[k] for k in FLOW_PARAMETERS), z_l=z_l, dip_deg=obs.dip_deg)
+    y = obs.ln_midpoint()
+    fitted = log_discharge(obs.x, obs.z, p)
+    in_a, in_b = obs.drawn & (obs.z <= z_l), obs.drawn & (obs.z > z_l)
+    return FitResult(
+        METHOD, status, message, obs.unit, obs.dip_deg,
+        z_l=z_l, z_l_source=z_l_source, estimate=est, se=se, ci_low=lo, ci_high=hi,
+        r_a=correlation_r(y[in_a], fitted[in_a]), r_b=correlation_r(y[in_b], fitted[in_b]),
+        objective=float(f_v), n_evaluations=n_eval, seconds=time.perf_counter() - t0, **counts,
+        checks_failed=tuple(checks), suspects=_suspects(model, v, est["sigma"]) if fixed is None else [],
+    )
+
+
+CONTAMINATION_START_MAX = 0.2
