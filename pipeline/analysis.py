@@ -17,12 +17,13 @@ import numpy as np
 from sqlalchemy import Engine, delete, select, update
 from sqlalchemy.orm import Session
 
-from models import MARKER_DISCHARGE, Scheme, Test
+from models import MARKER_DISCHARGE, DrawStep, Scheme, Test
 from models.analysis import FitResult as FitRow
-from models.analysis import IEZBoundaryPoint, IEZComparison
+from models.analysis import IEZBoundaryPoint, IEZComparison, SuspectMarker
 from pipeline.contours import agreement, experimental_iez, level_contours
 from pipeline.fits import DEFAULT_METHOD, METHODS, FitResult, MarkerObservations, fit_scheme
 from pipeline.fits.observations import LENGTH_UNITS_M
+from pipeline.fits.result import CONTAMINATION
 from pipeline.provenance import code_version, combined_sha256
 from pipeline.theory import iez_outline, log_apex_discharge
 
@@ -101,9 +102,14 @@ def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS) -> Schem
     for method in methods:
         pooled = fit_scheme(obs, method, z_l)
         out.fits.append((None, pooled))
+        # a repetition holds too few markers to tell contamination: it uses the pooled estimates
+        fixed = tuple(pooled.estimate[k] for k in CONTAMINATION) if CONTAMINATION[0] in pooled.estimate else None
+        if fixed is not None and not all(math.isfinite(v) for v in fixed):
+            fixed = None
         for i, test in enumerate(data.tests):
             own = test.z_demarcation_m / LENGTH_UNITS_M[unit] if test.z_demarcation_m is not None else None
-            rep = fit_scheme(obs.subset(obs.test_index == i), method, own if own is not None else pooled.z_l)
+            rep = fit_scheme(obs.subset(obs.test_index == i), method, own if own is not None else pooled.z_l,
+                             contamination=fixed)
             if own is None:
                 rep.z_l_source = "estimated" if pooled.z_l_source == "estimated" else "given"
             out.fits.append((i, rep))
@@ -167,16 +173,30 @@ def load_scheme(session: Session, scheme_id: int, unit: str = "dm") -> SchemeDat
     index = {t.test_id: i for i, t in enumerate(infos)}
     md = MARKER_DISCHARGE.c
     rows = session.execute(
-        select(md.test_id, md.x0_m, md.z0_m, md.q_lo_m2, md.q_hi_m2)
-        .where(md.test_id.in_(list(index)))
+        select(md.test_id, md.x0_m, md.z0_m, md.q_lo_m2, md.q_hi_m2, md.marker_id, md.step)
+        .where(md.test_id.in_(list(index))).order_by(md.test_id, md.marker_id)
     ).all()
-    cols = list(zip(*rows)) if rows else [[]] * 5
+    cols = list(zip(*rows)) if rows else [[]] * 7
     q_hi = np.array([np.nan if v is None else v for v in cols[4]], float)
     obs = MarkerObservations.from_si(
         np.array(cols[1], float), np.array(cols[2], float), np.array(cols[3], float), q_hi,
         np.array([index[t] for t in cols[0]], int), scheme.dip_deg, unit,
+        step=np.array([0 if v is None else v for v in cols[6]], int), cum_m2=draw_schedules_m2(session, infos),
+        marker_id=np.array(cols[5], object),
     )
     return SchemeData(scheme.id, scheme.dip_deg, scheme.ore_width_m, infos, obs)
+
+
+def draw_schedules_m2(session: Session, tests: tuple[TestInfo, ...]) -> list[np.ndarray]:
+    """Per test (in ``tests`` order): the cumulative discharge after each step [m**2]."""
+    pks = [t.pk for t in tests]
+    density = dict(session.execute(select(Test.id, Test.bulk_density_kg_m3 * Test.model_thickness_m)
+                                   .where(Test.id.in_(pks))).all())
+    cum: dict[int, list[float]] = {pk: [] for pk in pks}
+    for pk, mass in session.execute(select(DrawStep.test_pk, DrawStep.cumulative_mass_kg)
+                                    .where(DrawStep.test_pk.in_(pks)).order_by(DrawStep.test_pk, DrawStep.step)):
+        cum[pk].append(mass / density[pk])
+    return [np.array(cum[pk], float) for pk in pks]
 
 
 def _none_if_nan(value):
@@ -197,7 +217,8 @@ def _fit_row(data: SchemeData, index: int | None, fit: FitResult, unit: str, inp
         r_a=_none_if_nan(fit.r_a), r_b=_none_if_nan(fit.r_b), objective=_none_if_nan(fit.objective),
         n_evaluations=fit.n_evaluations, seconds=fit.seconds, inputs_sha256=inputs, code_version=code_version(),
     )
-    for name in ("alpha", "beta", "alpha1", "beta1", "f", "sigma"):
+    row["failed_checks"] = ",".join(fit.checks_failed) or None
+    for name in ("alpha", "beta", "alpha1", "beta1", "f", "sigma", *CONTAMINATION):
         row[name] = _none_if_nan(fit.estimate.get(name))
         row[f"{name}_se"] = _none_if_nan(fit.se.get(name))
         row[f"{name}_ci_low"] = _none_if_nan(fit.ci_low.get(name))
@@ -206,13 +227,28 @@ def _fit_row(data: SchemeData, index: int | None, fit: FitResult, unit: str, inp
 
 
 def store_analysis(session: Session, data: SchemeData, result: SchemeAnalysis, unit: str) -> None:
-    """Replace the scheme's derived rows with ``result`` (no commit)."""
+    """Replace the scheme's derived rows with ``result`` (no commit).
+
+    The suspect markers of every pooled fit that has them (``robust``) go to ``suspect_marker_row``.
+    """
+    session.execute(delete(SuspectMarker).where(SuspectMarker.fit_id.in_(
+        select(FitRow.id).where(FitRow.scheme_id == data.scheme_id))))
     for table in (FitRow, IEZBoundaryPoint, IEZComparison):
         session.execute(delete(table).where(table.scheme_id == data.scheme_id))
     inputs = data.inputs_sha256(unit)
-    fit_rows = [_fit_row(data, i, f, unit, inputs) for i, f in result.fits]
-    if fit_rows:
-        session.execute(FitRow.__table__.insert(), fit_rows)
+    suspects = []
+    for i, f in result.fits:
+        row = _fit_row(data, i, f, unit, inputs)
+        if i is not None or not f.suspects:
+            session.execute(FitRow.__table__.insert(), [row])
+            continue
+        fit_id = session.execute(FitRow.__table__.insert().returning(FitRow.id), [row]).scalar_one()
+        suspects += [dict(fit_id=fit_id, test_pk=data.tests[s.test_index].pk, marker_id=s.marker_id, kind=s.kind,
+                          recorded_step=s.recorded_step or None, expected_step_low=s.expected_low or None,
+                          expected_step_high=s.expected_high or None, probability=float(s.probability))
+                     for s in f.suspects]
+    if suspects:
+        session.execute(SuspectMarker.__table__.insert(), suspects)
     m = LENGTH_UNITS_M[unit]
     points = []
     for s in result.iez:

@@ -8,7 +8,7 @@ import pytest
 from sqlalchemy import text
 
 from pipeline.analysis import analyse_database, default_fits
-from pipeline.fits import MarkerObservations, fit_scheme
+from pipeline.fits import DEFAULT_METHOD, METHODS, MarkerObservations, fit_scheme
 from pipeline.ingest import ingest_paths
 from pipeline.simulate import (Layout, simulate_batch, simulate_test, simulated_observations, table1_schemes,
                                write_test)
@@ -40,14 +40,17 @@ def test_analysis_stores_fits_iez_and_agreement_then_skips_unchanged(engine, bat
     truth = {(s.dip_deg, s.ore_width_mm / 1000): s.params for s in SCHEMES}
     for row in fits:
         p = truth[(row["dip_deg"], row["ore_width_m"])]
-        assert row["method"] == "censored" and row["status"] == "ok" and row["length_unit"] == "dm"
+        assert row["method"] == DEFAULT_METHOD and row["status"] == "ok" and row["length_unit"] == "dm"
+        assert row["failed_checks"] is None
         assert row["f"] == pytest.approx(p.f, rel=0.06) and row["alpha"] == pytest.approx(p.alpha, rel=0.05)
         assert row["alpha_ci_low"] < row["alpha"] < row["alpha_ci_high"]
         assert row["n_tests"] == 2
     sources = {(r["dip_deg"], r["z_l_source"]) for r in fits}
     assert sources == {(55.0, "given"), (45.0, "estimated")}
     all_fits = rows(engine, "SELECT * FROM scheme_fit_all")
-    assert len(all_fits) == 2 * 2 * (1 + 2)  # schemes x methods x (pooled + repetitions)
+    assert len(all_fits) == 2 * len(METHODS) * (1 + 2)  # schemes x methods x (pooled + repetitions)
+    for r in all_fits:  # contamination estimates belong to the robust fit only
+        assert (r["p_lost"] is not None) == (r["method"] == "robust" and r["status"] != "failed"), r
     assert {r["repetition"] for r in all_fits} == {None, 1, 2}
     points = rows(engine, "SELECT source, COUNT(*) AS n FROM iez_point GROUP BY source")
     assert {p["source"] for p in points} == {"experimental", "theoretical"}
@@ -56,7 +59,7 @@ def test_analysis_stores_fits_iez_and_agreement_then_skips_unchanged(engine, bat
     # nothing changed: nothing recomputed, results kept
     second = analyse_database(engine, echo=quiet)
     assert [o.status for o in second] == ["skipped", "skipped"]
-    assert rows(engine, "SELECT COUNT(*) AS n FROM fit_result")[0]["n"] == 12
+    assert rows(engine, "SELECT COUNT(*) AS n FROM fit_result")[0]["n"] == 2 * len(METHODS) * 3
 
 
 def test_no_nan_reaches_the_database(engine, batch):
@@ -104,3 +107,34 @@ def test_fit_unit_changes_only_how_lengths_are_stated():
     assert cm.estimate["f"] == pytest.approx(dm.estimate["f"], rel=1e-4)
     assert cm.estimate["beta"] == pytest.approx(dm.estimate["beta"] * 10 ** (2 - dm.estimate["alpha"]), rel=1e-3)
     assert isinstance(obs_cm, MarkerObservations) and obs_cm.unit == "cm"
+
+
+def test_lost_and_misread_markers_are_stored_per_marker_with_the_robust_fit(engine, tmp_path):
+    spec = SCHEMES[0]
+    for rep in (1, 2, 3):
+        test = simulate_test(spec, rep, Layout(), np.random.default_rng(40 + rep))
+        drawn = np.flatnonzero(test.step > 0)
+        rng = np.random.default_rng(rep)
+        lost = rng.choice(drawn, size=len(drawn) // 20, replace=False)
+        test.step[lost] = 0  # lost in sorting
+        if rep == 1:
+            late = drawn[np.argmax(test.step[drawn])]
+            test.step[late] = 1  # a label misread as step 1
+        write_test(tmp_path / "dirty" / test.meta["test_id"], test)
+    ingest_paths(engine, [tmp_path / "dirty"], echo=quiet, echo_err=quiet)
+    analyse_database(engine, echo=quiet)
+    fit = rows(engine, "SELECT * FROM scheme_fit_all WHERE method = 'robust' AND test_id IS NULL")[0]
+    assert fit["status"] == "ok", fit["message"]
+    assert fit["p_lost_ci_low"] < fit["p_lost"] < fit["p_lost_ci_high"] and fit["p_lost_se"] > 0
+    assert fit["p_lost"] == pytest.approx(0.05, abs=0.02)
+    suspects = rows(engine, "SELECT s.*, t.test_id FROM suspect_marker_row s JOIN test t ON t.id = s.test_pk")
+    kinds = {r["kind"] for r in suspects}
+    assert kinds == {"lost", "misread"}
+    misread = [r for r in suspects if r["kind"] == "misread"]
+    assert any(r["test_id"].endswith("R1") and r["recorded_step"] == 1 and r["expected_step_low"] > 5
+               for r in misread)
+    assert all(r["recorded_step"] is None for r in suspects if r["kind"] == "lost")
+    assert all(0.5 <= r["probability"] <= 1 for r in suspects)
+    if DEFAULT_METHOD == "robust":
+        view = rows(engine, "SELECT * FROM suspect_marker")
+        assert len(view) == len(suspects) and {"x0_m", "z0_m", "scheme", "method"} <= set(view[0])

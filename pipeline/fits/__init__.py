@@ -8,6 +8,7 @@ tells (a lower bound). ``fit_scheme`` runs one method with z_L given or estimate
 from __future__ import annotations
 
 import math
+from functools import partial
 
 from pipeline.fits.censored import fit_censored
 from pipeline.fits.demarcation import estimate_z_l
@@ -41,17 +42,23 @@ def _robust(obs, z_l, start=None, fixed=None):
 FITTERS = {"paper": _paper, "censored": _censored, "robust": _robust}
 
 
-def fit_scheme(obs: MarkerObservations, method: str, z_l: float | None = None) -> FitResult:
+def fit_scheme(obs: MarkerObservations, method: str, z_l: float | None = None, *,
+               contamination: tuple[float, float] | None = None) -> FitResult:
     """Fit ``method`` to pooled observations; z_L [U] as given, or estimated when None/NaN.
 
-    Never raises for bad data: a failed fit comes back with ``status = "failed"``.
+    ``contamination`` = (p_misread, p_lost) holds the robust fit's contamination fixed
+    (ignored by the other methods). Never raises for bad data: a failed fit comes back
+    with ``status = "failed"``.
     """
     if method not in FITTERS:
         raise ValueError(f"unknown fit method {method!r}; known: {', '.join(METHODS)}")
+    fitter = FITTERS[method]
+    if method == "robust" and contamination is not None:
+        fitter = partial(_robust, fixed=tuple(contamination))
     try:
         if z_l is None or not math.isfinite(z_l):
-            return estimate_z_l(obs, FITTERS[method])[0]
-        return FITTERS[method](obs, float(z_l))
+            return estimate_z_l(obs, fitter)[0]
+        return fitter(obs, float(z_l))
     except Exception as exc:  # a numerical failure is a result to store, not a crash
         res = failed(method, f"{type(exc).__name__}: {exc}", obs.unit, obs.dip_deg,
                      n_tests=obs.n_tests, n_markers=int(obs.x.size), n_drawn=int(obs.drawn.sum()))

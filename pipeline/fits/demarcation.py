@@ -67,7 +67,7 @@ def estimate_z_l(obs: MarkerObservations, fit: Fitter) -> tuple[FitResult, np.nd
     z_best = min((z for z, r in results.items() if r.usable), key=lambda z: results[z].objective)
     best = results[z_best]
     best.z_l_source = "estimated"
-    if best.method == "censored":
+    if best.method in ("censored", "robust"):  # likelihood methods
         best.z_l_low, best.z_l_high = _profile_bracket(results, best.objective)
     return best, candidates, profile
 
