@@ -33,10 +33,19 @@ def _censored(obs, z_l, start=None):
 
 
 def _robust(obs, z_l, start=None, fixed=None):
-    if start is None:  # the censored fit's estimates (themselves from the paper's) start it
-        first = _censored(obs, z_l)
-        start = first.estimate if first.usable else None
-    return fit_robust(obs, z_l, start=start, fixed=fixed)
+    if start is not None:
+        return fit_robust(obs, z_l, start=start, fixed=fixed)
+    # the paper's estimates start it (undrawn markers, which lost ones hide among, play no
+    # part there); should that fit not come out ok, the censored fit's estimates are tried too
+    first = fit_paper(obs, z_l)
+    res = fit_robust(obs, z_l, start=first.estimate if first.usable else None, fixed=fixed)
+    if not res.ok:
+        other = fit_robust(obs, z_l, start=_censored(obs, z_l).estimate, fixed=fixed)
+        if other.usable and (not res.usable or other.objective < res.objective - 1e-6 or
+                             (other.ok and other.objective <= res.objective + 1e-6)):
+            other.seconds += res.seconds
+            res = other
+    return res
 
 
 FITTERS = {"paper": _paper, "censored": _censored, "robust": _robust}

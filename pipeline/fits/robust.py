@@ -6,8 +6,11 @@ theta = (alpha, beta, alpha1, beta1, f) and sigma are fitted as logs, p_m and p_
 p = P_MAX expit(eta) (so 0 < p < 0.5: a record that is mostly wrong is not a record),
 with BFGS preconditioned by the observed information at the start. Uncertainties come
 from the observed information in (ln theta, ln sigma, p_m, p_l): there it stays positive
-definite when a p is at its lower end 0, where eta's curvature vanishes. p's intervals
-are Wald intervals clipped to [0, P_MAX].
+definite when a p is at its lower end 0, where eta's curvature vanishes. A p that sits on
+its constraint p >= 0 gets the one-sided interval [0, u], u where -ln L has risen
+chi2(1, 0.95)/2 along p (by its slope and curvature there), and the other parameters'
+uncertainties are conditional on it; otherwise p's intervals are Wald intervals clipped
+to [0, P_MAX].
 
 ``fixed`` holds p_m and p_l fixed (the per-repetition fits use the pooled ones).
 """
@@ -24,6 +27,8 @@ from pipeline.fits.observations import MarkerObservations
 from pipeline.fits.result import (CONTAMINATION, FLOW_PARAMETERS, PLAUSIBLE, Z95, FitResult, SuspectMarker,
                                   correlation_r, failed, log_scale_intervals)
 from pipeline.fits.status import run_checks, status_of
+
+HALF_CHI2_95 = 1.920729410347062  # chi2(1).ppf(0.95) / 2
 from pipeline.stats.robust import contaminated_loglik, expected_step_interval, marker_posteriors
 from pipeline.theory import TwoZoneParams, log_discharge
 from pipeline.theory.sensitivity import log_discharge_gradient
@@ -120,12 +125,14 @@ def _bfgs(u0, model, fixed, hess0):
 
 
 def _hessian_u(u, model, fixed, h=1e-5):
+    """Curvature at the start, by forward differences: only a preconditioner."""
     n = u.size
+    g0 = _objective(u, model, fixed)[1]
     hess = np.empty((n, n))
     for j in range(n):
         e = np.zeros(n)
         e[j] = h
-        hess[:, j] = (_objective(u + e, model, fixed)[1] - _objective(u - e, model, fixed)[1]) / (2 * h)
+        hess[:, j] = (_objective(u + e, model, fixed)[1] - g0) / h
     return 0.5 * (hess + hess.T)
 
 
@@ -188,17 +195,28 @@ def fit_robust(obs: MarkerObservations, z_l: float, *, start: dict | None = None
     # p at its lower end with the gradient pushing it down: the constraint p >= 0 is active
     active = [j for j in free if j >= 6 and v[j] < ACTIVE_P and g_v[j] > 0]
     inner = [i for i, j in enumerate(free) if j not in active]
+    # p on its constraint: the flow parameters' uncertainty is conditional on it (the
+    # likelihood's steep rise away from p = 0 pins it far tighter than its curvature says)
+    cov = np.full_like(hess, np.nan)
+    sub = hess[np.ix_(inner, inner)]
     try:
-        cov = np.linalg.inv(hess) if np.linalg.eigvalsh(hess).min() > 0 else np.full_like(hess, np.nan)
+        if np.linalg.eigvalsh(sub).min() > 0:
+            cov[np.ix_(inner, inner)] = np.linalg.inv(sub)
     except np.linalg.LinAlgError:
-        cov = np.full_like(hess, np.nan)
+        pass
     est, se, lo, hi = log_scale_intervals(NAMES, v[:6], cov[:6, :6])
     for k, j in zip(CONTAMINATION, (6, 7)):
         est[k] = float(v[j])
-        s = float(np.sqrt(cov[j, j])) if j in free and cov[j, j] > 0 else np.nan
-        se[k] = s if j in free else 0.0
-        lo[k] = max(0.0, v[j] - Z95 * s) if j in free else float(v[j])
-        hi[k] = min(P_MAX, v[j] + Z95 * s) if j in free else float(v[j])
+        if j not in free:  # held fixed
+            se[k], lo[k], hi[k] = 0.0, float(v[j]), float(v[j])
+        elif j in active:  # one-sided: [0, where -ln L has risen HALF_CHI2_95 along p]
+            i = list(free).index(j)
+            g, h = float(g_v[j]), max(float(hess[i, i]), 0.0)
+            up = 2 * HALF_CHI2_95 / (g + np.sqrt(g * g + 2 * h * HALF_CHI2_95))
+            se[k], lo[k], hi[k] = up / Z95, 0.0, float(min(P_MAX, v[j] + up))
+        else:
+            s = float(np.sqrt(cov[j, j])) if cov[j, j] > 0 else np.nan
+            se[k], lo[k], hi[k] = s, max(0.0, v[j] - Z95 * s), min(P_MAX, v[j] + Z95 * s)
     checks = run_checks(grad=g_v[free][inner], hess=hess[np.ix_(inner, inner)], estimate=est, start=DEFAULT_START)
     if "converged" in checks and not np.isfinite(g_v).all():
         return failure(f"did not converge: {checks['converged']}")

@@ -30,7 +30,8 @@ def _terms(mu, sigma, lo, hi, ln_total, drawn):
     return a, b, t, ln_p, ln_d, ln_not_d
 
 
-def contaminated_loglik(mu, sigma: float, lo, hi, ln_total, n_steps, p_m: float, p_l: float):
+def contaminated_loglik(mu, sigma: float, lo, hi, ln_total, n_steps, p_m: float, p_l: float, *,
+                        per_marker: bool = False):
     """Total log-likelihood and its derivatives.
 
     Parameters
@@ -44,7 +45,8 @@ def contaminated_loglik(mu, sigma: float, lo, hi, ln_total, n_steps, p_m: float,
 
     Returns
     -------
-    (loglik, d/d mu per marker, d/d ln sigma, d/d p_m, d/d p_l)
+    (loglik, d/d mu per marker, d/d ln sigma, d/d p_m, d/d p_l): totals, or with
+    ``per_marker`` every item per marker (for the outer product of the scores).
     """
     mu = np.asarray(mu, float)
     lo, hi, ln_total = (np.asarray(v, float) for v in (lo, hi, ln_total))
@@ -64,26 +66,25 @@ def contaminated_loglik(mu, sigma: float, lo, hi, ln_total, n_steps, p_m: float,
 
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         w = np.where(drawn, np.exp(clean - ln_a), 0.0)
-        ra = np.exp(_log_pdf(a) - ln_p)  # phi(a) / P_k
-        rb = np.exp(_log_pdf(b) - ln_p)
-        rt = np.exp(_log_pdf(t) - ln_d)  # phi(t) / D
+        lpa, lpb, lpt = _log_pdf(a), _log_pdf(b), _log_pdf(t)
+        ra = np.exp(lpa - ln_p)  # phi(a) / P_k
+        rb = np.exp(lpb - ln_p)
+        rt = np.exp(lpt - ln_d)  # phi(t) / D
         ta = np.where(np.isfinite(a), a * ra, 0.0)
         tb = np.where(np.isfinite(b), b * rb, 0.0)
         tt = np.where(np.isfinite(t), t * rt, 0.0)
         # d ln P_k / d mu = (phi(a) - phi(b)) / (sigma P_k); d ln D / d mu = -phi(t) / (sigma D)
         dp_mu = np.where(w > 0, (ra - rb) / sigma, 0.0)
         dp_ls = np.where(w > 0, ta - tb, 0.0)
-        d_mu_drawn = w * dp_mu + (1.0 - w) * (-rt / sigma)
-        d_ls_drawn = w * dp_ls + (1.0 - w) * (-tt)
         # undrawn: d B = -(1 - p_l) dD, dD/d mu = -phi(t)/sigma, dD/d ln sigma = -t phi(t)
-        g = np.exp(ln_1pl + _log_pdf(t) - ln_b)  # (1 - p_l) phi(t) / B
-        d_mu_undrawn = g / sigma
-        d_ls_undrawn = np.where(np.isfinite(t), t * g, 0.0)
-        d_mu = np.where(drawn, d_mu_drawn, d_mu_undrawn)
-        d_ls = np.where(drawn, d_ls_drawn, d_ls_undrawn)
+        g = np.exp(ln_1pl + lpt - ln_b)  # (1 - p_l) phi(t) / B
+        d_mu = np.where(drawn, w * dp_mu - (1.0 - w) * rt / sigma, g / sigma)
+        d_ls = np.where(drawn, w * dp_ls - (1.0 - w) * tt, np.where(np.isfinite(t), t * g, 0.0))
         # d ln A / d p_m = (D / K - P_k) / A
         d_pm = np.where(drawn, np.exp(ln_d - ln_k - ln_a) - np.exp(ln_p - ln_a), 0.0)
         d_pl = np.where(drawn, -1.0 / (1.0 - p_l), np.exp(ln_d - ln_b))
+    if per_marker:
+        return ll, d_mu, d_ls, d_pm, d_pl
     return (float(np.sum(ll)), d_mu, float(np.sum(d_ls)), float(np.sum(d_pm)), float(np.sum(d_pl)))
 
 
