@@ -12,8 +12,10 @@ seconds, seconds_per_point, max_rel_error, ...}`` and draws a PNG of time agains
 - ``outline``: the IEZ by direct solve (``iez_outline``, the truth; checked against
   ln Q0 == ln Q_F) against contouring a sampled ln Q0 grid (contourpy) at several
   resolutions; error = largest horizontal distance [dm], relative to the IEZ half-width.
-- ``fit``: ``paper`` and ``censored`` across scatter sigma and marker row spacing, a few
-  seeds of three pooled repetitions each; errors are relative parameter errors.
+- ``fit``: ``paper``, ``censored`` and ``robust`` across scatter sigma and marker row
+  spacing, a few seeds of three pooled repetitions each; errors are relative parameter
+  errors. Then the default fit's median time, clean and with lab errors, with z_L given
+  (target 150 ms) and estimated (target 2 s).
 - ``scaling``: simulate + ingest (temp SQLite) + analyse against tests and markers, and
   ln Q0 over n x n grids from per-level factors; fitted log-log exponents; the grid
   throughput target, why it is missed, a bit-identical faster ``combine`` candidate, and
@@ -231,7 +233,7 @@ def bench_fit(quick: bool) -> list[dict]:
         for spacing, per_side in spacings:
             layout = Layout(row_spacing_mm=spacing, markers_per_side=per_side, sigma=sigma)
             obs = [simulated_observations(spec, layout, [3 * s + k + 1 for k in range(3)]) for s in range(n_seeds)]
-            for method in ("paper", "censored"):
+            for method in ("paper", "censored", "robust"):
                 seconds, err_a, err_a1, err_b1, statuses = [], [], [], [], []
                 for o in obs:
                     t0 = time.perf_counter()
@@ -252,6 +254,39 @@ def bench_fit(quick: bool) -> list[dict]:
                                 sigma=sigma, row_spacing_mm=spacing, seeds=n_seeds, repetitions=3,
                                 max_rel_error_alpha1=worst[1], max_rel_error_beta1=worst[2],
                                 statuses={s: statuses.count(s) for s in sorted(set(statuses))}))
+    rows += bench_default_fit_time(spec, n_seeds)
+    return rows
+
+
+TARGET_FIT_GIVEN_S = 0.150  # one scheme's default fit, median, z_L given
+TARGET_FIT_ESTIMATED_S = 2.0  # the same with z_L estimated (the whole profile)
+
+
+def bench_default_fit_time(spec, n_seeds: int) -> list[dict]:
+    """Median wall and CPU time of one scheme's default fit (sample layout, three
+    repetitions), with z_L given and estimated, against the targets."""
+    from pipeline.fits import DEFAULT_METHOD, fit_scheme
+    from pipeline.simulate import Layout, contaminate_observations, simulated_observations
+
+    rows = []
+    for given, target in ((True, TARGET_FIT_GIVEN_S), (False, TARGET_FIT_ESTIMATED_S)):
+        wall, cpu, statuses = [], [], []
+        for s in range(n_seeds):
+            obs = simulated_observations(spec, Layout(), [100 + 3 * s + k for k in range(3)])
+            for o in (obs, contaminate_observations(obs, 0.02, 0.05, seed=s)):  # clean and with lab errors
+                t0, c0 = time.perf_counter(), time.process_time()
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    res = fit_scheme(o, DEFAULT_METHOD, spec.params.z_l if given else None)
+                wall.append(time.perf_counter() - t0)
+                cpu.append(time.process_time() - c0)
+                statuses.append(res.status)
+        label = "z_L given" if given else "z_L estimated"
+        rows.append(row("fit", f"{DEFAULT_METHOD} ({label})", None, obs.x.size, float(np.median(wall)), None,
+                        seconds_max=float(np.max(wall)), cpu_seconds=float(np.median(cpu)), seeds=n_seeds,
+                        statuses={k: statuses.count(k) for k in sorted(set(statuses))},
+                        target=f"median <= {target:g} s ({label})", target_met=bool(np.median(wall) <= target),
+                        load_average=list(os.getloadavg())))
     return rows
 
 
@@ -498,7 +533,11 @@ def report_targets(rows: list[dict]) -> bool:
         if "target" not in r:
             continue
         verdict = "MET" if r["target_met"] else "MISSED"
-        if r["case"] == "discharge":
+        if r["case"] == "fit":  # a speed target: reported, not enforced
+            print(f"target {verdict}: {r['method']} fit {r['target']}: median {1000 * r['seconds']:.0f} ms "
+                  f"(CPU {1000 * r['cpu_seconds']:.0f} ms, max {1000 * r['seconds_max']:.0f} ms), "
+                  f"load average {r['load_average'][0]:.2f}")
+        elif r["case"] == "discharge":
             ok &= r["max_rel_error"] is not None and r["max_rel_error"] <= TARGET_REL_ERROR
             print(f"target {verdict}: closed form {r['target']}: min speedup {r['speedup_min']:.0f}x, "
                   f"max |d ln Q0| {r['max_rel_error']:.2e} over {r['n_error_points']} points")

@@ -11,7 +11,7 @@ import math
 from functools import partial
 
 from pipeline.fits.censored import fit_censored
-from pipeline.fits.demarcation import estimate_z_l
+from pipeline.fits.demarcation import coarse_guess, estimate_z_l
 from pipeline.fits.observations import LENGTH_UNITS_M, MarkerObservations
 from pipeline.fits.paper import fit_paper
 from pipeline.fits.robust import fit_robust
@@ -66,7 +66,10 @@ def fit_scheme(obs: MarkerObservations, method: str, z_l: float | None = None, *
         fitter = partial(_robust, fixed=tuple(contamination))
     try:
         if z_l is None or not math.isfinite(z_l):
-            return estimate_z_l(obs, fitter)[0]
+            # the robust profile walks outwards from where the paper fit puts z_L: a
+            # neighbour's start then comes from the right side of the profile
+            guess = coarse_guess(obs, _paper) if method == "robust" else None
+            return estimate_z_l(obs, fitter, guess)[0]
         return fitter(obs, float(z_l))
     except Exception as exc:  # a numerical failure is a result to store, not a crash
         res = failed(method, f"{type(exc).__name__}: {exc}", obs.unit, obs.dip_deg,

@@ -2,8 +2,9 @@
 
 The fit's objective (-ln L for ``censored``, the sum of squares for ``paper``) is profiled
 over candidate levels every half marker spacing between the second and the second-last
-marker level (every other one first, then the two beside the best of those), then refined
-by a bounded scalar search around the best candidate.
+marker level (every other one first, outwards from a first guess when there is one, then
+the two beside the best of those), then refined by a bounded scalar search around the
+best candidate.
 
 For the likelihood methods, z_L's 95 % interval is where the profile crosses
 chi2(1, 0.95)/2 above its minimum (interpolated between evaluated levels), and the other
@@ -40,26 +41,36 @@ def candidate_levels(obs: MarkerObservations) -> np.ndarray:
     return np.arange(levels[1], levels[-2] + 0.25 * spacing, 0.5 * spacing)
 
 
-def estimate_z_l(obs: MarkerObservations, fit: Fitter) -> tuple[FitResult, np.ndarray, np.ndarray]:
+def estimate_z_l(obs: MarkerObservations, fit: Fitter, guess: float | None = None
+                 ) -> tuple[FitResult, np.ndarray, np.ndarray]:
     """Best fit over z_L, with the profile (candidates, objective) it was chosen from.
 
-    ``fit(obs, z_l, start)`` is one of the methods; each candidate starts from the
-    estimates at the nearest level already fitted. The returned result has ``z_l_source = "estimated"``.
+    ``fit(obs, z_l, start)`` is one of the methods. One candidate per marker level is
+    fitted first, outwards from ``guess`` [U] when given, each starting from the estimates
+    at the nearest level already fitted (the best of them afresh too when it is not ok:
+    a neighbour's optimum can lead astray); then the half levels beside the best, and the
+    scalar search. The result has ``z_l_source = "estimated"``.
     """
     candidates = candidate_levels(obs)
     results: dict[float, FitResult] = {}
 
-    def objective(z_l: float) -> float:
+    def objective(z_l: float, retry: bool = False) -> float:
         usable = [z for z, r in results.items() if r.usable]
         start = results[min(usable, key=lambda z: abs(z - z_l))].estimate if usable else None
         res = fit(obs, float(z_l), start)
+        if retry and start is not None and not res.ok:
+            fresh = fit(obs, float(z_l), None)
+            if fresh.usable and (not res.usable or fresh.objective < res.objective):
+                res = fresh
         results[float(z_l)] = res
         return res.objective if res.usable else _NO_FIT
 
-    # every other candidate (one per marker level) first, then the half levels beside the best
     coarse = candidates[::2] if candidates.size > 4 else candidates
-    for c in coarse:
-        objective(c)
+    if guess is not None and np.isfinite(guess) and coarse.size:
+        _walk_outwards(coarse, int(np.argmin(np.abs(coarse - guess))), objective)
+    else:
+        for c in coarse:
+            objective(c)
     if not any(r.usable for r in results.values()):
         best = results[float(candidates[0])] if candidates.size else fit(obs, float(np.median(obs.z)), None)
         best.z_l_source = "estimated"
@@ -67,6 +78,8 @@ def estimate_z_l(obs: MarkerObservations, fit: Fitter) -> tuple[FitResult, np.nd
         return best, candidates, np.full(candidates.size, np.inf)
     z_coarse = min((z for z, r in results.items() if r.usable), key=lambda z: results[z].objective)
     i = int(np.argmin(np.abs(candidates - z_coarse)))
+    if not results[z_coarse].ok:
+        objective(z_coarse, retry=True)
     for j in (i - 1, i + 1):
         if 0 <= j < candidates.size and float(candidates[j]) not in results:
             objective(candidates[j])
@@ -84,6 +97,22 @@ def estimate_z_l(obs: MarkerObservations, fit: Fitter) -> tuple[FitResult, np.nd
         best.z_l_low, best.z_l_high = profile_interval(results, best.objective)
         widen_for_z_l(best, results)
     return best, candidates, profile
+
+
+STOP_RISE = 50.0  # [objective]: a walk stops after two levels this far above the best so far
+
+
+def _walk_outwards(levels: np.ndarray, first: int, objective) -> None:
+    """Evaluate ``levels`` from index ``first`` outwards, alternating sides; a side stops
+    after two consecutive levels that fail or lie STOP_RISE above the best so far."""
+    best = objective(levels[first])
+    for direction in (-1, 1):
+        bad, i = 0, first + direction
+        while 0 <= i < levels.size and bad < 2:
+            value = objective(levels[i])
+            best = min(best, value)
+            bad = bad + 1 if value >= best + STOP_RISE else 0
+            i += direction
 
 
 LIKELIHOOD_METHODS = ("censored", "robust")
@@ -155,3 +184,12 @@ def widen_for_z_l(best: FitResult, results: dict[float, FitResult]) -> None:
             best.se[name] = value * s
             best.ci_low[name] = value * np.exp(-Z95 * s)
             best.ci_high[name] = value * np.exp(Z95 * s)
+
+
+def coarse_guess(obs: MarkerObservations, fit: Fitter) -> float | None:
+    """The level, one per marker level, where ``fit`` (a cheap method) fits best; None if none fits."""
+    candidates = candidate_levels(obs)
+    coarse = candidates[::2] if candidates.size > 4 else candidates
+    objective = [(fit(obs, float(c), None), float(c)) for c in coarse]
+    usable = [(r.objective, c) for r, c in objective if r.usable]
+    return min(usable)[1] if usable else None

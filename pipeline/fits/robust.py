@@ -218,8 +218,10 @@ def fit_robust(obs: MarkerObservations, z_l: float, *, start: dict | None = None
             s = float(np.sqrt(cov[j, j])) if cov[j, j] > 0 else np.nan
             se[k], lo[k], hi[k] = s, max(0.0, v[j] - Z95 * s), min(P_MAX, v[j] + Z95 * s)
     checks = run_checks(grad=g_v[free][inner], hess=hess[np.ix_(inner, inner)], estimate=est, start=DEFAULT_START)
-    if "converged" in checks and not np.isfinite(g_v).all():
-        return failure(f"did not converge: {checks['converged']}")
+    if "converged" in checks:  # a failed fit carries no estimates (stored as NULL)
+        res = failure(f"did not converge: {checks['converged']}")
+        res.objective, res.n_evaluations, res.seconds = float(f_v), n_eval, time.perf_counter() - t0
+        return res
     status, message = status_of(checks)
     p = TwoZoneParams(*(est[k] for k in FLOW_PARAMETERS), z_l=z_l, dip_deg=obs.dip_deg)
     y = obs.ln_midpoint()

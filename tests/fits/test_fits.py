@@ -85,3 +85,20 @@ def test_degenerate_data_give_a_failed_result_with_a_reason(pooled, case, method
 def test_unknown_method_is_refused():
     with pytest.raises(ValueError, match="unknown fit method"):
         fit_scheme(simulated_observations(SPEC, Layout(), [1]), "magic", 2.0)
+
+
+@pytest.mark.parametrize("method", ["censored", "robust"])
+def test_an_estimated_z_l_widens_the_other_intervals_and_has_its_own(pooled, method):
+    estimated = fit_scheme(pooled, method, None)
+    at_best = fit_scheme(pooled, method, estimated.z_l)  # the same level, taken as known
+    assert estimated.status == "ok", estimated.message
+    assert estimated.z_l_low < estimated.z_l < estimated.z_l_high
+    assert estimated.z_l_high - estimated.z_l_low < 1.0  # dm: the profile is informative
+    wider = 0
+    for name in (*FLOW_PARAMETERS, "sigma"):
+        assert estimated.estimate[name] == pytest.approx(at_best.estimate[name], rel=1e-3)
+        w_est = math.log(estimated.ci_high[name] / estimated.ci_low[name])
+        w_given = math.log(at_best.ci_high[name] / at_best.ci_low[name])
+        assert w_est >= w_given * (1 - 1e-3), name
+        wider += w_est > w_given * 1.01
+    assert wider >= 1  # z_L's uncertainty reaches at least one parameter
