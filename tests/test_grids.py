@@ -271,7 +271,7 @@ def test_written_file_passes_cf_check_and_carries_provenance_and_points(db, tmp_
     with xr.open_dataset(path) as ds:
         a = ds.attrs
         assert a["Conventions"] == "CF-1.8" and "Zhang, Tao & Zhu" in a["references"]
-        assert a["fit_method"] == "censored" and a["length_unit"] == "dm" and a["dip_deg"] == 55.0
+        assert a["fit_method"] == "robust" and a["length_unit"] == "dm" and a["dip_deg"] == 55.0
         assert a["alpha"] == inputs.params.alpha and a["z_l"] == inputs.params.z_l
         assert a["tests_content_sha256"].split() == list(inputs.tests_content_sha256) and len(inputs.test_ids) == 2
         assert {"title", "source", "history", "drawlab_version", "scene_key", "parameters_sha256"} <= set(a)

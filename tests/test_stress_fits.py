@@ -124,7 +124,7 @@ def test_degenerate_data_with_z_l_estimated(one_rep, case):
     assert res.z_l_source == "estimated"
 
 
-@pytest.mark.parametrize("case,z_l", [("wild outliers", Z_L), ("only above z_L", None)])
+@pytest.mark.parametrize("case,z_l", [("wild outliers", Z_L), ("one level", None)])
 def test_a_failed_fit_carries_nan_estimates(one_rep, case, z_l):
     """fits/result.py: a failed fit has NaN estimates (stored as NULL), whatever made it fail."""
     res = fit_quietly(degenerate(one_rep, case), "censored", z_l)

@@ -2,7 +2,9 @@
 
 ``paper`` reproduces the paper's Levenberg-Marquardt route; ``censored`` is maximum
 likelihood that respects what a draw step tells (an interval) and what an undrawn marker
-tells (a lower bound). ``fit_scheme`` runs one method with z_L given or estimated.
+tells (a lower bound); ``robust`` (the default) adds the lab's errors to it: a misread
+step and a lost marker, each with a probability fitted per scheme. ``fit_scheme`` runs
+one method with z_L given or estimated.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from pipeline.fits.robust import fit_robust
 from pipeline.fits.result import FLOW_PARAMETERS, FitResult, failed
 
 METHODS = ("censored", "paper", "robust")
-DEFAULT_METHOD = "censored"  # the winner of benchmarks/bench_recovery.py (README)
+DEFAULT_METHOD = "robust"  # bench_recovery.py: as accurate as censored on clean records, far better on real ones
 
 
 def _paper(obs, z_l, start=None):
