@@ -24,13 +24,18 @@ _BIG = 1e6  # residual given to a point whose model value overflowed
 
 
 def _model(log_theta, which, fixed, x, z, z_l, dip):
-    values = dict(fixed)
-    values.update(zip(which, np.exp(log_theta)))
-    p = TwoZoneParams(*(values[k] for k in FLOW_PARAMETERS), z_l=z_l, dip_deg=dip)
+    # LM may try a step to a huge ln parameter: its exp overflows to inf, and the residual
+    # and Jacobian of such a point are replaced (``_lm``); no warning should escape
     with np.errstate(all="ignore"):
+        theta = np.exp(log_theta)
+        if not np.all(np.isfinite(theta) & (theta > 0)):  # not a model: residuals _BIG, no slope
+            return np.full(x.size, np.nan), np.zeros((x.size, len(which)))
+        values = dict(fixed)
+        values.update(zip(which, theta))
+        p = TwoZoneParams(*(values[k] for k in FLOW_PARAMETERS), z_l=z_l, dip_deg=dip)
         mu, grad = log_discharge_gradient(x, z, p)
-    cols = [FLOW_PARAMETERS.index(k) for k in which]
-    return mu, grad[:, cols] * np.exp(log_theta)
+        cols = [FLOW_PARAMETERS.index(k) for k in which]
+        return mu, grad[:, cols] * theta
 
 
 def _start(which, fixed, x, z, y, z_l, dip, grids):

@@ -103,7 +103,8 @@ def log_scale_intervals(names, log_values, log_cov):
     Intervals are exp(ln value -+ 1.96 se_ln): positive and asymmetric, like the parameters.
     A covariance that is not positive definite gives NaN uncertainties.
     """
-    values = np.exp(np.asarray(log_values, float))
+    with np.errstate(over="ignore"):  # a diverged fit's estimate is inf, not a warning
+        values = np.exp(np.asarray(log_values, float))
     cov = np.asarray(log_cov, float)
     var = np.diag(cov) if cov.size else np.full(values.size, np.nan)
     se_log = np.sqrt(np.where(var > 0, var, np.nan))

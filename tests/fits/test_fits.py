@@ -102,3 +102,16 @@ def test_an_estimated_z_l_widens_the_other_intervals_and_has_its_own(pooled, met
         assert w_est >= w_given * (1 - 1e-3), name
         wider += w_est > w_given * 1.01
     assert wider >= 1  # z_L's uncertainty reaches at least one parameter
+
+
+def test_the_paper_fit_model_at_a_huge_step_warns_nothing():
+    """LM may try ln alpha = 800: exp overflows to inf inside the fit, silently."""
+    from pipeline.fits.paper import _model
+
+    obs = simulated_observations(SPEC, Layout(), [1])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        mu, jac = _model(np.array([800.0, 0.0]), ("alpha", "beta"), dict(alpha1=1.0, beta1=1.0, f=1.0),
+                         obs.x, obs.z, 2.2, 55.0)
+    assert mu.shape == obs.x.shape and jac.shape == (obs.x.size, 2)
+    assert np.all(np.isnan(mu)) and np.all(jac == 0)  # no model there: LM backs off
