@@ -18,7 +18,7 @@ from scipy.optimize import minimize
 
 from pipeline.fits.observations import MarkerObservations
 from pipeline.fits.result import FLOW_PARAMETERS, PLAUSIBLE, FitResult, correlation_r, failed, log_scale_intervals
-from pipeline.fits.status import run_checks, status_of
+from pipeline.fits.status import pinned, run_checks, status_of
 from pipeline.stats.censored import censored_normal_loglik
 from pipeline.theory import TwoZoneParams, log_discharge
 from pipeline.theory.sensitivity import log_discharge_gradient
@@ -111,7 +111,8 @@ def fit_censored(obs: MarkerObservations, z_l: float, *, start: dict | None = No
     except np.linalg.LinAlgError:
         cov = np.full_like(hess, np.nan)
     est, se, lo, hi = log_scale_intervals(NAMES, sol.x, cov)
-    checks = run_checks(grad=sol.jac, hess=hess, estimate=est, start=DEFAULT_START)
+    free = ~pinned(sol.x, sol.jac, _LOWER, _UPPER)
+    checks = run_checks(grad=sol.jac[free], hess=hess[np.ix_(free, free)], estimate=est, start=DEFAULT_START)
     if "converged" in checks:  # a failed fit carries no estimates (stored as NULL)
         res = failed("censored", f"did not converge: {checks['converged']}", obs.unit, obs.dip_deg, **counts)
         res.z_l, res.z_l_source = z_l, z_l_source

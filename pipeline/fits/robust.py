@@ -12,7 +12,9 @@ chi2(1, 0.95)/2 along p (by its slope and curvature there), and the other parame
 uncertainties are conditional on it; otherwise p's intervals are Wald intervals clipped
 to [0, P_MAX].
 
-``fixed`` holds p_m and p_l fixed (the per-repetition fits use the pooled ones).
+``fixed`` holds p_m and p_l fixed (the per-repetition fits use the pooled ones). A flow
+parameter the gradient holds at an edge of PLAUSIBLE is pinned there and the others
+refitted; the fit is then ``suspect`` (check ``bounds``).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from scipy.special import expit
 from pipeline.fits.observations import MarkerObservations
 from pipeline.fits.result import (CONTAMINATION, FLOW_PARAMETERS, PLAUSIBLE, Z95, FitResult, SuspectMarker,
                                   correlation_r, failed, log_scale_intervals)
-from pipeline.fits.status import run_checks, status_of
+from pipeline.fits.status import pinned, run_checks, status_of
 
 HALF_CHI2_95 = 1.920729410347062  # chi2(1).ppf(0.95) / 2
 from pipeline.stats.robust import contaminated_loglik, expected_step_interval, marker_posteriors
@@ -83,9 +85,22 @@ class _Model:
             return log_discharge(self.obs.x, self.obs.z, TwoZoneParams(*theta, z_l=self.z_l, dip_deg=self.obs.dip_deg))
 
 
-def _objective(u, model: _Model, fixed):
-    """-ln L and gradient in the optimiser's coordinates (ln theta, ln sigma[, eta_m, eta_l])."""
-    full = u if fixed is None else np.concatenate([u, _eta(fixed)])
+class _Frame:
+    """Which optimiser coordinates (ln theta, ln sigma, eta_m, eta_l) move; the rest keep
+    ``template``'s values (held contamination, or a parameter pinned at a bound)."""
+
+    def __init__(self, template, free):
+        self.template, self.free = np.asarray(template, float), np.asarray(free, bool)
+
+    def full(self, u):
+        out = self.template.copy()
+        out[self.free] = u
+        return out
+
+
+def _objective(u, model: _Model, frame: _Frame):
+    """-ln L and gradient in the optimiser's free coordinates."""
+    full = frame.full(u)
     if not np.all((full > _LOWER) & (full < _UPPER)):
         return 1e300, np.zeros(u.size)  # outside the box: a wall the line search backs off
     v = np.concatenate([full[:6], _p(full[6:])])
@@ -94,7 +109,42 @@ def _objective(u, model: _Model, fixed):
         return 1e300, np.zeros(u.size)
     g = g.copy()
     g[6:] *= v[6:] * (1.0 - v[6:] / P_MAX)  # dp/d eta
-    return f, g[:u.size]
+    return f, g[frame.free]
+
+
+def _bfgs(u0, model, frame, hess0):
+    options = dict(maxiter=500, gtol=1e-6)
+    if np.all(np.isfinite(hess0)):
+        lam, vec = np.linalg.eigh(hess0)
+        lam = np.abs(lam)
+        if lam.max() > 0:
+            lam = np.maximum(lam, 1e-8 * lam.max())
+            inv = (vec / lam) @ vec.T
+            options["hess_inv0"] = 0.5 * (inv + inv.T)
+    return minimize(_objective, u0, args=(model, frame), jac=True, method="BFGS", options=options)
+
+
+def _minimise(frame: _Frame, model: _Model):
+    """BFGS with restarts; a flow parameter the gradient holds at a bound is then pinned
+    there and the rest refitted (BFGS stalls against the wall). Returns (full u, n_eval)."""
+    u0, n_eval = frame.template[frame.free], 0
+    for attempt in range(2):
+        for _ in range(4 if attempt == 0 else 2):  # a restart re-measures the curvature
+            sol = _bfgs(u0, model, frame, _hessian_u(u0, model, frame))
+            n_eval += int(sol.nfev)
+            u0 = sol.x
+            if sol.success:
+                return frame.full(sol.x), n_eval
+        full = frame.full(sol.x)
+        everything = _Frame(full, np.ones(8, bool) & (frame.free | (np.arange(8) < 6)))
+        grad = np.zeros(8)
+        grad[everything.free] = _objective(full[everything.free], model, everything)[1]
+        walls = pinned(full[:6], grad[:6], _LOWER[:6], _UPPER[:6]) & frame.free[:6]
+        if attempt or not walls.any():
+            return full, n_eval
+        frame = _Frame(full, frame.free & ~np.concatenate([walls, [False, False]]))
+        u0 = frame.template[frame.free]
+    return frame.full(u0), n_eval
 
 
 def _hessian_natural(v, model: _Model, h=1e-5):
@@ -112,27 +162,15 @@ def _hessian_natural(v, model: _Model, h=1e-5):
     return 0.5 * (hess + hess.T)
 
 
-def _bfgs(u0, model, fixed, hess0):
-    options = dict(maxiter=500, gtol=1e-6)
-    if np.all(np.isfinite(hess0)):
-        lam, vec = np.linalg.eigh(hess0)
-        lam = np.abs(lam)
-        if lam.max() > 0:
-            lam = np.maximum(lam, 1e-8 * lam.max())
-            inv = (vec / lam) @ vec.T
-            options["hess_inv0"] = 0.5 * (inv + inv.T)
-    return minimize(_objective, u0, args=(model, fixed), jac=True, method="BFGS", options=options)
-
-
-def _hessian_u(u, model, fixed, h=1e-5):
+def _hessian_u(u, model, frame, h=1e-5):
     """Curvature at the start, by forward differences: only a preconditioner."""
     n = u.size
-    g0 = _objective(u, model, fixed)[1]
+    g0 = _objective(u, model, frame)[1]
     hess = np.empty((n, n))
     for j in range(n):
         e = np.zeros(n)
         e[j] = h
-        hess[:, j] = (_objective(u + e, model, fixed)[1] - g0) / h
+        hess[:, j] = (_objective(u + e, model, frame)[1] - g0) / h
     return 0.5 * (hess + hess.T)
 
 
@@ -176,17 +214,13 @@ def fit_robust(obs: MarkerObservations, z_l: float, *, start: dict | None = None
     if fixed is None:
         p0 = [(start or {}).get(k, START_P) for k in CONTAMINATION]
         p0 = [p if np.isfinite(p) else START_P for p in p0]
-        u0 = np.concatenate([u0, _eta(np.clip(p0, START_P / 10, CONTAMINATION_START_MAX))])
-    u0 = np.clip(u0, _LOWER[:u0.size] + 1e-3, _UPPER[:u0.size] - 1e-3)
+        eta0 = _eta(np.clip(p0, START_P / 10, CONTAMINATION_START_MAX))
+    else:
+        eta0 = _eta(fixed)
+    u0 = np.clip(np.concatenate([u0, eta0]), _LOWER + 1e-3, _UPPER - 1e-3)
     model = _Model(obs, z_l)
-    sol, n_eval = None, 0
-    for _ in range(4):  # a restart re-measures the curvature where the last run stopped
-        sol = _bfgs(u0, model, fixed, _hessian_u(u0, model, fixed))
-        n_eval += int(sol.nfev)
-        if sol.success:
-            break
-        u0 = sol.x
-    v = np.concatenate([sol.x[:6], _p(sol.x[6:]) if fixed is None else np.asarray(fixed, float)])
+    full, n_eval = _minimise(_Frame(u0, np.arange(8) < (8 if fixed is None else 6)), model)
+    v = np.concatenate([full[:6], _p(full[6:]) if fixed is None else np.asarray(fixed, float)])
     f_v, g_v = model.natural(v)
     if not np.isfinite(f_v):
         return failure("did not converge: the fit left the range where the model is representable")
@@ -217,6 +251,8 @@ def fit_robust(obs: MarkerObservations, z_l: float, *, start: dict | None = None
         else:
             s = float(np.sqrt(cov[j, j])) if cov[j, j] > 0 else np.nan
             se[k], lo[k], hi[k] = s, max(0.0, v[j] - Z95 * s), min(P_MAX, v[j] + Z95 * s)
+    walls = pinned(v[:6], g_v[:6], _LOWER[:6], _UPPER[:6])
+    inner = [i for i in inner if not (free[i] < 6 and walls[free[i]])]
     checks = run_checks(grad=g_v[free][inner], hess=hess[np.ix_(inner, inner)], estimate=est, start=DEFAULT_START)
     if "converged" in checks:  # a failed fit carries no estimates (stored as NULL)
         res = failure(f"did not converge: {checks['converged']}")

@@ -5,7 +5,8 @@ decrement g' H^-1 g on the optimiser's (log) parameters is below CONVERGED_DECRE
 one more Newton step would gain less than that in ln L (or, without a usable H, the
 largest gradient component is below GRADIENT_TOL). ``information``: the observed
 information is positive definite. ``moved``: the estimates left the generic start.
-``bounds``: no estimate at the edge of PLAUSIBLE (or of the contamination range).
+``bounds``: no estimate within WALL (in ln) of an edge of PLAUSIBLE (or at the top of the
+contamination range); a coordinate held there by the gradient is left out of ``converged``.
 ``scatter``: sigma lies in SCATTER_RANGE, the scatter of ln discharge a scaled draw model
 can give.
 """
@@ -21,6 +22,7 @@ CONVERGED_DECREMENT = 1e-3  # [ln L]
 GRADIENT_TOL = 1e-3
 MOVED_TOL = 1e-4  # [ln of each parameter]
 SCATTER_RANGE = (0.01, 1.0)  # sigma [ln discharge]: outside, the model does not describe the data
+WALL = 0.05  # [ln]: an estimate this close to an edge of PLAUSIBLE sits at a bound
 CONTAMINATION_MAX = 0.45  # p_m, p_l above this sit at the upper end of their range (0.5)
 
 
@@ -55,8 +57,16 @@ def moved(estimate: dict, start: dict) -> str | None:
     return None
 
 
+def pinned(log_x, grad, lower, upper) -> np.ndarray:
+    """Coordinates held at an edge of the box by a gradient (of -ln L) pushing outwards:
+    there the optimum is the edge, so the ``converged`` test leaves them out (and
+    ``bounds`` reports them)."""
+    log_x, grad = np.asarray(log_x, float), np.asarray(grad, float)
+    return ((log_x - lower < WALL) & (grad > 0)) | ((upper - log_x < WALL) & (grad < 0))
+
+
 def bounds(estimate: dict) -> str | None:
-    names = outside_plausible(estimate)
+    names = outside_plausible(estimate, margin=WALL)
     names += [k for k in ("p_misread", "p_lost") if estimate.get(k, 0.0) > CONTAMINATION_MAX]
     return f"at a bound: {', '.join(names)}" if names else None
 
