@@ -11,6 +11,7 @@ and whose estimate lies within 3 SE (a failed fit counts as not covering), the s
 failed and suspect fits, and the fit time. Writes every row as JSON with --json.
 
     python benchmarks/bench_recovery.py --seeds 20 [--json out/bench_recovery.json]
+    python benchmarks/bench_recovery.py --summarise out/part1.json out/part2.json
 """
 
 from __future__ import annotations
@@ -121,7 +122,12 @@ def main() -> None:
     ap.add_argument("--no-estimate", action="store_true", help="skip the z_L-estimated fits")
     ap.add_argument("--methods", default="censored,robust,paper", help="comma-separated fit methods")
     ap.add_argument("--schemes", default="", help="comma-separated scheme indices (default: all 8)")
+    ap.add_argument("--summarise", nargs="+", type=Path, metavar="JSON",
+                    help="only print the table of rows written earlier with --json (several runs pooled)")
     args = ap.parse_args()
+    if args.summarise:
+        summarise([r for path in args.summarise for r in json.loads(path.read_text())])
+        return
     warnings.simplefilter("ignore", RuntimeWarning)
     t0 = time.perf_counter()
     schemes = [int(s) for s in args.schemes.split(",") if s]
