@@ -38,10 +38,11 @@ def _robust(obs, z_l, start=None, fixed=None):
     if start is not None:
         return fit_robust(obs, z_l, start=start, fixed=fixed)
     # the paper's estimates start it (undrawn markers, which lost ones hide among, play no
-    # part there); should that fit not come out ok, the censored fit's estimates are tried too
+    # part there); should that fit fail, or fail a check a better start could pass, the
+    # censored fit's estimates are tried too
     first = fit_paper(obs, z_l)
     res = fit_robust(obs, z_l, start=first.estimate if first.usable else None, fixed=fixed)
-    if not res.ok:
+    if not res.usable or set(res.checks_failed) - {"bounds", "scatter"}:  # the data's doing, not the start's
         other = fit_robust(obs, z_l, start=_censored(obs, z_l).estimate, fixed=fixed)
         if other.usable and (not res.usable or other.objective < res.objective - 1e-6 or
                              (other.ok and other.objective <= res.objective + 1e-6)):
