@@ -49,7 +49,10 @@ def init(db: DbOption = None) -> None:
 
     url = dbmod.resolve_url(db)
     engine = dbmod.make_engine(url)
-    dbmod.upgrade_to_head(engine)
+    try:
+        dbmod.upgrade_to_head(engine)
+    finally:
+        engine.dispose()
     typer.echo(f"database at head: {dbmod.display_url(url)}")
 
 
@@ -64,14 +67,21 @@ def ingest(
     """Validate and store recorded tests, each in its own transaction.
 
     A refused test is reported on stderr (test, file, line, field, reason) and recorded;
-    the other tests are still stored. Exit status 1 when anything was refused.
+    the other tests are still stored. Plausibility warnings are printed one line each
+    after their test and stored with it (view test_warning); they refuse nothing. Exit
+    status 1 when anything was refused. The format: docs/format.md.
     """
     from pipeline import db as dbmod
     from pipeline.ingest import ingest_paths
 
     engine = dbmod.make_engine(dbmod.resolve_url(db))
-    dbmod.upgrade_to_head(engine)
-    outcomes = ingest_paths(engine, paths, replace=replace, echo=typer.echo, echo_err=lambda m: typer.echo(m, err=True))
+    try:
+        dbmod.upgrade_to_head(engine)
+        outcomes = ingest_paths(
+            engine, paths, replace=replace, echo=typer.echo, echo_err=lambda m: typer.echo(m, err=True)
+        )
+    finally:
+        engine.dispose()
     refused = sum(o.status == "refused" for o in outcomes)
     raise typer.Exit(1 if refused else 0)
 
@@ -82,37 +92,59 @@ FitUnitOption = Annotated[
 
 
 def _summary_table(rows: list[dict], steps) -> str:
-    """A Table 1-like summary of the stored default fits (rows of the scheme_fit view)."""
+    """A Table 1-like summary of the stored default fits (rows of the scheme_fit view), as text.
+
+    A rich table, one column per quantity with value ± standard error, a status column, and
+    below it the message of every fit that is not ok. Without a terminal (a pipe, a log,
+    a test) it is laid out 200 columns wide, so nothing wraps.
+    """
+    import io
+    import shutil
+
+    from rich import box
+    from rich.console import Console
+    from rich.table import Table
+    from rich.text import Text
+
     from pipeline.analysis import scheme_label
 
     status = {s.subject: s.status for s in steps if s.step == "fit"}
-    head = (f"{'scheme':<10}{'this run':<10}{'fit':<9}{'z_L':>7} {'':<4}{'alpha':>14}{'beta':>14}{'r_A':>6}"
-            f"{'alpha1':>14}{'beta1':>14}{'f':>14}{'r_B':>6}{'sigma':>7}")
     units = sorted({r["length_unit"] for r in rows}) or ["-"]
-    lines = [f"fitted parameters (lengths in {', '.join(units)}; value+-standard error):", head, "-" * len(head)]
+    unit = units[0] if len(units) == 1 else "L"
+    table = Table(box=box.SIMPLE, title=Text(f"fitted parameters (lengths in {', '.join(units)}; value ± standard error)"),
+                  title_justify="left", pad_edge=False)
+    for name, justify in (("scheme", "left"), ("this run", "left"), ("status", "left"), (f"z_L [{unit}]", "right"),
+                          ("alpha", "right"), (f"beta [{unit}^(2-alpha)]", "right"), ("r_A", "right"),
+                          ("alpha1", "right"), (f"beta1 [{unit}^(2-alpha1)]", "right"), ("f", "right"),
+                          ("r_B", "right"), ("sigma", "right")):
+        table.add_column(Text(name), justify=justify, no_wrap=True)  # Text: "[mm]" is not markup
 
     def pm(row, name):
-        v, se = row[name], row[f"{name}_se"]
-        if v is None:
-            return f"{'-':>14}"
-        return f"{v:8.3f}+-{se:<5.3f}" if se is not None else f"{v:8.3f}{'':7}"
+        value, se = row[name], row.get(f"{name}_se")
+        if value is None:
+            return "-"
+        return f"{value:.3f} ± {se:.3f}" if se is not None else f"{value:.3f}"
 
-    def num(v, fmt):
-        return format(v, fmt) if v is not None else f"{'-':>{fmt[:-4] or 6}}"
+    def num(value):
+        return "-" if value is None else f"{value:.3f}"
 
+    messages = []
     for r in rows:
         label = scheme_label(r["dip_deg"], r["ore_width_m"])
-        ran = status.get(label, "-")
-        src = "est" if r["z_l_source"] == "estimated" else "rec"
-        lines.append(
-            f"{label:<10}{ran:<10}{r['status']:<9}{num(r['z_l'], '7.3f')} {src:<4}{pm(r, 'alpha')}{pm(r, 'beta')}"
-            f"{num(r['r_a'], '6.3f')}{pm(r, 'alpha1')}{pm(r, 'beta1')}{pm(r, 'f')}{num(r['r_b'], '6.3f')}"
-            f"{num(r['sigma'], '7.3f')}"
-        )
+        source = "est" if r["z_l_source"] == "estimated" else "rec"
+        table.add_row(label, status.get(label, "-"), r["status"], f"{num(r['z_l'])} {source}", pm(r, "alpha"),
+                      pm(r, "beta"), num(r["r_a"]), pm(r, "alpha1"), pm(r, "beta1"), pm(r, "f"), num(r["r_b"]),
+                      num(r["sigma"]))
         if r["status"] != "ok":
-            lines.append(f"{'':<10}{r['message']}")
-    lines.append("z_L: rec = mean of the tests' recorded z_demarcation, est = estimated from the markers")
-    return "\n".join(lines)
+            messages.append(f"{label} ({r['status']}): {r.get('message') or 'no message recorded'}")
+    width = shutil.get_terminal_size((200, 24)).columns if sys.stdout.isatty() else 200
+    buffer = io.StringIO()
+    console = Console(file=buffer, width=width, color_system=None, force_terminal=False, highlight=False)
+    console.print(table)
+    for message in messages:
+        console.print(message, markup=False, soft_wrap=True)
+    console.print("z_L: rec = mean of the tests' recorded z_demarcation, est = estimated from the markers")
+    return "\n".join(line.rstrip() for line in buffer.getvalue().rstrip().splitlines())
 
 
 def _absolute_url(url: str) -> str:
@@ -313,10 +345,129 @@ def export(
     out: Annotated[Path, typer.Option("--out", help="Exports go to OUT/export/FORMAT/.")] = Path("out"),
     db: DbOption = None,
 ) -> None:
-    """Export fits, marker discharges, IEZ points and agreement as tidy tables, plus the stacked grids."""
+    """Export fits, marker discharges, IEZ points and agreement as tidy tables, plus every grid as a netCDF group."""
     from pipeline.export import export_command
 
     raise typer.Exit(export_command(fmt, out, db))
+
+
+CatalogFormat = Annotated[str, typer.Option("--format", help="table, csv or json.")]
+
+
+def _catalog_cell(value) -> str:
+    if value is None:
+        return ""
+    return format(value, ".6g") if isinstance(value, float) else str(value)
+
+
+def _render_sections(sections, fmt: str) -> None:
+    """Sections of pipeline.catalog as rich tables, CSV (``# title`` before each when several) or JSON."""
+    import json
+
+    from pipeline.query import _plain, write_rows
+
+    if fmt == "json":
+        data = {s.title: (s.as_dicts()[0] if s.record else s.as_dicts()) for s in sections}
+        out = next(iter(data.values())) if len(sections) == 1 else data
+        typer.echo(json.dumps(out, indent=1, default=_plain))
+    elif fmt == "csv":
+        for i, section in enumerate(sections):
+            if len(sections) > 1:
+                sys.stdout.write(("\n" if i else "") + f"# {section.title}\n")
+            write_rows(list(section.columns), list(section.rows), "csv", sys.stdout)
+    elif not sys.stdout.isatty():  # a pipe or a file: plain aligned text, nothing cut to a width
+        for i, section in enumerate(sections):
+            sys.stdout.write(("\n" if i else "") + f"{section.title}\n")
+            if section.record:
+                width = max(len(c) for c in section.columns)
+                for name, value in zip(section.columns, section.rows[0]):
+                    sys.stdout.write(f"  {name.ljust(width)}  {_catalog_cell(value)}".rstrip() + "\n")
+            else:
+                write_rows(list(section.columns), list(section.rows), "table", sys.stdout)
+    else:
+        from rich.console import Console
+        from rich.table import Table
+
+        console = Console()
+        for section in sections:
+            table = Table(title=section.title, title_justify="left")
+            if section.record:
+                table.add_column("field")
+                table.add_column("value", overflow="fold")
+                for name, value in zip(section.columns, section.rows[0]):
+                    table.add_row(name, _catalog_cell(value))
+            else:
+                for name in section.columns:
+                    numeric = all(isinstance(r[section.columns.index(name)], (int, float)) for r in section.rows
+                                  if r[section.columns.index(name)] is not None)
+                    table.add_column(name, justify="right" if numeric and section.rows else "left")
+                for row in section.rows:
+                    table.add_row(*(_catalog_cell(v) for v in row))
+                table.caption = f"{len(section.rows)} row{'s' if len(section.rows) != 1 else ''}"
+            console.print(table)
+
+
+def _catalog(read, db: str | None, fmt: str) -> int:
+    """Run ``read(session)`` on a read-only session and render its sections; the exit code."""
+    from sqlalchemy import text
+    from sqlalchemy.exc import SQLAlchemyError
+    from sqlalchemy.orm import Session
+
+    from pipeline.catalog import CatalogError
+    from pipeline.db import display_url, resolve_url
+    from pipeline.query import FORMATS, read_only_engine
+
+    if fmt not in FORMATS:
+        typer.echo(f"error: unknown format {fmt!r}; known: {', '.join(FORMATS)}", err=True)
+        return 2
+    url = resolve_url(db)
+    try:
+        engine = read_only_engine(url)
+    except (FileNotFoundError, ValueError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        return 2
+    try:
+        with Session(engine) as session:
+            if engine.dialect.name != "sqlite":
+                session.execute(text("SET TRANSACTION READ ONLY"))
+            sections = read(session)
+            session.rollback()
+    except CatalogError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        return 2
+    except SQLAlchemyError as exc:
+        typer.echo(f"error: reading {display_url(url)} failed: {exc}", err=True)
+        return 1
+    finally:
+        engine.dispose()
+    _render_sections(sections if isinstance(sections, list) else [sections], fmt)
+    return 0
+
+
+@app.command()
+def tests(
+    test_id: Annotated[Optional[str], typer.Argument(help="One test's detail, e.g. D55-W40-R1.")] = None,
+    db: DbOption = None,
+    fmt: CatalogFormat = "table",
+) -> None:
+    """List the stored tests (markers, drawn, steps, total mass, stale, warnings), or show one test."""
+    from pipeline import catalog
+
+    raise typer.Exit(_catalog(lambda s: catalog.describe_test(s, test_id) if test_id else catalog.list_tests(s),
+                              db, fmt))
+
+
+@app.command()
+def schemes(
+    label: Annotated[Optional[str], typer.Argument(help="One scheme's detail, e.g. D55-W40.")] = None,
+    db: DbOption = None,
+    fmt: CatalogFormat = "table",
+) -> None:
+    """List the schemes (tests, default fit status, z_L and its source, last analysed), or show one."""
+    from pipeline import catalog
+
+    raise typer.Exit(_catalog(lambda s: catalog.describe_scheme(s, label) if label else catalog.list_schemes(s),
+                              db, fmt))
 
 
 @app.command()
@@ -324,7 +475,12 @@ def report(
     out: Annotated[Path, typer.Option("--out", help="The report goes to OUT/report/.")] = Path("out"),
     db: DbOption = None,
 ) -> None:
-    """Write the HTML and Markdown report: Table 1 beside the paper, IEZ figures, residuals, provenance."""
+    """Write the HTML and Markdown report: Table 1 beside the paper, IEZ figures, residuals, provenance.
+
+    OUT/report/report.html is self-contained (figures inline); report.md links the same
+    figures in OUT/report/figures/. It also lists refused inputs, ingest warnings, suspect
+    markers and skipped steps. Reads the database only.
+    """
     from pipeline.report import report_command
 
     raise typer.Exit(report_command(out, db))
@@ -332,11 +488,15 @@ def report(
 
 @app.command()
 def bench(
-    quick: Annotated[bool, typer.Option("--quick", help="A short run (about a minute).")] = False,
+    quick: Annotated[bool, typer.Option("--quick", help="A short run: 35-40 s on a loaded 2-core machine (a full run about 75 s).")] = False,
     json_path: Annotated[Optional[Path], typer.Option("--json", help="Write the rows as JSON here.")] = None,
     out: Annotated[Path, typer.Option("--out", help="Folder for the PNG plots.")] = Path("out/bench"),
 ) -> None:
-    """Benchmark run time against error: discharge, outline, fit, scaling."""
+    """Benchmark run time against error: discharge, outline, fit, scaling.
+
+    Tables go to the terminal, the rows to OUT/bench.json (or --json) and one plot per case
+    to OUT/bench_CASE.png; OUT is out/bench unless --out says otherwise.
+    """
     from pipeline.bench import main as bench_main
 
     raise typer.Exit(bench_main(quick=quick, json_path=json_path, out=out))
@@ -411,5 +571,45 @@ def simulate(
     typer.echo(f"wrote {len(folders)} tests of {len(specs)} schemes to {out} (truth in {out / 'TRUTH.csv'})")
 
 
+def _unreachable(err: Exception):
+    """A UserError for a failed connection (no statement ran yet), else None."""
+    from sqlalchemy.exc import OperationalError
+
+    from pipeline.errors import UserError
+
+    if not isinstance(err, OperationalError) or err.statement is not None:
+        return None
+    reason = " ".join(str(err.orig).split()) if err.orig is not None else "connection failed"
+    return UserError(f"cannot connect to the database given by --db or $DRAWLAB_DB: {reason}")
+
+
+def entry() -> None:
+    """The ``drawlab`` console script: ``app`` behind the error boundary.
+
+    A ``pipeline.errors.UserError`` raised anywhere below, a missing optional extra and a
+    file the user's options point at that cannot be written become one line on stderr
+    (``error: ...``) and exit status 2; other exceptions are bugs and keep their traceback.
+    """
+    from pipeline.errors import USER_ERROR_EXIT, UserError, missing_extra, unwritable
+
+    try:
+        app()
+    except UserError as err:
+        problem = err
+    except ImportError as err:
+        if (problem := missing_extra(err)) is None:
+            raise
+    except OSError as err:
+        if (problem := unwritable(err)) is None:
+            raise
+    except Exception as err:  # a database that cannot be reached is the user's to fix
+        if (problem := _unreachable(err)) is None:
+            raise
+    else:
+        return
+    typer.echo(f"error: {problem}", err=True)
+    sys.exit(USER_ERROR_EXIT)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(app())
+    entry()
