@@ -80,7 +80,7 @@ def test_schemes_lists_status_z_l_and_when_analysed(session, db_path):
     fits = {r["scheme"]: r for r in sql_rows(db_path, "SELECT * FROM scheme_fit")}
     for label in ("D55-W40", "D45-W40"):
         row, fit = rows[label], fits[label]
-        assert row["n_tests"] == 2 and row["method"] == "censored" and row["status"] == fit["status"]
+        assert row["n_tests"] == 2 and row["method"] == "robust" and row["status"] == fit["status"]
         assert row["z_l"] == fit["z_l"] and row["z_l_source"] == fit["z_l_source"] and row["length_unit"] == "dm"
         assert row["last_analysed_utc"].endswith("Z") and row["last_analysed_utc"][:10] == fit["created_at"][:10]
     assert rows["D55-W40"]["z_l_source"] == "given" and rows["D45-W40"]["z_l_source"] == "estimated"
@@ -101,7 +101,7 @@ def test_a_scheme_shows_its_default_fit_with_uncertainties_message_and_agreement
     assert params["z_l"]["value"] == fit["z_l"] and params["z_l"]["ci_low"] == fit["z_l_low"] is not None
     about = sections["fit"].as_dicts()[0]
     assert about["message"] == fit["message"] and about["status"] == fit["status"]
-    agreement = sql_rows(db_path, "SELECT * FROM iez_agreement WHERE scheme = 'D45-W40' AND method = 'censored' "
+    agreement = sql_rows(db_path, "SELECT * FROM iez_agreement WHERE scheme = 'D45-W40' AND method = 'robust' "
                                   "ORDER BY height_m")
     assert [r["height_m"] for r in sections["IEZ agreement"].as_dicts()] == [r["height_m"] for r in agreement]
     assert len(agreement) > 0
@@ -121,7 +121,7 @@ def test_a_test_shows_metadata_step_masses_and_its_own_fits(session):
     assert steps == dict(n_steps=6, total_kg=12.21, min_kg=2.01, median_kg=2.035, max_kg=2.06, mean_kg=2.035)
     assert sections["fit of this repetition alone"].rows == ()
     fits = {s.title: s for s in describe_test(session, "D55-W40-R1")}["fit of this repetition alone"].as_dicts()
-    assert [f["method"] for f in fits] == ["censored", "paper"] and all(f["alpha"] for f in fits)
+    assert [f["method"] for f in fits] == ["censored", "paper", "robust"] and all(f["alpha"] for f in fits)
 
 
 @pytest.mark.parametrize(("call", "name", "expected"), [
@@ -158,7 +158,7 @@ def test_cli_formats(db_path):
     code, out, _ = run("schemes", "D55-W40", "--db", url, "--format", "json")
     detail = json.loads(out)
     assert code == 0 and detail["scheme D55-W40"]["n_tests"] == 2
-    assert {r["parameter"] for r in detail["default fit (censored, pooled over 2 tests)"]} >= {"alpha", "beta1", "f"}
+    assert {r["parameter"] for r in detail["default fit (robust, pooled over 2 tests)"]} >= {"alpha", "beta1", "f"}
     code, out, _ = run("tests", "D55-W40-R1", "--db", url, "--format", "csv")
     assert code == 0 and out.startswith("# test D55-W40-R1\ntest_id,scheme,repetition,")
     assert "\n# step masses (kg)\nn_steps," in out

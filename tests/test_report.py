@@ -367,6 +367,6 @@ def test_the_report_reads_sqlite_and_postgresql_alike_and_writes_nothing(db_url,
         assert c.execute(text(count)).scalar_one() == before
     engine.dispose()
     md = md_path.read_text(encoding="utf-8")
-    assert "| **50° / 40 cm** | drawlab (censored, pooled) |" in md and "1.418" in md
+    assert "| **50° / 40 cm** | drawlab (robust, pooled) |" in md and "1.418" in md
     assert section(md, "Ingest warnings").strip() == "No test raised a warning."
     assert "D50-W40: dip 50°, ore width 40 cm" in md and html_path.read_text(encoding="utf-8").count("<img ") == 4
