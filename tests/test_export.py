@@ -284,9 +284,9 @@ def test_export_command_writes_under_out_export_and_reports(url, tmp_path, monke
 
 def test_fit_rows_in_the_export_match_all_fits(exports, db_path):
     fits_all = pd.read_csv(next(p for p in exports["csv"] if p.name == "fits_all.csv"))
-    assert len(fits_all) == 2 * 2 * (1 + 2)  # schemes x methods x (pooled + repetitions)
+    assert len(fits_all) == 2 * 3 * (1 + 2)  # schemes x methods x (pooled + repetitions)
     pooled = fits_all[fits_all["repetition"].isna()]
-    assert len(pooled) == 4 and pooled["is_default"].sum() == 2
+    assert len(pooled) == 6 and pooled["is_default"].sum() == 2
     assert all(math.isfinite(v) for v in fits_all["alpha"])
 
 
