@@ -167,7 +167,9 @@ class _Progress:
     def __call__(self, step: str, done: int, total: int, outcome) -> None:
         line = f"{outcome.subject} {outcome.status}"
         if self.bar is None:
-            if outcome.status != "skipped" or self.verbose:  # skips are counted in the summary
+            if outcome.status == "failed":  # its reason is printed once, in the summary
+                typer.echo(f"  {step:<7} [{done}/{total}] {line} (why: see FAILED in the summary below)")
+            elif outcome.status != "skipped" or self.verbose:  # skips are counted in the summary
                 typer.echo(f"  {step:<7} [{done}/{total}] {line}: {outcome.reason}")
             return
         if step not in self.tasks:
@@ -217,18 +219,25 @@ def run(
     """
     from pipeline import db as dbmod
     from pipeline.fits.observations import LENGTH_UNITS_M
+    from pipeline.labformat import find_test_folders
 
     if fit_unit not in LENGTH_UNITS_M:
         raise typer.BadParameter(f"{fit_unit!r} is not one of {', '.join(LENGTH_UNITS_M)}", param_hint="--fit-unit")
-    if not data.exists():
-        typer.echo(f"error: data folder {data} does not exist (give one with --data)", err=True)
+    if not data.is_dir():
+        typer.echo(f"error: data folder {data} does not exist (looked for {data.resolve()}; give one with --data)",
+                   err=True)
         raise typer.Exit(2)
+    if not any(True for _ in find_test_folders([data])):
+        typer.echo(f"error: no test folder found under {data.resolve()} (a test folder holds test.toml, "
+                   "markers.csv and draws.csv)", err=True)
+        raise typer.Exit(1)
     problem = _unwritable(out)
     if problem:
         typer.echo(f"error: output folder {out} {problem} (choose another with --out)", err=True)
         raise typer.Exit(2)
     url = _absolute_url(dbmod.resolve_url(db))
     typer.echo(f"database: {dbmod.display_url(url)}; data: {data}; output: {out}")
+    import contextlib
     import os
 
     if not verbose:  # Prefect still logs everything to its API (the UI names each scheme)
@@ -248,7 +257,9 @@ def run(
         runner = (DaskTaskRunner(cluster_kwargs={"n_workers": 2, "processes": True, "threads_per_worker": 1})
                   if dask == "local" else DaskTaskRunner(address=dask))
         flow_fn = flow_fn.with_options(task_runner=runner)
-    with _Progress(verbose) as progress:
+    # Ctrl-C: outside the temporary server, so the server outlives the stop being recorded
+    with flows.stop_on_ctrl_c(url, out.resolve(), lambda m: typer.echo(m, err=True), quiet=not verbose), \
+            (contextlib.nullcontext() if server else flows.temporary_server()), _Progress(verbose) as progress:
         flows.PROGRESS_HOOKS.append(progress)
         try:
             result = flow_fn(data=str(data.resolve()), db_url=url, out=str(out.resolve()), replace=replace,
@@ -258,8 +269,16 @@ def run(
     from pipeline.analysis import default_fits
 
     steps = result["steps"]
+    if result.get("found_dead"):
+        typer.echo(f"runs {', '.join(map(str, result['found_dead']))} had stopped without finishing "
+                   "(process gone): recorded as interrupted")
     typer.echo(_run_summary(steps))
-    typer.echo(_summary_table(default_fits(dbmod.make_engine(url)), steps))
+    summary_engine = dbmod.make_engine(url)
+    try:
+        typer.echo(_summary_table(default_fits(summary_engine), steps))
+    finally:
+        summary_engine.dispose()
+    flows.close_engines()  # the database file alone now holds everything
     failed = sum(s.status == "failed" for s in steps)
     typer.echo(f"run {result['run_id']} {result['status']}: {failed} failed steps. "
                "Query the results with SQL, e.g. drawlab query \"SELECT * FROM scheme_fit\" (views: docs/views.md).")
@@ -380,7 +399,7 @@ def simulate(
     repetitions: Annotated[int, typer.Option(min=1, help="Tests per scheme.")] = 3,
     seed: Annotated[int, typer.Option(help="Seed of every random stream.")] = 2018,
     sigma: Annotated[float, typer.Option(min=0.0, help="Log-normal scatter of each marker's discharge.")] = 0.12,
-    step_mass: Annotated[float, typer.Option(min=1e-6, help="Nominal mass of a draw step [kg].")] = 2.0,
+    step_mass: Annotated[float, typer.Option(min=1e-6, help="Nominal mass of a draw step \\[kg].")] = 2.0,
     step_cv: Annotated[float, typer.Option(min=0.0, help="Log-normal scatter of a step's mass.")] = 0.05,
     scheme: Annotated[
         Optional[list[str]],

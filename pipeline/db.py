@@ -9,9 +9,12 @@ the transaction.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import functools
 import os
+import sqlite3
+import weakref
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -28,6 +31,7 @@ import migrations
 DEFAULT_DB_URL = "sqlite:///drawlab.db"
 DB_URL_ENV = "DRAWLAB_DB"
 SQLITE_BUSY_TIMEOUT_S = 30.0
+CHECKPOINT_BUSY_TIMEOUT_S = 5.0  # another process still writing: it checkpoints when it closes
 MIGRATIONS_DIR = Path(migrations.__file__).parent
 _PG_MIGRATION_LOCK = 0x64726177  # "draw": advisory lock key held while migrating
 
@@ -51,6 +55,8 @@ def make_engine(url: str, **engine_kwargs) -> Engine:
     read_only = "mode=ro" in str(sa_url)
     engine_kwargs.setdefault("connect_args", {}).setdefault("timeout", SQLITE_BUSY_TIMEOUT_S)
     engine = create_engine(sa_url, **engine_kwargs)
+    if not read_only:
+        _WRITABLE_SQLITE.add(engine)
 
     @event.listens_for(engine, "connect")
     def _set_sqlite_pragmas(dbapi_connection, _connection_record) -> None:
@@ -70,6 +76,46 @@ def make_engine(url: str, **engine_kwargs) -> Engine:
         connection.exec_driver_sql("BEGIN" if read_only else "BEGIN IMMEDIATE")
 
     return engine
+
+
+#: Every writable SQLite engine of this process, closed (checkpointed) at exit.
+_WRITABLE_SQLITE: weakref.WeakSet[Engine] = weakref.WeakSet()
+
+
+def checkpoint(engine: Engine) -> bool:
+    """Copy a SQLite database's WAL into its main file and empty the WAL.
+
+    Afterwards the ``.db`` file alone holds every committed row (it can be copied or
+    mailed). True when done; False when another process kept the WAL busy (that process
+    checkpoints when it closes) or for databases other than SQLite files.
+    """
+    if engine.dialect.name != "sqlite" or engine not in _WRITABLE_SQLITE:
+        return False
+    path = engine.url.database
+    if not path or path == ":memory:" or path.startswith("file:") or not Path(path).is_file():
+        return False
+    engine.dispose()  # our pooled connections hold no snapshot, but close them first anyway
+    with contextlib.closing(sqlite3.connect(path, timeout=CHECKPOINT_BUSY_TIMEOUT_S,
+                                            isolation_level=None)) as connection:
+        try:
+            busy, _, _ = connection.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchone()
+        except sqlite3.OperationalError:  # locked past the timeout
+            return False
+    return busy == 0
+
+
+def close_engine(engine: Engine) -> None:
+    """Checkpoint (SQLite) and dispose ``engine``: what every command that wrote ends with."""
+    checkpoint(engine)
+    engine.dispose()
+
+
+@atexit.register
+def _close_all_engines() -> None:
+    """At interpreter exit, leave every SQLite file this process wrote self-contained."""
+    for engine in list(_WRITABLE_SQLITE):
+        with contextlib.suppress(Exception):  # exiting: never turn a clean exit into a traceback
+            close_engine(engine)
 
 
 def session_factory(engine: Engine) -> sessionmaker[Session]:

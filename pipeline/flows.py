@@ -7,17 +7,28 @@ cache: every step has a content key of its own (a test's file hash, a scheme's i
 hash, a grid's parameter and scene key), checked against the database or the file it
 would write, so an unchanged step is skipped and recorded as such with its reason.
 Retries are only on steps that do I/O on files (ingest, grid, report).
+
+Stopping (Ctrl-C): ``stop_tasks`` makes every running task of this process stop at its
+next Python instruction and every later SQL statement of a task fail, so open
+transactions roll back within moments; ``record_interrupted`` then marks the run.
+``temporary_server`` runs Prefect's local API server in a session of its own, so a
+Ctrl-C to the terminal's process group reaches drawlab only, not the server it needs.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import os
+import subprocess
+import sys
+import threading
 import time
-from collections.abc import Callable
-from functools import lru_cache
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")  # offline: no telemetry errors
+os.environ.setdefault("DO_NOT_TRACK", "1")  # Prefect's client: no first-run usage notice, no events
 
 from prefect import flow, get_run_logger, task  # noqa: E402
 from prefect.futures import as_completed  # noqa: E402
@@ -33,17 +44,166 @@ def _progress(step: str, done: int, total: int, outcome: StepOutcome) -> None:
         hook(step, done, total, outcome)
 
 
-@lru_cache(maxsize=8)
+class StopRun(BaseException):
+    """Raised in a task's thread when the run is being stopped (not an Exception: nothing
+    catches it on the way, and every transaction it leaves rolls back)."""
+
+
+_STOPPING = threading.Event()
+_TASK_THREADS: set[int] = set()
+_TASK_THREADS_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _stoppable() -> Iterator[None]:
+    """Mark the calling thread as running one of our tasks while inside."""
+    if _STOPPING.is_set():
+        raise StopRun("the run is stopping")
+    ident = threading.get_ident()
+    with _TASK_THREADS_LOCK:
+        _TASK_THREADS.add(ident)
+    try:
+        yield
+    finally:
+        with _TASK_THREADS_LOCK:
+            _TASK_THREADS.discard(ident)
+
+
+def stop_tasks() -> int:
+    """Stop this process's running tasks now; the number of threads told to stop.
+
+    Safe to call from a signal handler. Each task thread gets ``StopRun`` at its next
+    Python instruction (a fit is Python calling numpy, so that is within moments), and
+    from now on any SQL statement of a task raises ``StopRun``.
+    """
+    _STOPPING.set()
+    with _TASK_THREADS_LOCK:
+        threads = list(_TASK_THREADS)
+    for ident in threads:
+        ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(ident), ctypes.py_object(StopRun))
+    return len(threads)
+
+
+def _quiet_prefect_console() -> None:
+    import logging
+
+    from prefect.logging.handlers import PrefectConsoleHandler
+
+    for name in ("", "prefect", "prefect.flow_runs", "prefect.task_runs"):  # "" is the root logger
+        for handler in logging.getLogger(name).handlers:
+            if isinstance(handler, PrefectConsoleHandler):
+                handler.setLevel(logging.CRITICAL + 1)
+
+
+def _refuse_sql_when_stopping(*_args) -> None:
+    if _STOPPING.is_set() and threading.get_ident() in _TASK_THREADS:
+        raise StopRun("the run is stopping")
+
+
+_ENGINES: dict = {}
+_ENGINES_LOCK = threading.Lock()
+
+
 def _engine(db_url: str):
-    """One engine per URL and process, at the latest schema."""
+    """One engine per URL and process, at the latest schema (closed by ``close_engines``)."""
+    from sqlalchemy import event
+
     from pipeline import db
 
-    engine = db.make_engine(db_url)
-    db.upgrade_to_head(engine)
-    return engine
+    with _ENGINES_LOCK:
+        if db_url not in _ENGINES:
+            engine = db.make_engine(db_url)
+            event.listen(engine, "before_cursor_execute", _refuse_sql_when_stopping)
+            db.upgrade_to_head(engine)
+            _ENGINES[db_url] = engine
+        return _ENGINES[db_url]
+
+
+def close_engines() -> None:
+    """Checkpoint (SQLite) and dispose every cached engine of this process.
+
+    After it the SQLite file alone holds everything (no rows left in ``-wal``). Dask worker
+    processes close theirs at exit (``pipeline.db`` does that for every writing engine).
+    """
+    from pipeline.db import close_engine
+
+    with _ENGINES_LOCK:
+        engines = list(_ENGINES.values())
+        _ENGINES.clear()
+    for engine in engines:
+        close_engine(engine)
+
+
+def record_interrupted(db_url: str) -> list[int]:
+    """Mark this process's running runs ``interrupted`` (not from a task's thread); their ids."""
+    from pipeline.db import session_factory
+    from pipeline.runlog import interrupt_runs_of_this_process
+
+    with session_factory(_engine(db_url)).begin() as session:
+        return interrupt_runs_of_this_process(session)
+
+
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, what a shell reports for a Ctrl-C
+STOP_GRACE_S = 10.0  # after the first Ctrl-C, exit by this time whatever is still running
+
+
+@contextlib.contextmanager
+def stop_on_ctrl_c(db_url: str, out: Path, say: Callable[[str], object], quiet: bool = True) -> Iterator[None]:
+    """Ctrl-C inside: stop the tasks, record the run ``interrupted``, exit 130.
+
+    Nothing is half-written: the tasks' transactions roll back, this process's temporary
+    files under ``out`` are removed (grid and report files are renamed into place only
+    when complete), the database is checkpointed. The process then ends at once
+    (``os._exit``: no waiting for Prefect's background event flush). A second Ctrl-C ends
+    it immediately; the next run finds it dead and marks it. Main thread only.
+    ``quiet``: hide Prefect's console lines about the tasks it sees crash as they stop.
+    """
+    import signal
+
+    done = threading.Lock()
+
+    def finish(why: str) -> None:
+        if not done.acquire(blocking=False):
+            return
+        runs: list[int] = []
+        with contextlib.suppress(Exception):
+            runs = record_interrupted(db_url)
+        from pipeline.tempfiles import remove_leftovers
+
+        with contextlib.suppress(Exception):
+            remove_leftovers(out, own=True)
+        with contextlib.suppress(Exception):
+            close_engines()
+        say(f"interrupted ({why}): run {', '.join(map(str, runs)) or '-'} recorded as interrupted; "
+            "finished steps are kept, unfinished ones rolled back")
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(EXIT_INTERRUPTED)
+
+    def on_sigint(_signum, _frame) -> None:
+        if _STOPPING.is_set():
+            os._exit(EXIT_INTERRUPTED)  # the second Ctrl-C: at once
+        if quiet:
+            _quiet_prefect_console()
+        stop_tasks()
+        timer = threading.Timer(STOP_GRACE_S, finish, args=("Ctrl-C, tasks still running after "
+                                                            f"{STOP_GRACE_S:g} s",))
+        timer.daemon = True
+        timer.start()
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield
+    except KeyboardInterrupt:
+        stop_tasks()
+        finish("Ctrl-C")
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _record(db_url: str, run_id: int, outcome: StepOutcome) -> StepOutcome:
+    """Write the step's row in its own transaction."""
     from pipeline.db import session_factory
     from pipeline.runlog import record_step
 
@@ -56,15 +216,34 @@ def _record(db_url: str, run_id: int, outcome: StepOutcome) -> StepOutcome:
 def ingest_task(db_url: str, folder: str, replace: bool, name: str, run_id: int) -> StepOutcome:
     from pipeline.ingest import ingest_paths
 
-    logger = get_run_logger()
-    t0 = time.perf_counter()
-    outcomes = ingest_paths(_engine(db_url), [Path(folder)], replace=replace, echo=logger.info,
-                            echo_err=logger.warning)
-    o = outcomes[0]
-    status = {"stored": "ran", "replaced": "ran", "skipped": "skipped", "refused": "failed"}[o.status]
-    reason = "already stored with identical content" if status == "skipped" else o.message
-    return _record(db_url, run_id, StepOutcome("ingest", o.test_id or name, status, reason,
-                                               time.perf_counter() - t0))
+    with _stoppable():
+        logger = get_run_logger()
+        t0 = time.perf_counter()
+        # a refusal is reported once, in the run's summary: here only in Prefect's log
+        outcomes = ingest_paths(_engine(db_url), [Path(folder)], replace=replace, echo=logger.info,
+                                echo_err=logger.info)
+        o = outcomes[0]
+        status = {"stored": "ran", "replaced": "ran", "skipped": "skipped", "refused": "failed"}[o.status]
+        reason = "already stored with identical content" if status == "skipped" else o.message
+        return _record(db_url, run_id, StepOutcome("ingest", o.test_id or name, status, reason,
+                                                   time.perf_counter() - t0))
+
+
+def fit_step(label: str, outcome) -> StepOutcome:
+    """The fit step of an analysis that ran: failed when the default fit failed, and a
+    suspect (or boundary) default fit says so in its reason."""
+    fit = outcome.default_fit
+    if fit is None:
+        return StepOutcome("fit", label, "failed", f"{label}: no default fit ({outcome.reason})",
+                           outcome.fit_seconds)
+    if fit.status == "failed":
+        return StepOutcome("fit", label, "failed", f"{label}: {fit.method} fit failed: {fit.message}",
+                           outcome.fit_seconds)
+    if fit.status == "ok":
+        return StepOutcome("fit", label, "ran", f"{fit.method} fit ok: {fit.message}".rstrip(": "),
+                           outcome.fit_seconds)
+    word = "suspect" if fit.status == "suspect" else f"{fit.status}, suspect"
+    return StepOutcome("fit", label, "ran", f"{fit.method} fit {word}: {fit.message}", outcome.fit_seconds)
 
 
 @task(name="analyse", task_run_name="analyse-{label}")
@@ -72,52 +251,58 @@ def analyse_task(db_url: str, scheme_id: int, label: str, unit: str, force: bool
     """Fit (both methods, pooled and per repetition), then contours and agreement."""
     from pipeline.analysis import analyse_one, describe
 
-    logger = get_run_logger()
-    o = analyse_one(_engine(db_url), scheme_id, unit=unit, force=force)
-    logger.info(describe(o))
-    if o.status == "ran":
-        fit_reason = (f"{o.default_fit.method} fit {o.default_fit.status}: {o.default_fit.message}"
-                      if o.default_fit else o.reason)
-        steps = [StepOutcome("fit", label, "ran", fit_reason, o.fit_seconds),
-                 StepOutcome("contour", label, "ran", "experimental and theoretical IEZ", o.contour_seconds)]
-    else:
-        steps = [StepOutcome("fit", label, o.status, o.reason, o.seconds),
-                 StepOutcome("contour", label, o.status, o.reason, 0.0)]
-    return [_record(db_url, run_id, s) for s in steps]
+    with _stoppable():
+        logger = get_run_logger()
+        o = analyse_one(_engine(db_url), scheme_id, unit=unit, force=force)
+        logger.info(describe(o))
+        if o.status == "ran":
+            fit = fit_step(label, o)
+            contour = StepOutcome("contour", label, "ran", "experimental and theoretical IEZ", o.contour_seconds)
+            steps = [fit, contour]
+        else:
+            steps = [StepOutcome("fit", label, o.status, o.reason, o.seconds),
+                     StepOutcome("contour", label, o.status, o.reason, 0.0)]
+        return [_record(db_url, run_id, s) for s in steps]
 
 
 @task(name="grid", retries=2, retry_delay_seconds=1, task_run_name="grid-{label}")
 def grid_task(db_url: str, scheme_id: int, label: str, out: str, run_id: int) -> StepOutcome:
     from pipeline.gridstore import write_scheme_grid
 
-    t0 = time.perf_counter()
-    try:
-        g = write_scheme_grid(_engine(db_url), scheme_id, Path(out) / "grids")
-    except PermissionError as exc:  # not transient: no retry, a clear failed step
-        return _record(db_url, run_id, StepOutcome("grid", label, "failed", f"cannot write: {exc}",
-                                                   time.perf_counter() - t0))
-    status = {"written": "ran", "unchanged": "skipped", "skipped-no-fit": "skipped"}.get(g.status, "failed")
-    get_run_logger().info(f"{label}: grid {g.status} ({g.reason})")
-    return _record(db_url, run_id, StepOutcome("grid", label, status, g.reason, time.perf_counter() - t0))
+    with _stoppable():
+        t0 = time.perf_counter()
+        try:
+            g = write_scheme_grid(_engine(db_url), scheme_id, Path(out) / "grids")
+        except PermissionError as exc:  # not transient: no retry, a clear failed step
+            return _record(db_url, run_id, StepOutcome("grid", label, "failed", f"cannot write: {exc}",
+                                                       time.perf_counter() - t0))
+        status = {"written": "ran", "unchanged": "skipped", "skipped-no-fit": "skipped"}.get(g.status, "failed")
+        get_run_logger().info(f"{label}: grid {g.status} ({g.reason})")
+        return _record(db_url, run_id, StepOutcome("grid", label, status, g.reason, time.perf_counter() - t0))
 
 
 @task(name="report", retries=2, retry_delay_seconds=1)
 def report_task(db_url: str, out: str, run_id: int) -> StepOutcome:
     from pipeline.report import write_report_if_changed
 
-    t0 = time.perf_counter()
-    try:
-        status, reason = write_report_if_changed(db_url, Path(out))
-    except PermissionError as exc:  # not transient: no retry, a clear failed step
-        status, reason = "failed", f"cannot write: {exc}"
-    return _record(db_url, run_id, StepOutcome("report", "all", status, reason, time.perf_counter() - t0))
+    with _stoppable():
+        t0 = time.perf_counter()
+        try:
+            status, reason = write_report_if_changed(db_url, Path(out))
+        except PermissionError as exc:  # not transient: no retry, a clear failed step
+            status, reason = "failed", f"cannot write: {exc}"
+        return _record(db_url, run_id, StepOutcome("report", "all", status, reason, time.perf_counter() - t0))
 
 
 def _outcome_of(future, step: str, subject: str):
     """A task's result, or a failed outcome carrying its exception (a failure is a result)."""
+    if _STOPPING.is_set():
+        raise KeyboardInterrupt
     try:
         return future.result()
     except Exception as exc:  # the task failed after its retries
+        if _STOPPING.is_set():
+            raise KeyboardInterrupt from None
         return StepOutcome(step, subject, "failed", f"{type(exc).__name__}: {exc}", 0.0)
 
 
@@ -126,19 +311,26 @@ def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False,
                 force: bool = False, grids: bool = True, report: bool = True) -> dict:
     """Ingest every test under ``data``, analyse every scheme, write grids and the report.
 
-    Returns ``{"run_id": ..., "status": ..., "steps": [StepOutcome, ...]}``.
+    First marks ``interrupted`` the runs of this host whose process is gone and removes
+    their temporary files under ``out``. Returns ``{"run_id": ..., "status": ...,
+    "steps": [StepOutcome, ...], "found_dead": [run ids], "removed": [paths]}``.
     """
     from pipeline.analysis import scheme_ids
     from pipeline.db import session_factory
     from pipeline.labformat import find_test_folders
     from pipeline.provenance import code_version
-    from pipeline.runlog import finish_run, start_run
+    from pipeline.runlog import finish_run, mark_dead_runs, start_run
+    from pipeline.tempfiles import remove_leftovers
 
     logger = get_run_logger()
     engine = _engine(db_url)
     sessions = session_factory(engine)
     with sessions.begin() as session:
+        found_dead = mark_dead_runs(session)
         run_id = start_run(session, code_version())
+    removed = remove_leftovers(Path(out))
+    if found_dead:
+        logger.info(f"runs {', '.join(map(str, found_dead))} had stopped (process gone): marked interrupted")
     logger.info(f"run {run_id}: data {data}, output {out}")
     steps: list[StepOutcome] = []
 
@@ -173,13 +365,68 @@ def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False,
     with sessions.begin() as session:
         status = finish_run(session, run_id)
     logger.info(f"run {run_id} {status}")
-    return {"run_id": run_id, "status": status, "steps": steps}
+    return {"run_id": run_id, "status": status, "steps": steps, "found_dead": found_dead,
+            "removed": [str(p) for p in removed]}
 
 
 @flow(name="drawlab-inbox")
 def drawlab_inbox(inbox: str, db_url: str, out: str = "out", unit: str = "dm") -> dict:
     """The scheduled job: ingest whatever was dropped into ``inbox``, then run the pipeline."""
     return drawlab_run(data=inbox, db_url=db_url, out=out, unit=unit)
+
+
+SERVER_START_TIMEOUT_S = 120  # a first start creates Prefect's database: slow on a busy machine
+
+
+@contextlib.contextmanager
+def temporary_server() -> Iterator[str]:
+    """A temporary local Prefect API server for the duration; yields its API URL.
+
+    Like the one Prefect starts by itself, but in a session of its own (and, on Linux,
+    stopped by the kernel if drawlab dies), so a Ctrl-C to the terminal stops drawlab
+    while the server it reports to stays up until drawlab has recorded the stop.
+    """
+    from prefect.server.api.server import SubprocessASGIServer
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    class OwnSessionServer(SubprocessASGIServer):
+        def _run_uvicorn_command(self) -> subprocess.Popen:
+            real_popen = subprocess.Popen
+
+            def popen(*args, **kwargs):
+                return real_popen(*args, preexec_fn=_own_session_dying_with_parent, **kwargs)
+
+            subprocess.Popen = popen  # only for this one call, made before any task runs
+            try:
+                return super()._run_uvicorn_command()
+            finally:
+                subprocess.Popen = real_popen
+
+    server = OwnSessionServer()
+    server.start(timeout=SERVER_START_TIMEOUT_S)
+    try:
+        with temporary_settings(updates={PREFECT_API_URL: server.api_url}):
+            yield server.api_url
+    finally:
+        _drain_prefect_workers()  # send the last logs and events while the server still listens
+        server.stop()
+
+
+def _drain_prefect_workers(timeout_s: float = 5.0) -> None:
+    from prefect.events.worker import EventsWorker
+    from prefect.logging.handlers import APILogWorker
+
+    for worker in (APILogWorker, EventsWorker):
+        with contextlib.suppress(Exception):  # never started, or the server is gone already
+            worker.drain_all(timeout=timeout_s)
+
+
+def _own_session_dying_with_parent() -> None:
+    """In the server's child process before exec: a new session; SIGTERM when the parent dies."""
+    os.setsid()
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(Exception):
+            ctypes.CDLL(None).prctl(1, 15)  # PR_SET_PDEATHSIG = 1, SIGTERM = 15
 
 
 DEPLOYMENT_NAME = "nightly"

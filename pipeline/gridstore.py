@@ -36,6 +36,7 @@ from pipeline.grids import GridCounters, add_experimental_iez, compute_grid
 from pipeline.provenance import code_version, combined_sha256
 from pipeline.analysis import scheme_label
 from pipeline.scene import Scene, default_scene
+from pipeline.tempfiles import temporary_name
 from pipeline.theory import TwoZoneParams
 
 GRID_FORMAT = "1"  # bump when the file layout changes: every file is rewritten
@@ -202,7 +203,7 @@ def write_grid(ds: xr.Dataset, path: Path | str) -> Path:
     """Write ``ds`` to ``path`` (netCDF4, uncompressed), atomically: a new file replaces the old."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+    tmp = temporary_name(path)
     try:
         with NETCDF_LOCK:
             ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding_for(ds))

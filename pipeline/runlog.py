@@ -2,17 +2,24 @@
 
 Functions take a session and never commit; ``record_step`` is the one place a step's
 outcome is written, whichever process ran it.
+
+A run's status (``models.RUN_STATUSES``): ``running`` while its process lives;
+``completed`` when no step failed; ``completed_with_failures`` when some did (the run
+still went to its end); ``interrupted`` when it was stopped (Ctrl-C) or found dead (its
+process is gone: SIGKILL, power cut). A run records the pid and host of its process, so
+the next run can tell a dead one; a run on another host is never judged by pid.
 """
 
 from __future__ import annotations
 
 import os
+import socket
 from dataclasses import dataclass, field
 
 from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
-from models import PipelineRun, RunStep
+from models import RUN_STATUSES, PipelineRun, RunStep
 from models.tables import utc_now
 
 STEPS = ("ingest", "contour", "fit", "grid", "report")
@@ -30,12 +37,55 @@ class StepOutcome:
     process: int = field(default_factory=os.getpid)  # which process ran it (not stored)
 
 
+RUNNING, COMPLETED, WITH_FAILURES, INTERRUPTED = RUN_STATUSES
+
+
+def this_host() -> str:
+    return socket.gethostname()
+
+
+def process_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists on this host (one we may not signal counts as alive)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def start_run(session: Session, code_version: str) -> int:
-    """A new run; its run_id grows with each run."""
-    run = PipelineRun(status="running", code_version=code_version)
+    """A new run of this process on this host; its run_id grows with each run."""
+    run = PipelineRun(status=RUNNING, code_version=code_version, pid=os.getpid(), hostname=this_host())
     session.add(run)
     session.flush()
     return run.run_id
+
+
+def mark_dead_runs(session: Session) -> list[int]:
+    """Mark ``interrupted`` the running runs of this host whose process is gone; their ids.
+
+    Runs of other hosts, and runs without a pid (older versions), are left as they are.
+    """
+    rows = session.execute(select(PipelineRun.run_id, PipelineRun.pid).where(
+        PipelineRun.status == RUNNING, PipelineRun.hostname == this_host(), PipelineRun.pid.is_not(None))).all()
+    dead = [run_id for run_id, pid in rows if pid != os.getpid() and not process_alive(pid)]
+    if dead:
+        session.execute(update(PipelineRun).where(PipelineRun.run_id.in_(dead), PipelineRun.status == RUNNING)
+                        .values(status=INTERRUPTED, finished_at=utc_now()))
+    return dead
+
+
+def interrupt_runs_of_this_process(session: Session) -> list[int]:
+    """Mark ``interrupted`` this process's running runs (on Ctrl-C); their ids."""
+    ids = list(session.execute(select(PipelineRun.run_id).where(
+        PipelineRun.status == RUNNING, PipelineRun.hostname == this_host(),
+        PipelineRun.pid == os.getpid())).scalars())
+    if ids:
+        session.execute(update(PipelineRun).where(PipelineRun.run_id.in_(ids))
+                        .values(status=INTERRUPTED, finished_at=utc_now()))
+    return ids
 
 
 def record_step(session: Session, run_id: int, outcome: StepOutcome) -> None:
@@ -46,11 +96,11 @@ def record_step(session: Session, run_id: int, outcome: StepOutcome) -> None:
 
 
 def finish_run(session: Session, run_id: int) -> str:
-    """Close the run: status 'failed' if any of its steps failed, else 'completed'."""
+    """Close the run: 'completed_with_failures' if any of its steps failed, else 'completed'."""
     n_failed = session.scalar(
         select(func.count()).select_from(RunStep).where(RunStep.run_id == run_id, RunStep.status == "failed")
     )
-    status = "failed" if n_failed else "completed"
+    status = WITH_FAILURES if n_failed else COMPLETED
     session.execute(update(PipelineRun).where(PipelineRun.run_id == run_id)
                     .values(status=status, finished_at=utc_now()))
     return status

@@ -1,0 +1,64 @@
+"""Files written under a temporary name and then renamed, and the leftovers of dead writers.
+
+A file is written to ``.NAME.HOST-PID.THREAD.tmp`` beside its final name and renamed over
+it when complete, so a reader finds the whole file or none. A writer killed mid-write
+leaves its temporary file behind: ``remove_leftovers`` deletes those of processes of this
+host that are gone (older names without a host, ``.NAME.PID[.THREAD].tmp``, are judged
+by their pid alone).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import socket
+import threading
+from pathlib import Path
+
+_NAME = re.compile(r"^\..+\.(?:(?P<host>[A-Za-z0-9_-]+)-)?(?P<pid>\d+)(?:\.\d+)?\.tmp$")
+
+
+def _host() -> str:
+    return re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname())
+
+
+def temporary_name(path: Path) -> Path:
+    """Where ``path`` is written before it is renamed into place."""
+    return path.with_name(f".{path.name}.{_host()}-{os.getpid()}.{threading.get_ident()}.tmp")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def leftovers(folder: Path, *, own: bool = False) -> list[Path]:
+    """Temporary files under ``folder`` of dead writers on this host (``own``: of this process)."""
+    found = []
+    if not Path(folder).is_dir():
+        return found
+    for path in Path(folder).rglob(".*.tmp"):
+        m = _NAME.match(path.name)
+        if not m or (m["host"] is not None and m["host"] != _host()):
+            continue
+        pid = int(m["pid"])
+        if (pid == os.getpid()) if own else (pid != os.getpid() and not _pid_alive(pid)):
+            found.append(path)
+    return found
+
+
+def remove_leftovers(folder: Path, *, own: bool = False) -> list[Path]:
+    """Delete ``leftovers(folder, own=own)``; the paths removed."""
+    removed = []
+    for path in leftovers(folder, own=own):
+        try:
+            path.unlink()
+            removed.append(path)
+        except FileNotFoundError:  # renamed or removed meanwhile
+            pass
+    return removed
