@@ -319,11 +319,17 @@ def query(
     sql: Annotated[Optional[str], typer.Argument(help="One read-only SQL statement; omit to list the views.")] = None,
     db: DbOption = None,
     fmt: Annotated[str, typer.Option("--format", help="table, csv or json.")] = "table",
+    timeout: Annotated[
+        float, typer.Option("--timeout", min=0.0, help="Stop the query after this many seconds (0: no limit).")
+    ] = 30.0,
 ) -> None:
-    """Run one read-only SQL query on the results (writes, ATTACH, PRAGMA and a second statement are refused)."""
+    """Run one read-only SQL query on the results (writes, ATTACH, PRAGMA and a second statement are refused).
+
+    Exit status 0 done, 1 the database reported an error, 2 refused or stopped at --timeout.
+    """
     from pipeline.query import query_command
 
-    raise typer.Exit(query_command(sql, db, fmt))
+    raise typer.Exit(query_command(sql, db, fmt, timeout_s=timeout))
 
 
 @app.command()
@@ -408,8 +414,15 @@ def simulate(
             "(repeatable; replaces the preset)."
         ),
     ] = None,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace test folders that already exist (refused otherwise).")
+    ] = False,
 ) -> None:
-    """Write synthetic tests in the lab's format from known parameters (seeded, byte-reproducible)."""
+    """Write synthetic tests in the lab's format from known parameters (seeded, byte-reproducible).
+
+    An existing test folder of the same name is never replaced without --overwrite: the
+    command then writes nothing and exits with status 2.
+    """
     from pipeline import simulate as sim
     from pipeline.theory import TwoZoneParams
 
@@ -426,7 +439,12 @@ def simulate(
     else:
         raise typer.BadParameter(f"unknown preset {preset!r} (known: table1)", param_hint="--preset")
     layout = sim.with_layout(sim.Layout(), sigma=sigma, step_mass_kg=step_mass, step_mass_cv=step_cv)
-    folders = sim.simulate_batch(out, specs, repetitions=repetitions, seed=seed, layout=layout)
+    try:
+        folders = sim.simulate_batch(out, specs, repetitions=repetitions, seed=seed, layout=layout,
+                                     overwrite=overwrite)
+    except sim.ExistingTestFolder as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
     typer.echo(f"wrote {len(folders)} tests of {len(specs)} schemes to {out} (truth in {out / 'TRUTH.csv'})")
 
 

@@ -111,10 +111,17 @@ def grid_code_version() -> str:
     return f"{code_version()}+{digest.hexdigest()[:12]}"
 
 
-def grid_path(out_dir: Path | str, dip_deg: float, width_m: float) -> Path:
-    """``OUT/grids/drawlab_grid_dip55_width0.40m.nc``: dip in degrees, width in m."""
+def grid_path(out_dir: Path | str, dip_deg: float, width_m: float, scene_name: str | None = None) -> Path:
+    """``OUT/grids/drawlab_grid_dip55_width0.40m.nc``: dip in degrees, width in m.
+
+    A grid of a scene other than the default one (``scene_name`` given) goes to a folder
+    of that scene, ``OUT/grids/scene-NAME/drawlab_grid_dip55_width0.40m.nc``, so
+    ``drawlab run`` never replaces it (and exports and the report, which read the default
+    grids in ``OUT/grids/``, do not mix it in).
+    """
     width = f"{width_m:.2f}" if round(width_m, 2) == width_m else f"{width_m:g}"
-    return Path(out_dir) / "grids" / f"drawlab_grid_dip{dip_deg:g}_width{width}m.nc"
+    folder = Path(out_dir) / "grids" / (f"scene-{scene_name}" if scene_name else "")
+    return folder / f"drawlab_grid_dip{dip_deg:g}_width{width}m.nc"
 
 
 @contextlib.contextmanager
@@ -228,12 +235,43 @@ class SceneError(ValueError):
     """A scene (file, overrides or unit) that cannot be used; the message names the key."""
 
 
+_SCENE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+SCENE_HASH_CHARS = 12  # a scene without a name is named by this many hex digits of its key
+
+
+def read_scene_file(path: Path) -> tuple[str | None, dict]:
+    """The optional ``name`` of a scene file and its other keys (the Scene fields)."""
+    import tomllib
+
+    try:
+        values = tomllib.loads(Path(path).read_text())
+    except OSError as exc:
+        raise SceneError(f"{path}: cannot read scene file: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"{path}: not valid TOML: {exc}") from None
+    name = values.pop("name", None)
+    if name is not None and not (isinstance(name, str) and _SCENE_NAME.match(name)):
+        raise SceneError(f"{path}: name must be 1-64 letters, digits, '_', '-' or '.' (starting with a letter "
+                         f"or digit), got {name!r}")
+    return name, values
+
+
+def scene_name(scene: Scene, scene_file: Path | None = None, scene_overrides: dict | None = None) -> str | None:
+    """The name a non-default scene's grid files carry: the file's ``name``, else the
+    start of the scene's key; None for the default scene (no file, no overrides)."""
+    overrides = {k: v for k, v in (scene_overrides or {}).items() if v is not None}
+    if scene_file is None and not overrides:
+        return None
+    name = read_scene_file(scene_file)[0] if scene_file is not None else None
+    return name or scene.key()[:SCENE_HASH_CHARS]
+
+
 def scene_for(inputs: SchemeGridInputs, scene_file: Path | None = None, scene_overrides: dict | None = None) -> Scene:
     """The scheme's default scene updated by ``scene_file``, then ``scene_overrides`` (None ignored)."""
     try:
         scene = inputs.default_scene()
         if scene_file is not None:
-            scene = Scene.from_toml(scene_file, base=scene)
+            scene = Scene.from_mapping(read_scene_file(scene_file)[1], base=scene, origin=str(scene_file))
         scene = scene.replace(**(scene_overrides or {}))
     except ValueError as exc:
         raise SceneError(str(exc)) from None
@@ -258,7 +296,8 @@ def write_grid_if_changed(inputs: SchemeGridInputs, scene: Scene, path: Path, *,
 def write_scheme_grid(bind: Engine | Session, scheme_id: int, grids_dir: Path | str, *,
                       scene_file: Path | None = None, scene_overrides: dict | None = None,
                       force: bool = False) -> GridOutcome:
-    """One scheme's grid file in ``grids_dir`` (named by ``grid_path``), unless unchanged.
+    """One scheme's grid file in ``grids_dir`` (named by ``grid_path``, with the scene's
+    name when a scene file or overrides are given), unless unchanged.
 
     Status "written", "unchanged" (nothing computed) or "skipped-no-fit"; raises
     SceneError for an unusable scene and whatever the computation raises.
@@ -270,7 +309,8 @@ def write_scheme_grid(bind: Engine | Session, scheme_id: int, grids_dir: Path | 
         return GridOutcome(inputs.label, inputs.dip_deg, inputs.ore_width_m, "skipped-no-fit", None,
                            time.perf_counter() - t0, reason)
     scene = scene_for(inputs, scene_file, scene_overrides)
-    path = Path(grids_dir) / grid_path(".", inputs.dip_deg, inputs.ore_width_m).name
+    name = scene_name(scene, scene_file, scene_overrides)
+    path = Path(grids_dir) / grid_path(".", inputs.dip_deg, inputs.ore_width_m, name).relative_to("grids")
     work = GridCounters()
     status = write_grid_if_changed(inputs, scene, path, force=force, counters=work)
     reason = (f"{scene.z_count} x {scene.x_count} grid ({inputs.length_unit}) written to {path.name}"

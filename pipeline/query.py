@@ -11,7 +11,11 @@ a reader may create them (empty) when they are missing; the database file itself
 written. Read-only pragmas are reachable as table-valued functions, e.g.
 ``SELECT * FROM pragma_table_info('scheme_fit')``; the PRAGMA statement is refused.
 
-Exit codes: 0 done, 1 the database reported an error, 2 refused (or no such database).
+A statement runs for at most ``--timeout`` seconds (default 30; 0: no limit), then it is
+stopped with "query stopped after N s (--timeout)" and exit code 2, like a refused one.
+
+Exit codes: 0 done, 1 the database reported an error, 2 refused, stopped at the time
+limit, or no such database.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import json
 import math
 import re
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
@@ -36,6 +41,7 @@ from sqlalchemy.types import NullType
 from pipeline.db import display_url, make_engine, resolve_url
 
 FORMATS = ("table", "csv", "json")
+DEFAULT_TIMEOUT_S = 30.0
 EXIT_OK, EXIT_DB_ERROR, EXIT_REFUSED = 0, 1, 2
 FIRST_KEYWORDS = {"SELECT", "WITH", "VALUES", "EXPLAIN"}
 #: Bare words that only occur in statements that write or change the session.
@@ -216,20 +222,58 @@ def read_only_engine(url: str) -> Engine:
     return engine
 
 
-def read_only_rows(engine: Engine, sql: str) -> tuple[list[str], list[tuple]]:
-    """Column names and rows of ``sql``, run in a transaction that is read-only and rolled back."""
+class QueryTimeout(Exception):
+    """The statement ran longer than its time limit and was stopped."""
+
+
+#: SQLite calls the progress handler every this many virtual-machine instructions.
+_PROGRESS_INSTRUCTIONS = 10_000
+
+
+def read_only_rows(engine: Engine, sql: str, timeout_s: float | None = None) -> tuple[list[str], list[tuple]]:
+    """Column names and rows of ``sql``, run in a transaction that is read-only and rolled back.
+
+    ``timeout_s`` (None or <= 0: no limit) stops the statement after that many seconds
+    and raises ``QueryTimeout``: on SQLite through the connection's progress handler, on
+    other databases through ``statement_timeout`` set for this transaction only.
+    """
+    limit = timeout_s if timeout_s and timeout_s > 0 else None
     with engine.connect() as connection:
-        with connection.begin() as transaction:
-            if connection.dialect.name != "sqlite":
-                connection.exec_driver_sql("SET TRANSACTION READ ONLY")
-            # no_parameters: the driver gets the text as is (a % or ? is not a placeholder)
-            result = connection.execution_options(no_parameters=True).exec_driver_sql(sql)
-            if not result.returns_rows:
+        sqlite = connection.dialect.name == "sqlite"
+        raw = connection.connection.dbapi_connection
+        if sqlite and limit:
+            deadline = time.monotonic() + limit
+            raw.set_progress_handler(lambda: time.monotonic() > deadline, _PROGRESS_INSTRUCTIONS)
+        try:
+            with connection.begin() as transaction:
+                if not sqlite:
+                    connection.exec_driver_sql("SET TRANSACTION READ ONLY")
+                    if limit:
+                        connection.exec_driver_sql(f"SET LOCAL statement_timeout = {max(1, round(limit * 1000))}")
+                try:
+                    # no_parameters: the driver gets the text as is (a % or ? is not a placeholder)
+                    result = connection.execution_options(no_parameters=True).exec_driver_sql(sql)
+                    if not result.returns_rows:
+                        transaction.rollback()
+                        return [], []
+                    columns, rows = list(result.keys()), [tuple(r) for r in result.fetchall()]
+                except DBAPIError as exc:
+                    if limit and _timed_out(exc, sqlite):
+                        raise QueryTimeout(f"query stopped after {limit:g} s (--timeout)") from None
+                    raise
                 transaction.rollback()
-                return [], []
-            columns, rows = list(result.keys()), [tuple(r) for r in result.fetchall()]
-            transaction.rollback()
+        finally:
+            if sqlite and limit:
+                raw.set_progress_handler(None, 0)
     return columns, rows
+
+
+def _timed_out(exc: DBAPIError, sqlite: bool) -> bool:
+    """Whether the database stopped the statement for our limit (SQLite: "interrupted";
+    PostgreSQL: SQLSTATE 57014, query_canceled)."""
+    if sqlite:
+        return "interrupted" in str(exc.orig).lower()
+    return getattr(exc.orig, "sqlstate", None) == "57014" or "statement timeout" in str(exc.orig)
 
 
 # --- view listing with the docs -----------------------------------------------------
@@ -359,11 +403,13 @@ def _error(message: str, code: int) -> int:
     return code
 
 
-def run_query(url: str, sql: str | None, fmt: str = "table", out: TextIO | None = None) -> int:
+def run_query(url: str, sql: str | None, fmt: str = "table", out: TextIO | None = None,
+              timeout_s: float | None = DEFAULT_TIMEOUT_S) -> int:
     """Run one read-only statement (or, without ``sql``, list the views and their columns).
 
     Writes to ``out`` (default: the current ``sys.stdout``), errors to stderr. Returns the
-    exit code: 0 done, 1 the database reported an error, 2 refused.
+    exit code: 0 done, 1 the database reported an error, 2 refused or stopped at
+    ``timeout_s`` seconds (None or 0: no limit).
     """
     out = sys.stdout if out is None else out
     if fmt not in FORMATS:
@@ -378,7 +424,9 @@ def run_query(url: str, sql: str | None, fmt: str = "table", out: TextIO | None 
     except (SQLAlchemyError, ImportError, ValueError) as exc:  # a malformed URL or a missing driver
         return _error(f"cannot open {display_url(url) if '://' in url else url!r}: {exc}", EXIT_REFUSED)
     try:
-        columns, rows = view_listing(engine) if sql is None else read_only_rows(engine, sql)
+        columns, rows = view_listing(engine) if sql is None else read_only_rows(engine, sql, timeout_s)
+    except QueryTimeout as exc:
+        return _error(str(exc), EXIT_REFUSED)
     except DBAPIError as exc:
         message = str(exc.orig).strip()
         readonly = "readonly" in message.replace("-", "").replace(" ", "").lower()
@@ -394,9 +442,11 @@ def run_query(url: str, sql: str | None, fmt: str = "table", out: TextIO | None 
     return EXIT_OK
 
 
-def query_command(sql: str | None, db: str | None, fmt: str = "table") -> int:
-    """CLI entry: ``drawlab query [SQL] [--db URL] [--format table|csv|json]``; returns the exit code."""
+def query_command(sql: str | None, db: str | None, fmt: str = "table",
+                  timeout_s: float | None = DEFAULT_TIMEOUT_S) -> int:
+    """CLI entry: ``drawlab query [SQL] [--db URL] [--format table|csv|json] [--timeout S]``;
+    returns the exit code."""
     url = resolve_url(db)
     if sql is None:
         print(f"views of {display_url(url)}:", file=sys.stderr)
-    return run_query(url, sql, fmt)
+    return run_query(url, sql, fmt, timeout_s=timeout_s)

@@ -177,20 +177,31 @@ def write_test(folder: Path, test: SimulatedTest) -> Path:
     return folder
 
 
+class ExistingTestFolder(FileExistsError):
+    """A test folder the batch would write already exists (and overwriting was not asked)."""
+
+
 def simulate_batch(out: Path, schemes: list[SchemeSpec], repetitions: int = 3, seed: int = 2018,
-                   layout: Layout = Layout()) -> list[Path]:
+                   layout: Layout = Layout(), overwrite: bool = False) -> list[Path]:
     """Write ``repetitions`` tests of every scheme under ``out`` plus ``TRUTH.csv``.
 
     Each test draws from its own stream ``default_rng([seed, scheme index, repetition])``,
-    so adding schemes or repetitions leaves the others unchanged.
+    so adding schemes or repetitions leaves the others unchanged. Raises
+    ``ExistingTestFolder`` before writing anything when one of the test folders exists,
+    unless ``overwrite``.
     """
-    out.mkdir(parents=True, exist_ok=True)
-    folders = []
+    tests = []
     for i, spec in enumerate(schemes):
         for rep in range(1, repetitions + 1):
             rng = np.random.default_rng([seed, i, rep])
-            test = simulate_test(spec, rep, layout, rng, date(2018, 5, 14) + timedelta(days=3 * len(folders)))
-            folders.append(write_test(out / test.meta["test_id"], test))
+            tests.append(simulate_test(spec, rep, layout, rng, date(2018, 5, 14) + timedelta(days=3 * len(tests))))
+    if not overwrite:
+        for test in tests:
+            if (out / test.meta["test_id"]).exists():
+                raise ExistingTestFolder(f"test folder {out / test.meta['test_id']} already exists; nothing was "
+                                         "written (give --overwrite to replace it, or choose another folder)")
+    out.mkdir(parents=True, exist_ok=True)
+    folders = [write_test(out / test.meta["test_id"], test) for test in tests]
     truth = "dip_deg,ore_width_mm,param_unit,alpha,beta,alpha1,beta1,f,z_l\n" + "".join(
         f"{s.dip_deg:g},{s.ore_width_mm:g},{s.param_unit},{s.params.alpha!r},{s.params.beta!r},"
         f"{s.params.alpha1!r},{s.params.beta1!r},{s.params.f!r},{s.params.z_l!r}\n"

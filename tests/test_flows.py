@@ -96,7 +96,7 @@ def test_a_failing_scheme_does_not_stop_the_others(batch, tmp_path, monkeypatch)
     fits = {s.subject: (s.status, s.reason) for s in result["steps"] if s.step == "fit"}
     assert fits["D55-W32"][0] == "ran"
     assert fits["D50-W40"] == ("failed", "FloatingPointError: injected fault")
-    assert result["status"] == "failed"
+    assert result["status"] == "completed_with_failures"
     with make_engine(db_url).connect() as c:
         assert c.execute(text("SELECT COUNT(*) FROM scheme_fit")).scalar() == 1
 

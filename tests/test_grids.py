@@ -246,7 +246,7 @@ def database(tmp_path_factory):
     ingest_paths(engine, [folder / "batch"], echo=quiet, echo_err=quiet)
     analyse_database(engine, echo=quiet)
     with engine.begin() as c:
-        c.execute(text("INSERT INTO scheme (dip_deg, ore_width_m) VALUES (40.0, 0.3)"))
+        c.execute(text("INSERT INTO scheme (dip_deg, ore_width_m, label) VALUES (40.0, 0.3, 'D40-W30')"))
     engine.dispose()
     return folder / "drawlab.db"
 
@@ -325,13 +325,14 @@ def test_write_scheme_grid_as_the_flow_calls_it(db, tmp_path):
 def test_grid_command(db, tmp_path, capsys):
     url = str(db.url)
     scene = tmp_path / "scene.toml"
-    scene.write_text('x_count = 64\nz_count = 32\nvariables = ["log_discharge", "iez"]\nheights = [1.0, 3.0]\n')
+    scene.write_text('name = "coarse"\nx_count = 64\nz_count = 32\nvariables = ["log_discharge", "iez"]\n'
+                     'heights = [1.0, 3.0]\n')
     assert grid_command("D55-W40", scene, url, tmp_path / "out") == 0
-    with xr.open_dataset(grid_path(tmp_path / "out", 55, 0.4)) as ds:
+    with xr.open_dataset(grid_path(tmp_path / "out", 55, 0.4, "coarse")) as ds:
         assert ds.sizes["x"] == 64 and ds.sizes["z"] == 32 and set(ds.height_of_draw.values) == {1.0, 3.0}
         assert "velocity_x" not in ds
     assert grid_command("D55-W40", scene, url, tmp_path / "out", z_count=40) == 0  # override after the file
-    with xr.open_dataset(grid_path(tmp_path / "out", 55, 0.4)) as ds:
+    with xr.open_dataset(grid_path(tmp_path / "out", 55, 0.4, "coarse")) as ds:
         assert ds.sizes["z"] == 40
     assert grid_command("D40-W30", None, url, tmp_path / "out") == 1  # no usable fit
     assert grid_command("D10-W10", None, url, tmp_path / "out") == 2
