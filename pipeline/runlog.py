@@ -21,6 +21,7 @@ from sqlalchemy.orm import Session
 
 from models import RUN_STATUSES, PipelineRun, RunStep
 from models.tables import utc_now
+from pipeline.tempfiles import process_alive
 
 STEPS = ("ingest", "contour", "fit", "grid", "report")
 
@@ -42,17 +43,6 @@ RUNNING, COMPLETED, WITH_FAILURES, INTERRUPTED = RUN_STATUSES
 
 def this_host() -> str:
     return socket.gethostname()
-
-
-def process_alive(pid: int) -> bool:
-    """Whether a process ``pid`` exists on this host (one we may not signal counts as alive)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def start_run(session: Session, code_version: str) -> int:

@@ -15,7 +15,7 @@ import socket
 import threading
 from pathlib import Path
 
-_NAME = re.compile(r"^\..+\.(?:(?P<host>[A-Za-z0-9_-]+)-)?(?P<pid>\d+)(?:\.\d+)?\.tmp$")
+_NAME = re.compile(r"^\..+?\.(?:(?P<host>[A-Za-z0-9_-]+)-)?(?P<pid>\d+)(?:\.\d+)?\.tmp$")
 
 
 def _host() -> str:
@@ -27,10 +27,11 @@ def temporary_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.{_host()}-{os.getpid()}.{threading.get_ident()}.tmp")
 
 
-def _pid_alive(pid: int) -> bool:
+def process_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists on this host (one we may not signal counts as alive)."""
     try:
         os.kill(pid, 0)
-    except ProcessLookupError:
+    except (ProcessLookupError, OverflowError):  # gone, or no pid at all
         return False
     except PermissionError:
         return True
@@ -47,7 +48,7 @@ def leftovers(folder: Path, *, own: bool = False) -> list[Path]:
         if not m or (m["host"] is not None and m["host"] != _host()):
             continue
         pid = int(m["pid"])
-        if (pid == os.getpid()) if own else (pid != os.getpid() and not _pid_alive(pid)):
+        if (pid == os.getpid()) if own else (pid != os.getpid() and not process_alive(pid)):
             found.append(path)
     return found
 

@@ -203,3 +203,131 @@ def test_a_read_only_output_folder_gives_a_clear_error_not_a_traceback(prefect_e
     assert done.returncode != 0, text[-3000:]
     assert str(out) in text, text[-3000:]
     assert "Traceback (most recent call last)" not in text, text[-3000:]
+
+
+def table_rows(db: Path) -> dict[str, int]:
+    """Rows of every table, read from ``db`` alone."""
+    with closing(sqlite3.connect(db)) as con:
+        tables = [r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
+        return {t: con.execute(f'SELECT COUNT(*) FROM "{t}"').fetchone()[0] for t in tables}
+
+
+def copied_alone(db: Path, where: Path) -> Path:
+    """A copy of the database file without its -wal and -shm side files, as a user mails it."""
+    where.mkdir()
+    return Path(shutil.copy2(db, where / db.name))
+
+
+def test_after_run_and_ingest_the_database_file_alone_holds_every_row(prefect_env, batch, work_dir):
+    db, out = work_dir / "alone.db", work_dir / "alone-out"
+    done = subprocess.run(command(batch, db, out), env=prefect_env, capture_output=True, text=True,
+                          timeout=RUN_TIMEOUT_S)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    copy = copied_alone(db, work_dir / "mailed-run")
+    rows = table_rows(copy)
+    assert rows == table_rows(db)  # the copy has what the database has, side files or not
+    assert rows["test"] == len(expected_counts(batch)) and rows["fit_result"] > 0 and rows["run_step"] > 0
+    assert rows["pipeline_run"] == 1
+    ingest_db = work_dir / "ingest-alone.db"
+    one = sorted(p for p in batch.iterdir() if p.is_dir())[0]
+    stored = subprocess.run([DRAWLAB, "ingest", str(one), "--db", f"sqlite:///{ingest_db}"], capture_output=True,
+                            text=True, timeout=RUN_TIMEOUT_S)
+    assert stored.returncode == 0, stored.stderr
+    rows = table_rows(copied_alone(ingest_db, work_dir / "mailed-ingest"))
+    assert rows["test"] == 1 and rows["marker"] == expected_counts(batch)[one.name][0]
+
+
+def assert_complete_files(out: Path) -> None:
+    """Every file under ``out`` is whole: netCDF opens, text decodes; no temporary file left."""
+    import xarray as xr
+
+    leftovers = [p for p in out.rglob("*") if p.name.endswith(".tmp")]
+    assert not leftovers, leftovers
+    for path in out.rglob("*"):
+        if path.suffix == ".nc":
+            with xr.open_dataset(path) as ds:
+                assert ds.attrs["parameters_sha256"] and ds["log_discharge"].values.size > 0
+        elif path.suffix in (".html", ".md"):
+            assert path.read_text(encoding="utf-8").strip()
+        elif path.suffix == ".png":
+            assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def user_env(work_dir: Path) -> dict[str, str]:
+    """A user's terminal: no Prefect server set (drawlab starts a temporary one)."""
+    home = work_dir / "user-prefect-home"
+    home.mkdir(exist_ok=True)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_API")}
+    return {**env, "PREFECT_HOME": str(home), "PYTHONUNBUFFERED": "1"}
+
+
+def start_and_interrupt(cmd, env, when, signals: int = 1):
+    """Start ``cmd`` in its own process group; at the first output line for which ``when``
+    is true, send SIGINT ``signals`` times to the group (as a terminal's Ctrl-C does)."""
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    seen = []
+    for line in proc.stdout:
+        seen.append(line)
+        if when(line):
+            break
+    else:
+        pytest.fail("the run ended before the moment to interrupt it:\n" + "".join(seen[-40:]))
+    for _ in range(signals):
+        os.killpg(proc.pid, signal.SIGINT)
+    rest, _ = proc.communicate(timeout=120)  # "within a few seconds": a limit, not a measurement
+    return proc.returncode, "".join(seen) + rest
+
+
+@pytest.fixture(scope="module")
+def big_batch(work_dir) -> Path:
+    folder = work_dir / "big-batch"
+    simulate_batch(folder, table1_schemes(), repetitions=3, seed=5)
+    return folder
+
+
+def run_status(db: Path) -> list[tuple[int, str]]:
+    with closing(sqlite3.connect(db)) as con:
+        return con.execute("SELECT run_id, status FROM pipeline_run ORDER BY run_id").fetchall()
+
+
+def test_ctrl_c_mid_run_stops_it_records_it_interrupted_and_leaves_only_whole_files(big_batch, work_dir):
+    db, out = work_dir / "ctrl-c.db", work_dir / "ctrl-c-out"
+    first_grid = re.compile(r"^\s+grid\s+\[1/\d+\]")  # fits done, grids being written: files at stake
+    code, text = start_and_interrupt(command(big_batch, db, out), user_env(work_dir), first_grid.match)
+    assert code == 130, text[-3000:]
+    assert "interrupted (Ctrl-C): run 1 recorded as interrupted" in text, text[-3000:]
+    assert "Traceback" not in text and "completed" not in text.split("grid    [1/")[-1], text[-3000:]
+    assert run_status(db) == [(1, "interrupted")]
+    check_consistent(db, big_batch)
+    assert_complete_files(out)
+    assert table_rows(copied_alone(db, work_dir / "ctrl-c-copy"))["test"] == len(list(big_batch.iterdir())) - 1
+    assert not servers_of(user_env(work_dir)["PREFECT_HOME"]), "the temporary Prefect server outlived drawlab"
+
+
+def servers_of(prefect_home: str) -> list[int]:
+    """Pids of Prefect API servers (uvicorn) started with this PREFECT_HOME."""
+    found = []
+    for proc in Path("/proc").iterdir():
+        try:
+            cmdline = (proc / "cmdline").read_bytes()
+            env = (proc / "environ").read_bytes()
+        except OSError:
+            continue
+        if b"uvicorn" in cmdline and f"PREFECT_HOME={prefect_home}".encode() in env.split(b"\0"):
+            found.append(int(proc.name))
+    return found
+
+
+def test_a_second_ctrl_c_exits_at_once_and_the_next_run_marks_the_run_interrupted(prefect_env, big_batch,
+                                                                                   batch, work_dir):
+    db, out = work_dir / "ctrl-c-twice.db", work_dir / "ctrl-c-twice-out"
+    code, text = start_and_interrupt(command(big_batch, db, out), prefect_env,
+                                     lambda line: bool(re.match(r"^\s+fit\s+\[1/", line)), signals=2)
+    assert code == 130, text[-3000:]
+    assert run_status(db)[0][1] in ("running", "interrupted")  # the second Ctrl-C may not wait for the record
+    check_consistent(db, big_batch)
+    done = subprocess.run(command(batch, db, out), env=prefect_env, capture_output=True, text=True,
+                          timeout=RUN_TIMEOUT_S)
+    assert run_status(db) == [(1, "interrupted"), (2, "completed")], done.stdout[-3000:]
+    assert_complete_files(out)

@@ -156,3 +156,133 @@ def test_unchanged_rerun_leaves_grid_files_untouched(batch, tmp_path):
     assert counts(second, "fit") == {"ran": 0, "skipped": 2, "failed": 0}
     assert counts(second, "grid") == {"ran": 0, "skipped": 2, "failed": 0}
     assert {g: (g.stat().st_mtime_ns, g.stat().st_ino) for g in grids} == before
+
+
+def _default_fit_of_50_degrees(monkeypatch, change):
+    """Make the pooled default (censored) fit of the 50-degree scheme come back changed."""
+    import pipeline.analysis as analysis
+
+    real = analysis.fit_scheme
+
+    def fit(obs, method, z_l=None):
+        result = real(obs, method, z_l)
+        pooled = obs.dip_deg == 50.0 and len(set(obs.test_index.tolist())) > 1
+        return change(result) if pooled and method == analysis.DEFAULT_METHOD else result
+
+    monkeypatch.setattr(analysis, "fit_scheme", fit)
+
+
+def test_a_failed_default_fit_is_a_failed_step_and_the_run_completed_with_failures(batch, tmp_path, monkeypatch):
+    from pipeline.fits.result import failed
+
+    _default_fit_of_50_degrees(monkeypatch, lambda r: failed(r.method, "injected: no convergence", r.unit, r.dip_deg,
+                                                             n_tests=r.n_tests))
+    result, db_url = run(batch, tmp_path)
+    fits = {s.subject: (s.status, s.reason) for s in result["steps"] if s.step == "fit"}
+    assert fits["D50-W40"] == ("failed", "D50-W40: censored fit failed: injected: no convergence")
+    assert fits["D55-W32"][0] == "ran"
+    assert result["status"] == "completed_with_failures"
+    with make_engine(db_url).connect() as c:
+        assert c.execute(text("SELECT status FROM pipeline_run")).scalar() == "completed_with_failures"
+        assert c.execute(text("SELECT status FROM run_step WHERE step = 'fit' AND subject = 'D50-W40'")).scalar() \
+            == "failed"
+
+
+def test_a_suspect_default_fit_ran_and_says_it_is_suspect(batch, tmp_path, monkeypatch):
+    import dataclasses
+
+    _default_fit_of_50_degrees(monkeypatch, lambda r: dataclasses.replace(r, status="boundary"))
+    result, _ = run(batch, tmp_path)
+    fits = {s.subject: (s.status, s.reason) for s in result["steps"] if s.step == "fit"}
+    assert fits["D50-W40"][0] == "ran" and "censored fit boundary, suspect" in fits["D50-W40"][1]
+    assert "suspect" not in fits["D55-W32"][1]
+    assert result["status"] == "completed"
+
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_a_run_whose_process_is_gone_is_marked_interrupted_and_its_temporary_files_removed(batch, tmp_path):
+    import socket
+
+    from pipeline.tempfiles import temporary_name
+
+    first, db_url = run(batch, tmp_path)
+    dead, host = _dead_pid(), socket.gethostname()
+    with make_engine(db_url).begin() as c:
+        for pid, hostname in ((dead, host), (dead, "another-host"), (os.getpid(), host)):
+            c.execute(text("INSERT INTO pipeline_run (started_at, status, code_version, pid, hostname) "
+                           "VALUES (CURRENT_TIMESTAMP, 'running', 'x', :pid, :host)"), {"pid": pid, "host": hostname})
+    grids = tmp_path / "out" / "grids"
+    grids.mkdir(parents=True)
+    stale = grids / f".drawlab_grid_dip55_width0.32m.nc.{dead}.140.tmp"  # the name older versions used
+    stale_here = temporary_name(grids / "x.nc").with_name(f".x.nc.{socket.gethostname()}-{dead}.7.tmp")
+    live = temporary_name(grids / "y.nc")  # this process: alive
+    elsewhere = grids / f".z.nc.another-host-{dead}.7.tmp"
+    for path in (stale, stale_here, live, elsewhere):
+        path.write_bytes(b"half")
+    second, _ = run(batch, tmp_path)
+    assert second["found_dead"] == [2]
+    with make_engine(db_url).connect() as c:
+        statuses = dict(c.execute(text("SELECT run_id, status FROM pipeline_run")).all())
+    assert statuses == {1: "completed", 2: "interrupted", 3: "running", 4: "running", 5: "completed"}
+    assert not stale.exists() and not stale_here.exists() and live.exists() and elsewhere.exists()
+
+
+def test_a_refused_test_is_printed_once(batch, tmp_path):
+    from prefect.settings import PREFECT_API_URL
+
+    (batch / "D55-W32-R1" / "draws.csv").write_text("step,mass\n1,-2.0\n")
+    env = {**os.environ, "PREFECT_API_URL": PREFECT_API_URL.value()}
+    done = subprocess.run([DRAWLAB, "run", "--data", str(batch), "--db", f"sqlite:///{tmp_path / 'r.db'}", "--out",
+                           str(tmp_path / "out")], capture_output=True, text=True, env=env)
+    assert done.returncode == 1
+    text = done.stdout + done.stderr
+    assert text.count("draws.csv") == 1 and "FAILED D55-W32-R1" in done.stdout, text
+
+
+def test_run_on_a_folder_without_tests_says_so_and_exits_1(tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    done = subprocess.run([DRAWLAB, "run", "--data", str(empty), "--db", f"sqlite:///{tmp_path / 'e.db'}"],
+                          capture_output=True, text=True, cwd=tmp_path)
+    assert done.returncode == 1
+    assert done.stderr.strip() == (f"error: no test folder found under {empty} (a test folder holds test.toml, "
+                                   "markers.csv and draws.csv)")
+    assert "lengths in -" not in done.stdout
+
+
+def test_the_default_data_folder_missing_names_the_folder_looked_for(tmp_path):
+    done = subprocess.run([DRAWLAB, "run", "--db", f"sqlite:///{tmp_path / 'd.db'}"], capture_output=True, text=True,
+                          cwd=tmp_path)
+    assert done.returncode == 2
+    assert done.stderr.strip() == (f"error: data folder sample_data does not exist (looked for "
+                                   f"{tmp_path / 'sample_data'}; give one with --data)")
+
+
+def test_prefect_shows_no_usage_notice_on_a_first_run(tmp_path):
+    """Prefect prints its notice on a terminal only, the first time: run under a pseudo-terminal."""
+    import pty
+
+    env = {k: v for k, v in os.environ.items() if k not in ("DO_NOT_TRACK", "CI") and not k.startswith("PREFECT_")}
+    env["PREFECT_HOME"] = str(tmp_path / "fresh-home")
+    controller, terminal = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-c", "import pipeline.flows; print('imported')"], stdout=terminal,
+                            stderr=terminal, env=env)
+    os.close(terminal)
+    chunks = []
+    while True:
+        try:
+            chunk = os.read(controller, 4096)
+        except OSError:  # the terminal closed
+            break
+        if not chunk:
+            break
+        chunks.append(chunk)
+    proc.wait(timeout=120)
+    os.close(controller)
+    text = b"".join(chunks).decode(errors="replace")
+    assert "imported" in text and "anonymous usage" not in text, text

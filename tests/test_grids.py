@@ -24,7 +24,7 @@ from models.analysis import FitResult as FitRow
 from pipeline.analysis import analyse_database
 from pipeline.db import make_engine
 from pipeline.grids import GridCounters, compute_grid, skip_cutoff
-from pipeline.gridstore import (grid_command, grid_path, read_all_inputs, write_default_grids, write_grid,
+from pipeline.gridstore import (SceneError, grid_command, grid_path, read_all_inputs, write_default_grids, write_grid,
                                 write_scheme_grid)
 from pipeline.ingest import ingest_paths
 from pipeline.scene import VARIABLES, Scene, default_scene
@@ -396,3 +396,29 @@ def test_grid_path_names_dip_and_width():
 def test_scene_in_another_unit_is_refused():
     with pytest.raises(ValueError, match="cm"):
         compute_grid(TwoZoneParams(1, 1, 1, 1, 1, 1, 60), SCENE.replace(length_unit="cm"), length_unit="dm")
+
+
+def test_a_scene_grid_has_its_own_name_and_the_run_never_replaces_it(db, tmp_path):
+    fitted = read_all_inputs(db)[0].scheme_id
+    scene = tmp_path / "fine.toml"
+    scene.write_text('name = "fine"\nx_count = 70\nz_count = 60\n')
+    mine = write_scheme_grid(db, fitted, tmp_path / "grids", scene_file=scene)
+    assert mine.path == grid_path(tmp_path, 55, 0.4, "fine") == tmp_path / "grids/scene-fine/drawlab_grid_dip55_width0.40m.nc"
+    before = os.stat(mine.path)
+    run_grid = write_scheme_grid(db, fitted, tmp_path / "grids")  # what `drawlab run` writes
+    assert run_grid.status == "written" and run_grid.path == grid_path(tmp_path, 55, 0.4) != mine.path
+    after = os.stat(mine.path)
+    assert (after.st_mtime_ns, after.st_ino) == (before.st_mtime_ns, before.st_ino)
+    with xr.open_dataset(mine.path) as ds:
+        assert (ds.sizes["x"], ds.sizes["z"]) == (70, 60)
+    unnamed = tmp_path / "unnamed.toml"
+    unnamed.write_text("x_count = 71\n")
+    other = write_scheme_grid(db, fitted, tmp_path / "grids", scene_file=unnamed)
+    with xr.open_dataset(other.path) as ds:  # named by the start of its scene key
+        assert other.path.parent.name == f"scene-{ds.attrs['scene_key'][:12]}" and ds.sizes["x"] == 71
+    overridden = write_scheme_grid(db, fitted, tmp_path / "grids", scene_overrides={"z_count": 33})
+    assert overridden.path.parent.name.startswith("scene-") and overridden.path not in (mine.path, other.path)
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "../up"\n')
+    with pytest.raises(SceneError, match="bad.toml: name must be"):
+        write_scheme_grid(db, fitted, tmp_path / "grids", scene_file=bad)

@@ -257,3 +257,39 @@ def test_on_postgresql_the_transaction_is_read_only(engine, db_url, tmp_path):
         ro.dispose()
     with engine.connect() as connection:
         assert connection.exec_driver_sql("SELECT COUNT(*) FROM marker").scalar() > 0
+
+
+ENDLESS = "WITH RECURSIVE n(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM n) SELECT COUNT(*) FROM n"
+
+
+def test_a_query_that_never_ends_is_stopped_at_its_timeout(url, capsys):
+    """SQLite: the progress handler stops it; the file stays untouched (the url fixture checks)."""
+    out = io.StringIO()
+    assert run_query(url, ENDLESS, out=out, timeout_s=0.5) == EXIT_REFUSED
+    assert capsys.readouterr().err == "error: query stopped after 0.5 s (--timeout)\n" and out.getvalue() == ""
+    # the same connection pool serves the next query with no limit left behind
+    assert query(url, "SELECT COUNT(*) AS n FROM scheme", "json") == (EXIT_OK, '[\n {\n  "n": 1\n }\n]\n')
+
+
+def test_the_timeout_flag_of_the_command(url):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    drawlab = str(Path(sys.executable).with_name("drawlab"))
+    done = subprocess.run([drawlab, "query", "--db", url, "--timeout", "0.5", ENDLESS], capture_output=True, text=True)
+    assert (done.returncode, done.stderr, done.stdout) == (2, "error: query stopped after 0.5 s (--timeout)\n", "")
+    fine = subprocess.run([drawlab, "query", "--db", url, "--timeout", "0", "SELECT 1 AS one"], capture_output=True,
+                          text=True)
+    assert fine.returncode == 0 and "one" in fine.stdout, fine.stderr
+
+
+def test_on_postgresql_a_query_that_never_ends_is_stopped_at_its_timeout(engine, db_url, capsys):
+    """statement_timeout, set for the read-only transaction only."""
+    if engine.dialect.name != "postgresql":
+        pytest.skip("the SQLite variant is covered above")
+    out = io.StringIO()
+    assert run_query(db_url, ENDLESS, out=out, timeout_s=0.5) == EXIT_REFUSED
+    assert capsys.readouterr().err == "error: query stopped after 0.5 s (--timeout)\n"
+    with engine.connect() as connection:  # a new session: the limit was local to that transaction
+        assert connection.exec_driver_sql("SHOW statement_timeout").scalar() == "0"

@@ -57,3 +57,27 @@ def test_batch_layout_and_files(tmp_path):
     xs = sorted(float(r["x0"]) for r in rows if float(r["z0"]) == 50.0)
     assert np.allclose(np.diff(xs), 15.0)
     assert (folders[0] / "markers.csv").read_text() != (folders[1] / "markers.csv").read_text()
+
+
+def test_simulate_refuses_an_existing_test_folder_and_writes_nothing(tmp_path):
+    batch = tmp_path / "lab"
+    cmd = [DRAWLAB, "simulate", str(batch), "--repetitions", "1"]
+    subprocess.run(cmd, check=True, capture_output=True)
+    real = batch / "D55-W40-R1" / "draws.csv"
+    real.write_text("step,mass\n1,2.5\n")  # the lab's own file
+    (batch / "TRUTH.csv").unlink()
+    again = subprocess.run(cmd, capture_output=True, text=True)
+    assert again.returncode == 2
+    lines = again.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(batch / "D55-W40-R1") in lines[0] and "--overwrite" in lines[0], again.stderr
+    assert "Traceback" not in again.stderr
+    assert real.read_text() == "step,mass\n1,2.5\n" and not (batch / "TRUTH.csv").exists()  # nothing written
+    forced = subprocess.run([*cmd, "--overwrite"], capture_output=True, text=True)
+    assert forced.returncode == 0, forced.stderr
+    assert real.read_text() != "step,mass\n1,2.5\n" and (batch / "TRUTH.csv").is_file()
+
+
+def test_simulate_help_shows_the_step_mass_unit():
+    done = subprocess.run([DRAWLAB, "simulate", "--help"], capture_output=True, text=True,
+                          env={**__import__("os").environ, "COLUMNS": "200", "TERM": "dumb"})
+    assert done.returncode == 0 and "draw step [kg]" in done.stdout, done.stdout
