@@ -192,8 +192,9 @@ def _run_summary(steps) -> str:
         for reason, n in reasons.most_common(3):
             lines.append(f"{'':<12}skipped x{n}: {reason}")
         for s in mine:
-            if s.status == "failed":
-                lines.append(f"{'':<12}FAILED {s.subject}: {s.reason}")
+            if s.status == "failed":  # the one place a failure's reason is printed
+                reason = s.reason.removeprefix(f"{s.subject}: ")
+                lines.append(f"{'':<12}FAILED {s.subject}: {reason}")
     return "\n".join(lines)
 
 

@@ -403,7 +403,8 @@ def test_a_scene_grid_has_its_own_name_and_the_run_never_replaces_it(db, tmp_pat
     scene = tmp_path / "fine.toml"
     scene.write_text('name = "fine"\nx_count = 70\nz_count = 60\n')
     mine = write_scheme_grid(db, fitted, tmp_path / "grids", scene_file=scene)
-    assert mine.path == grid_path(tmp_path, 55, 0.4, "fine") == tmp_path / "grids/scene-fine/drawlab_grid_dip55_width0.40m.nc"
+    assert mine.path == grid_path(tmp_path, 55, 0.4, "fine")
+    assert mine.path == tmp_path / "grids" / "scene-fine" / "drawlab_grid_dip55_width0.40m.nc"
     before = os.stat(mine.path)
     run_grid = write_scheme_grid(db, fitted, tmp_path / "grids")  # what `drawlab run` writes
     assert run_grid.status == "written" and run_grid.path == grid_path(tmp_path, 55, 0.4) != mine.path
