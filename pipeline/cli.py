@@ -271,7 +271,8 @@ def run(
 
     steps = result["steps"]
     if result.get("found_dead"):
-        typer.echo(f"runs {', '.join(map(str, result['found_dead']))} had stopped without finishing "
+        dead = result["found_dead"]
+        typer.echo(f"run{'s' if len(dead) > 1 else ''} {', '.join(map(str, dead))} had stopped without finishing "
                    "(process gone): recorded as interrupted")
     typer.echo(_run_summary(steps))
     summary_engine = dbmod.make_engine(url)

@@ -325,10 +325,12 @@ def test_a_second_ctrl_c_exits_at_once_and_the_next_run_marks_the_run_interrupte
     code, text = start_and_interrupt(command(big_batch, db, out), prefect_env,
                                      lambda line: bool(re.match(r"^\s+fit\s+\[1/", line)), signals=2)
     assert code == 130, text[-3000:]
-    assert run_status(db)[0][1] in ("running", "interrupted")  # the second Ctrl-C may not wait for the record
+    first = run_status(db)[0][1]
+    assert first in ("running", "interrupted")  # the second Ctrl-C may come before the record is written
     check_consistent(db, big_batch)
     done = subprocess.run(command(big_batch, db, out), env=prefect_env, capture_output=True, text=True,
                           timeout=RUN_TIMEOUT_S)
     assert run_status(db) == [(1, "interrupted"), (2, "completed")], done.stdout[-3000:]
-    assert done.returncode == 0 and "runs 1 had stopped without finishing" in done.stdout, done.stdout[-3000:]
+    assert done.returncode == 0, done.stdout[-3000:]
+    assert ("run 1 had stopped without finishing" in done.stdout) == (first == "running"), done.stdout[-3000:]
     assert_complete_files(out)
