@@ -1,4 +1,4 @@
-"""The reader/validator of test folders (FORMAT.md): good input in SI units, bad input
+"""The reader/validator of test folders (docs/format.md): good input in SI units, bad input
 refused with file, line and field; garbled files never raise anything but RecordError."""
 
 from __future__ import annotations
@@ -144,6 +144,9 @@ BAD_CASES = {
     "empty test_id": ({"test_id": ""}, T, 1, "test_id", "empty"),
     "unknown key": ({"z_demarkation": 250.0}, T, 16, "z_demarkation", "unknown key"),
     "operator not text": ({"operator": 7}, T, 14, "operator", "not text"),
+    "model box inverted": ({"model_x_min": 100.0, "model_x_max": -100.0}, T, 17, "model_x_max", "above model_x_min"),
+    "model height zero": ({"model_height": 0.0}, T, 16, "model_height", "above 0"),
+    "model_x_min as text": ({"model_x_min": "left"}, T, 16, "model_x_min", "not a number"),
     "toml syntax": ({"toml_text": 'test_id = "X"\ndip_deg = 55.0\nore_width = = 3\n'}, T, 3, None, "not valid TOML"),
     "toml table value": ({"dip_deg": Raw("{ value = 55 }")}, T, 2, "dip_deg", "not a number"),
     "toml nul escape": ({"notes": Raw('"a\\u0000b"')}, T, 15, "notes", "NUL"),
@@ -293,7 +296,7 @@ MUTATION = st.tuples(
     st.integers(0, 10_000),
     st.one_of(
         st.binary(max_size=12),
-        st.sampled_from([b"nan", b"inf", b"-1", b"0", b"1e400", b"", b"#", b'"', b"\xff", b"\r", b"\x00", b"99", b"1.5", b"=", b"[x]"]),
+        st.sampled_from([b"nan", b"inf", b"-1", b"0", b"1e400", b"", b"#", b'"', b"\xff", b"\r", b"\x00", b"99", b"1.5", b"=", b"[x]", b";", b"\t", b"\xff\xfe", b"\xef\xbb\xbf", b"NA", b"1,5", b"Step"]),
         st.text(max_size=8).map(str.encode),
     ),
 )
@@ -329,3 +332,123 @@ def test_garbled_files_raise_only_record_error(mutations):
             assert err.line is None or err.line >= 1
         else:
             check_record(record)
+
+
+# --- files from Excel and European locales ---------------------------------------------
+
+EXCEL_MARKERS = "Marker_ID;X0;Z0;Step\nA;-300,5;50,25;2\nB;0;120,5;\n"
+EXCEL_DRAWS = "STEP ; Mass \n1;1,816\n2;2,5\n"
+
+
+def test_semicolons_and_decimal_commas_are_read(tmp_path):
+    record = read_test_folder(write_test_folder(tmp_path, markers_text=EXCEL_MARKERS, draws_text=EXCEL_DRAWS))
+    np.testing.assert_allclose(record.x0_m, [-0.3005, 0.0])
+    np.testing.assert_allclose(record.z0_m, [0.05025, 0.1205])
+    assert record.marker_steps == [2, None]
+    np.testing.assert_allclose(record.draw_mass_kg, [1.816, 2.5])
+
+
+def test_utf16_tab_separated_excel_unicode_text(tmp_path):
+    markers = EXCEL_MARKERS.replace(";", "\t").replace("\n", "\r\n")
+    draws = EXCEL_DRAWS.replace(";", "\t").replace("\n", "\r\n")
+    folder = write_test_folder(
+        tmp_path, markers_text=markers.encode("utf-16"), draws_text=draws.encode("utf-16-be").join([b"\xfe\xff", b""])
+    )
+    record = read_test_folder(folder)
+    assert record.marker_ids == ["A", "B"] and record.marker_steps == [2, None]
+    np.testing.assert_allclose(record.draw_mass_kg, [1.816, 2.5])
+
+
+def test_utf8_bom_and_old_mac_line_endings(tmp_path):
+    markers = ("\ufeff" + HEADER + MARKER_ROWS).replace("\n", "\r")
+    record = read_test_folder(write_test_folder(tmp_path, markers_text=markers, draws_text=DRAWS))
+    assert record.marker_ids == ["A", "B", "C"] and record.marker_lines == [2, 3, 4]
+
+
+def test_header_case_and_spaces_do_not_matter(tmp_path):
+    markers = " Marker_ID , x0,Z0 ,STEP,Note\nA,1,50,1,kept\n"
+    record = read_test_folder(write_test_folder(tmp_path, markers_text=markers, draws_text=DRAWS))
+    assert record.marker_ids == ["A"] and record.marker_extra == [{"Note": "kept"}]
+
+
+EXCEL_CASES = {
+    # name: (overrides, file, line, field, words in the reason)
+    "decimal comma in a comma file": ({"markers_text": HEADER + "A,1,50,\nB,-300,5,50,\n"}, M, 3, None, "write decimals with a point (1.816), or separate the columns with semicolons"),
+    "quoted decimal comma in a comma file": ({"draws_text": 'step,mass\n1,"1,816"\n'}, D, 2, "mass", "write decimals with a point"),
+    "two commas in a semicolon file": ({"draws_text": "step;mass\n1;1,816,5\n"}, D, 2, "mass", "'1,816,5' is not a number"),
+    "step NA": ({"markers_text": HEADER + "A,1,50,NA\n"}, M, 2, "step", "leave the cell empty for a marker that was never drawn"),
+    "step dash": ({"markers_text": HEADER + "A,1,50,1\nB,1,60,-\n"}, M, 3, "step", "leave the cell empty for a marker that was never drawn"),
+    "step zero": ({"markers_text": HEADER + "A,1,50,0\n"}, M, 2, "step", "leave the cell empty for a marker that was never drawn"),
+    "latin-1": ({"markers_text": (HEADER + "A\xe9,1,50,\n").encode("latin-1")}, M, 2, None, 'not UTF-8 or UTF-16 text (byte b\'\\xe9\' at offset 22); save it as "CSV UTF-8" (see docs/format.md)'),
+    "utf-16 without bom": ({"markers_text": (HEADER + "A,1,50,\n").encode("utf-16-le")}, M, None, None, "UTF-16 text without a byte-order mark"),
+    "semicolon header missing a column": ({"draws_text": "step;weight\n1;2\n"}, D, 1, "mass", "(step, weight; read as semicolon-separated)"),
+    "unknown separator": ({"draws_text": "step|mass\n1|2\n"}, D, 1, "step", "('step|mass'; read as comma-separated); columns are step, mass (see docs/format.md)"),
+}
+
+
+@pytest.mark.parametrize("case", list(EXCEL_CASES), ids=list(EXCEL_CASES))
+def test_excel_and_locale_mistakes_say_what_to_do(tmp_path, case):
+    overrides, file, line, field, words = EXCEL_CASES[case]
+    overrides = {"markers_text": HEADER + MARKER_ROWS, "draws_text": DRAWS, **overrides}
+    err = read_error(write_test_folder(tmp_path, "folder", **overrides))
+    assert (err.file, err.line, err.field) == (file, line, field), str(err)
+    assert words in err.reason, err.reason
+    assert "\n" not in str(err)
+
+
+def test_docs_format_names_every_key_and_messages_point_at_it():
+    from pipeline import labformat
+
+    doc = (Path(__file__).parents[1] / labformat.FORMAT_DOC).read_text()
+    for key in labformat.TEST_KEYS:
+        assert f"`{key}`" in doc, key
+    for unit in (*labformat.LENGTH_UNITS, *labformat.MASS_UNITS):
+        assert f"`{unit}`" in doc, unit
+    for column in (*labformat.MARKER_COLUMNS, *labformat.DRAW_COLUMNS):
+        assert f"`{column}`" in doc, column
+    source = Path(labformat.__file__).read_text()
+    assert "FORMAT.md" not in source
+
+
+def test_the_example_in_docs_format_reads(tmp_path):
+    import re
+
+    from pipeline.labformat import FORMAT_DOC
+    from pipeline.plausibility import check_test
+
+    doc = (Path(__file__).parents[1] / FORMAT_DOC).read_text()
+    example = doc.split("## A complete small example")[1]
+    toml, markers, draws, excel = re.findall(r"```(?:toml)?\n(.*?)```", example, flags=re.S)[:4]
+    folder = write_test_folder(tmp_path, toml_text=toml, markers_text=markers, draws_text=draws)
+    record = read_test_folder(folder)
+    assert record.marker_steps == [1, 2, 3, None] and check_test(record) == []
+    (folder / "markers.csv").write_text(excel)
+    assert read_test_folder(folder).x0_m.tolist() == [0.0]
+
+
+def _locale_variants(text: str) -> dict[str, bytes]:
+    """The same CSV as Excel saves it in other locales and encodings."""
+    european = text.replace(",", ";").replace(".", ",")
+    return {
+        "utf-8 bom crlf": ("\ufeff" + text).replace("\n", "\r\n").encode(),
+        "semicolons, decimal commas": european.encode(),
+        "tabs, decimal commas, utf-16 le": european.replace(";", "\t").encode("utf-16"),
+        "tabs, utf-16 be": b"\xfe\xff" + text.replace(",", "\t").encode("utf-16-be"),
+        "upper-case header, cr": text.replace("marker_id,x0,z0,step", "MARKER_ID, X0 ,Z0,Step").replace("\n", "\r").encode(),
+    }
+
+
+@pytest.mark.parametrize("variant", list(_locale_variants("")), ids=str)
+def test_locale_variants_read_as_the_plain_file(tmp_path, variant):
+    plain = read_test_folder(write_test_folder(tmp_path / "plain"))
+    files = {name: (plain.path / name).read_text() for name in ("markers.csv", "draws.csv")}
+    folder = write_test_folder(
+        tmp_path / "variant",
+        markers_text=_locale_variants(files["markers.csv"])[variant],
+        draws_text=_locale_variants(files["draws.csv"])[variant],
+    )
+    record = read_test_folder(folder)
+    assert record.marker_ids == plain.marker_ids and record.marker_steps == plain.marker_steps
+    np.testing.assert_array_equal(record.x0_m, plain.x0_m)
+    np.testing.assert_array_equal(record.z0_m, plain.z0_m)
+    np.testing.assert_array_equal(record.draw_mass_kg, plain.draw_mass_kg)
