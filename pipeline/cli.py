@@ -256,6 +256,9 @@ def run(
 
     if fit_unit not in LENGTH_UNITS_M:
         raise typer.BadParameter(f"{fit_unit!r} is not one of {', '.join(LENGTH_UNITS_M)}", param_hint="--fit-unit")
+    if dask:
+        from prefect_dask import DaskTaskRunner  # a missing extra is said before anything starts
+    url = _absolute_url(dbmod.resolve_url(db))
     if not data.is_dir():
         typer.echo(f"error: data folder {data} does not exist (looked for {data.resolve()}; give one with --data)",
                    err=True)
@@ -268,7 +271,6 @@ def run(
     if problem:
         typer.echo(f"error: output folder {out} {problem} (choose another with --out)", err=True)
         raise typer.Exit(2)
-    url = _absolute_url(dbmod.resolve_url(db))
     typer.echo(f"database: {dbmod.display_url(url)}; data: {data}; output: {out}")
     import contextlib
     import os
@@ -285,8 +287,6 @@ def run(
 
     flow_fn = flows.drawlab_run
     if dask:
-        from prefect_dask import DaskTaskRunner
-
         runner = (DaskTaskRunner(cluster_kwargs={"n_workers": 2, "processes": True, "threads_per_worker": 1})
                   if dask == "local" else DaskTaskRunner(address=dask))
         flow_fn = flow_fn.with_options(task_runner=runner)
