@@ -8,9 +8,10 @@ hash, a grid's parameter and scene key), checked against the database or the fil
 would write, so an unchanged step is skipped and recorded as such with its reason.
 Retries are only on steps that do I/O on files (ingest, grid, report).
 
-Stopping (Ctrl-C): ``stop_tasks`` makes every running task of this process stop at its
-next Python instruction and every later SQL statement of a task fail, so open
-transactions roll back within moments; ``record_interrupted`` then marks the run.
+Stopping (Ctrl-C, ``stop_on_ctrl_c``): ``pipeline.stopping.stop_tasks`` makes every
+running task of this process stop at its next Python instruction and every later SQL
+statement of a task fail, so open transactions roll back within moments;
+``record_interrupted`` then marks the run.
 ``temporary_server`` runs Prefect's local API server in a session of its own, so a
 Ctrl-C to the terminal's process group reaches drawlab only, not the server it needs.
 """
@@ -34,6 +35,7 @@ from prefect import flow, get_run_logger, task  # noqa: E402
 from prefect.futures import as_completed  # noqa: E402
 
 from pipeline.runlog import StepOutcome  # noqa: E402
+from pipeline.stopping import refuse_sql_when_stopping, stop_tasks, stoppable, stopping  # noqa: E402
 
 #: Called as hook(step, done, total, outcome) when a step finishes; set by the CLI.
 PROGRESS_HOOKS: list[Callable[[str, int, int, StepOutcome], None]] = []
@@ -42,46 +44,6 @@ PROGRESS_HOOKS: list[Callable[[str, int, int, StepOutcome], None]] = []
 def _progress(step: str, done: int, total: int, outcome: StepOutcome) -> None:
     for hook in PROGRESS_HOOKS:
         hook(step, done, total, outcome)
-
-
-class StopRun(BaseException):
-    """Raised in a task's thread when the run is being stopped (not an Exception: nothing
-    catches it on the way, and every transaction it leaves rolls back)."""
-
-
-_STOPPING = threading.Event()
-_TASK_THREADS: set[int] = set()
-_TASK_THREADS_LOCK = threading.Lock()
-
-
-@contextlib.contextmanager
-def _stoppable() -> Iterator[None]:
-    """Mark the calling thread as running one of our tasks while inside."""
-    if _STOPPING.is_set():
-        raise StopRun("the run is stopping")
-    ident = threading.get_ident()
-    with _TASK_THREADS_LOCK:
-        _TASK_THREADS.add(ident)
-    try:
-        yield
-    finally:
-        with _TASK_THREADS_LOCK:
-            _TASK_THREADS.discard(ident)
-
-
-def stop_tasks() -> int:
-    """Stop this process's running tasks now; the number of threads told to stop.
-
-    Safe to call from a signal handler. Each task thread gets ``StopRun`` at its next
-    Python instruction (a fit is Python calling numpy, so that is within moments), and
-    from now on any SQL statement of a task raises ``StopRun``.
-    """
-    _STOPPING.set()
-    with _TASK_THREADS_LOCK:
-        threads = list(_TASK_THREADS)
-    for ident in threads:
-        ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(ident), ctypes.py_object(StopRun))
-    return len(threads)
 
 
 def _quiet_prefect_console() -> None:
@@ -93,11 +55,6 @@ def _quiet_prefect_console() -> None:
         for handler in logging.getLogger(name).handlers:
             if isinstance(handler, PrefectConsoleHandler):
                 handler.setLevel(logging.CRITICAL + 1)
-
-
-def _refuse_sql_when_stopping(*_args) -> None:
-    if _STOPPING.is_set() and threading.get_ident() in _TASK_THREADS:
-        raise StopRun("the run is stopping")
 
 
 _ENGINES: dict = {}
@@ -113,7 +70,7 @@ def _engine(db_url: str):
     with _ENGINES_LOCK:
         if db_url not in _ENGINES:
             engine = db.make_engine(db_url)
-            event.listen(engine, "before_cursor_execute", _refuse_sql_when_stopping)
+            event.listen(engine, "before_cursor_execute", refuse_sql_when_stopping)
             db.upgrade_to_head(engine)
             _ENGINES[db_url] = engine
         return _ENGINES[db_url]
@@ -181,7 +138,7 @@ def stop_on_ctrl_c(db_url: str, out: Path, say: Callable[[str], object], quiet: 
         os._exit(EXIT_INTERRUPTED)
 
     def on_sigint(_signum, _frame) -> None:
-        if _STOPPING.is_set():
+        if stopping():
             os._exit(EXIT_INTERRUPTED)  # the second Ctrl-C: at once
         if quiet:
             _quiet_prefect_console()
@@ -216,7 +173,7 @@ def _record(db_url: str, run_id: int, outcome: StepOutcome) -> StepOutcome:
 def ingest_task(db_url: str, folder: str, replace: bool, name: str, run_id: int) -> StepOutcome:
     from pipeline.ingest import ingest_paths
 
-    with _stoppable():
+    with stoppable():
         logger = get_run_logger()
         t0 = time.perf_counter()
         # a refusal is reported once, in the run's summary: here only in Prefect's log
@@ -251,7 +208,7 @@ def analyse_task(db_url: str, scheme_id: int, label: str, unit: str, force: bool
     """Fit (both methods, pooled and per repetition), then contours and agreement."""
     from pipeline.analysis import analyse_one, describe
 
-    with _stoppable():
+    with stoppable():
         logger = get_run_logger()
         o = analyse_one(_engine(db_url), scheme_id, unit=unit, force=force)
         logger.info(describe(o))
@@ -269,7 +226,7 @@ def analyse_task(db_url: str, scheme_id: int, label: str, unit: str, force: bool
 def grid_task(db_url: str, scheme_id: int, label: str, out: str, run_id: int) -> StepOutcome:
     from pipeline.gridstore import write_scheme_grid
 
-    with _stoppable():
+    with stoppable():
         t0 = time.perf_counter()
         try:
             g = write_scheme_grid(_engine(db_url), scheme_id, Path(out) / "grids")
@@ -285,7 +242,7 @@ def grid_task(db_url: str, scheme_id: int, label: str, out: str, run_id: int) ->
 def report_task(db_url: str, out: str, run_id: int) -> StepOutcome:
     from pipeline.report import write_report_if_changed
 
-    with _stoppable():
+    with stoppable():
         t0 = time.perf_counter()
         try:
             status, reason = write_report_if_changed(db_url, Path(out))
@@ -296,12 +253,12 @@ def report_task(db_url: str, out: str, run_id: int) -> StepOutcome:
 
 def _outcome_of(future, step: str, subject: str):
     """A task's result, or a failed outcome carrying its exception (a failure is a result)."""
-    if _STOPPING.is_set():
+    if stopping():
         raise KeyboardInterrupt
     try:
         return future.result()
     except Exception as exc:  # the task failed after its retries
-        if _STOPPING.is_set():
+        if stopping():
             raise KeyboardInterrupt from None
         return StepOutcome(step, subject, "failed", f"{type(exc).__name__}: {exc}", 0.0)
 

@@ -1,0 +1,64 @@
+"""Stopping a run in this process at once: the task threads, and their SQL.
+
+``stop_tasks`` (safe in a signal handler) raises ``StopRun`` in every thread running one
+of our tasks, at its next Python instruction (a fit is Python calling numpy, so within
+moments), and from then on ``refuse_sql_when_stopping`` (a ``before_cursor_execute``
+listener) fails any SQL statement of such a thread. Every transaction they hold rolls
+back, so the main thread can record the stop. No Prefect here: ``flows`` wires it in.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import threading
+from collections.abc import Iterator
+
+
+class StopRun(BaseException):
+    """Raised in a task's thread when the run is being stopped (not an Exception: nothing
+    catches it on the way, and every transaction it leaves rolls back)."""
+
+
+_STOPPING = threading.Event()
+_TASK_THREADS: set[int] = set()
+_TASK_THREADS_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def stoppable() -> Iterator[None]:
+    """Mark the calling thread as running one of our tasks while inside."""
+    if _STOPPING.is_set():
+        raise StopRun("the run is stopping")
+    ident = threading.get_ident()
+    with _TASK_THREADS_LOCK:
+        _TASK_THREADS.add(ident)
+    try:
+        yield
+    finally:
+        with _TASK_THREADS_LOCK:
+            _TASK_THREADS.discard(ident)
+
+
+def stop_tasks() -> int:
+    """Stop this process's running tasks now; the number of threads told to stop.
+
+    Safe to call from a signal handler. Each task thread gets ``StopRun`` at its next
+    Python instruction (a fit is Python calling numpy, so that is within moments), and
+    from now on any SQL statement of a task raises ``StopRun``.
+    """
+    _STOPPING.set()
+    with _TASK_THREADS_LOCK:
+        threads = list(_TASK_THREADS)
+    for ident in threads:
+        ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(ident), ctypes.py_object(StopRun))
+    return len(threads)
+
+
+def refuse_sql_when_stopping(*_args) -> None:
+    if _STOPPING.is_set() and threading.get_ident() in _TASK_THREADS:
+        raise StopRun("the run is stopping")
+
+
+def stopping() -> bool:
+    return _STOPPING.is_set()
