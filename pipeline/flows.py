@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import os
+import sqlite3
 import subprocess
 import sys
 import threading
@@ -35,7 +36,8 @@ from prefect import flow, get_run_logger, task  # noqa: E402
 from prefect.futures import as_completed  # noqa: E402
 
 from pipeline.runlog import StepOutcome  # noqa: E402
-from pipeline.stopping import refuse_sql_when_stopping, stop_tasks, stoppable, stopping  # noqa: E402
+from pipeline.stopping import (  # noqa: E402
+    refuse_sql_when_stopping, stop_tasks, stoppable, stopping, wait_for_tasks)
 
 #: Called as hook(step, done, total, outcome) when a step finishes; set by the CLI.
 PROGRESS_HOOKS: list[Callable[[str, int, int, StepOutcome], None]] = []
@@ -58,6 +60,7 @@ def _quiet_prefect_console() -> None:
 
 
 _ENGINES: dict = {}
+_SQLITE_CONNECTIONS: list = []  # every SQLite connection our engines opened (see release_transactions)
 _ENGINES_LOCK = threading.Lock()
 
 
@@ -71,6 +74,8 @@ def _engine(db_url: str):
         if db_url not in _ENGINES:
             engine = db.make_engine(db_url)
             event.listen(engine, "before_cursor_execute", refuse_sql_when_stopping)
+            event.listen(engine, "connect", lambda dbapi_connection, _record: _SQLITE_CONNECTIONS.append(
+                dbapi_connection) if isinstance(dbapi_connection, sqlite3.Connection) else None)
             db.upgrade_to_head(engine)
             _ENGINES[db_url] = engine
         return _ENGINES[db_url]
@@ -91,6 +96,15 @@ def close_engines() -> None:
         close_engine(engine)
 
 
+def release_transactions() -> None:
+    """Roll back any SQLite transaction a stopped task left open (SQLite has one writer:
+    a transaction left by a task cut short mid-commit would block recording the stop)."""
+    for connection in list(_SQLITE_CONNECTIONS):
+        with contextlib.suppress(Exception):  # closed already, or busy in another thread
+            if connection.in_transaction:
+                connection.rollback()
+
+
 def record_interrupted(db_url: str) -> list[int]:
     """Mark this process's running runs ``interrupted`` (not from a task's thread); their ids."""
     from pipeline.db import session_factory
@@ -101,7 +115,8 @@ def record_interrupted(db_url: str) -> list[int]:
 
 
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, what a shell reports for a Ctrl-C
-STOP_GRACE_S = 10.0  # after the first Ctrl-C, exit by this time whatever is still running
+STOP_GRACE_S = 4.0  # after the first Ctrl-C, exit by this time even if Prefect still waits for a task
+STOP_WAIT_S = 2.0  # how long the stopped tasks get to leave before the stop is recorded
 
 
 @contextlib.contextmanager
@@ -120,18 +135,24 @@ def stop_on_ctrl_c(db_url: str, out: Path, say: Callable[[str], object], quiet: 
     done = threading.Lock()
 
     def finish(why: str) -> None:
-        if not done.acquire(blocking=False):
+        # whoever comes first ends the process; the main thread never returns from here
+        if not done.acquire(blocking=threading.current_thread() is threading.main_thread()):
             return
         runs: list[int] = []
-        with contextlib.suppress(Exception):
+        wait_for_tasks(STOP_WAIT_S)
+        release_transactions()
+        unrecorded = ""
+        try:
             runs = record_interrupted(db_url)
+        except Exception as exc:  # exiting anyway: the next run finds this one dead and marks it
+            unrecorded = f" (not recorded now: {type(exc).__name__}: {exc}; the next run will)"
         from pipeline.tempfiles import remove_leftovers
 
         with contextlib.suppress(Exception):
             remove_leftovers(out, own=True)
         with contextlib.suppress(Exception):
             close_engines()
-        say(f"interrupted ({why}): run {', '.join(map(str, runs)) or '-'} recorded as interrupted; "
+        say(f"interrupted ({why}): run {', '.join(map(str, runs)) or '-'} recorded as interrupted{unrecorded}; "
             "finished steps are kept, unfinished ones rolled back")
         sys.stdout.flush()
         sys.stderr.flush()
@@ -143,7 +164,7 @@ def stop_on_ctrl_c(db_url: str, out: Path, say: Callable[[str], object], quiet: 
         if quiet:
             _quiet_prefect_console()
         stop_tasks()
-        timer = threading.Timer(STOP_GRACE_S, finish, args=("Ctrl-C, tasks still running after "
+        timer = threading.Timer(STOP_GRACE_S, finish, args=(f"Ctrl-C; a task was still running after "
                                                             f"{STOP_GRACE_S:g} s",))
         timer.daemon = True
         timer.start()

@@ -60,5 +60,18 @@ def refuse_sql_when_stopping(*_args) -> None:
         raise StopRun("the run is stopping")
 
 
+def wait_for_tasks(timeout_s: float) -> bool:
+    """Wait until no thread is inside a task (True) or ``timeout_s`` has passed (False)."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with _TASK_THREADS_LOCK:
+            if not _TASK_THREADS:
+                return True
+        time.sleep(0.02)
+    return False
+
+
 def stopping() -> bool:
     return _STOPPING.is_set()

@@ -296,7 +296,7 @@ def test_ctrl_c_mid_run_stops_it_records_it_interrupted_and_leaves_only_whole_fi
     first_grid = re.compile(r"^\s+grid\s+\[1/\d+\]")  # fits done, grids being written: files at stake
     code, text = start_and_interrupt(command(big_batch, db, out), user_env(work_dir), first_grid.match)
     assert code == 130, text[-3000:]
-    assert "interrupted (Ctrl-C): run 1 recorded as interrupted" in text, text[-3000:]
+    assert re.search(r"interrupted \(Ctrl-C[^)]*\): run 1 recorded as interrupted;", text), text[-3000:]
     assert "Traceback" not in text and "completed" not in text.split("grid    [1/")[-1], text[-3000:]
     assert run_status(db) == [(1, "interrupted")]
     check_consistent(db, big_batch)
