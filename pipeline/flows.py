@@ -105,13 +105,30 @@ def release_transactions() -> None:
                 connection.rollback()
 
 
+RECORD_BUSY_TIMEOUT_S = 3.0  # SQLite: how long recording the stop waits for the write lock
+
+
 def record_interrupted(db_url: str) -> list[int]:
-    """Mark this process's running runs ``interrupted`` (not from a task's thread); their ids."""
-    from pipeline.db import session_factory
+    """Mark this process's running runs ``interrupted`` (not from a task's thread); their ids.
+
+    SQLite: on a connection of its own that waits at most ``RECORD_BUSY_TIMEOUT_S`` for
+    the write lock (a stopped task may still hold it; then the next run marks the run).
+    """
+    from sqlalchemy import create_engine
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.orm import Session
+
     from pipeline.runlog import interrupt_runs_of_this_process
 
-    with session_factory(_engine(db_url)).begin() as session:
-        return interrupt_runs_of_this_process(session)
+    if make_url(db_url).get_backend_name() != "sqlite":
+        with Session(_engine(db_url)) as session, session.begin():
+            return interrupt_runs_of_this_process(session)
+    engine = create_engine(db_url, connect_args={"timeout": RECORD_BUSY_TIMEOUT_S})
+    try:
+        with Session(engine) as session, session.begin():
+            return interrupt_runs_of_this_process(session)
+    finally:
+        engine.dispose()
 
 
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, what a shell reports for a Ctrl-C
@@ -142,10 +159,15 @@ def stop_on_ctrl_c(db_url: str, out: Path, say: Callable[[str], object], quiet: 
         wait_for_tasks(STOP_WAIT_S)
         release_transactions()
         unrecorded = ""
-        try:
-            runs = record_interrupted(db_url)
-        except Exception as exc:  # exiting anyway: the next run finds this one dead and marks it
-            unrecorded = f" (not recorded now: {type(exc).__name__}: {exc}; the next run will)"
+        for _attempt in range(2):
+            try:
+                runs, unrecorded = record_interrupted(db_url), ""
+                break
+            except Exception as exc:  # exiting anyway: the next run finds this one dead and marks it
+                cause = getattr(exc, "orig", None) or exc  # the driver's one line, not the SQL
+                unrecorded = f" (not recorded now: {cause}; the next run will)"
+                time.sleep(0.2)
+                release_transactions()
         from pipeline.tempfiles import remove_leftovers
 
         with contextlib.suppress(Exception):
@@ -174,7 +196,8 @@ def stop_on_ctrl_c(db_url: str, out: Path, say: Callable[[str], object], quiet: 
     try:
         yield
     except KeyboardInterrupt:
-        stop_tasks()
+        if not stopping():  # once only: a second StopRun could land in a task's own rollback
+            stop_tasks()
         finish("Ctrl-C")
     finally:
         signal.signal(signal.SIGINT, previous)

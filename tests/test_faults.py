@@ -296,8 +296,21 @@ def test_ctrl_c_mid_run_stops_it_records_it_interrupted_and_leaves_only_whole_fi
     first_grid = re.compile(r"^\s+grid\s+\[1/\d+\]")  # fits done, grids being written: files at stake
     code, text = start_and_interrupt(command(big_batch, db, out), user_env(work_dir), first_grid.match)
     assert code == 130, text[-3000:]
-    assert re.search(r"interrupted \(Ctrl-C[^)]*\): run 1 recorded as interrupted;", text), text[-3000:]
+    recorded = re.search(r"interrupted \(Ctrl-C[^)]*\): run 1 recorded as interrupted;", text)
+    # rarely a stopped task still holds SQLite's write lock: then it says so, and the next start marks the run
+    later = re.search(r"interrupted \(Ctrl-C[^)]*\): run - recorded as interrupted \(not recorded now: "
+                      r"database is locked; the next run will\)", text)
+    assert recorded or later, text[-3000:]
     assert "Traceback" not in text and "completed" not in text.split("grid    [1/")[-1], text[-3000:]
+    if later:
+        assert run_status(db) == [(1, "running")]
+        from pipeline.db import make_engine, session_factory
+        from pipeline.runlog import mark_dead_runs
+
+        engine = make_engine(f"sqlite:///{db}")
+        with session_factory(engine).begin() as session:
+            assert mark_dead_runs(session) == [1]
+        engine.dispose()
     assert run_status(db) == [(1, "interrupted")]
     check_consistent(db, big_batch)
     assert_complete_files(out)
