@@ -199,7 +199,9 @@ class _Progress:
     def __call__(self, step: str, done: int, total: int, outcome) -> None:
         line = f"{outcome.subject} {outcome.status}"
         if self.bar is None:
-            if outcome.status != "skipped" or self.verbose:  # skips are counted in the summary
+            if outcome.status == "failed":  # its reason is printed once, in the summary
+                typer.echo(f"  {step:<7} [{done}/{total}] {line} (why: see FAILED in the summary below)")
+            elif outcome.status != "skipped" or self.verbose:  # skips are counted in the summary
                 typer.echo(f"  {step:<7} [{done}/{total}] {line}: {outcome.reason}")
             return
         if step not in self.tasks:
@@ -222,8 +224,9 @@ def _run_summary(steps) -> str:
         for reason, n in reasons.most_common(3):
             lines.append(f"{'':<12}skipped x{n}: {reason}")
         for s in mine:
-            if s.status == "failed":
-                lines.append(f"{'':<12}FAILED {s.subject}: {s.reason}")
+            if s.status == "failed":  # the one place a failure's reason is printed
+                reason = s.reason.removeprefix(f"{s.subject}: ")
+                lines.append(f"{'':<12}FAILED {s.subject}: {reason}")
     return "\n".join(lines)
 
 
@@ -249,18 +252,27 @@ def run(
     """
     from pipeline import db as dbmod
     from pipeline.fits.observations import LENGTH_UNITS_M
+    from pipeline.labformat import find_test_folders
 
     if fit_unit not in LENGTH_UNITS_M:
         raise typer.BadParameter(f"{fit_unit!r} is not one of {', '.join(LENGTH_UNITS_M)}", param_hint="--fit-unit")
-    if not data.exists():
-        typer.echo(f"error: data folder {data} does not exist (give one with --data)", err=True)
+    if dask:
+        from prefect_dask import DaskTaskRunner  # a missing extra is said before anything starts
+    url = _absolute_url(dbmod.resolve_url(db))
+    if not data.is_dir():
+        typer.echo(f"error: data folder {data} does not exist (looked for {data.resolve()}; give one with --data)",
+                   err=True)
         raise typer.Exit(2)
+    if not any(True for _ in find_test_folders([data])):
+        typer.echo(f"error: no test folder found under {data.resolve()} (a test folder holds test.toml, "
+                   "markers.csv and draws.csv)", err=True)
+        raise typer.Exit(1)
     problem = _unwritable(out)
     if problem:
         typer.echo(f"error: output folder {out} {problem} (choose another with --out)", err=True)
         raise typer.Exit(2)
-    url = _absolute_url(dbmod.resolve_url(db))
     typer.echo(f"database: {dbmod.display_url(url)}; data: {data}; output: {out}")
+    import contextlib
     import os
 
     if not verbose:  # Prefect still logs everything to its API (the UI names each scheme)
@@ -275,12 +287,12 @@ def run(
 
     flow_fn = flows.drawlab_run
     if dask:
-        from prefect_dask import DaskTaskRunner
-
         runner = (DaskTaskRunner(cluster_kwargs={"n_workers": 2, "processes": True, "threads_per_worker": 1})
                   if dask == "local" else DaskTaskRunner(address=dask))
         flow_fn = flow_fn.with_options(task_runner=runner)
-    with _Progress(verbose) as progress:
+    # Ctrl-C: outside the temporary server, so the server outlives the stop being recorded
+    with flows.stop_on_ctrl_c(url, out.resolve(), lambda m: typer.echo(m, err=True), quiet=not verbose), \
+            (contextlib.nullcontext() if server else flows.temporary_server()), _Progress(verbose) as progress:
         flows.PROGRESS_HOOKS.append(progress)
         try:
             result = flow_fn(data=str(data.resolve()), db_url=url, out=str(out.resolve()), replace=replace,
@@ -290,8 +302,17 @@ def run(
     from pipeline.analysis import default_fits
 
     steps = result["steps"]
+    if result.get("found_dead"):
+        dead = result["found_dead"]
+        typer.echo(f"run{'s' if len(dead) > 1 else ''} {', '.join(map(str, dead))} had stopped without finishing "
+                   "(process gone): recorded as interrupted")
     typer.echo(_run_summary(steps))
-    typer.echo(_summary_table(default_fits(dbmod.make_engine(url)), steps))
+    summary_engine = dbmod.make_engine(url)
+    try:
+        typer.echo(_summary_table(default_fits(summary_engine), steps))
+    finally:
+        summary_engine.dispose()
+    flows.close_engines()  # the database file alone now holds everything
     failed = sum(s.status == "failed" for s in steps)
     typer.echo(f"run {result['run_id']} {result['status']}: {failed} failed steps. "
                "Query the results with SQL, e.g. drawlab query \"SELECT * FROM scheme_fit\" (views: docs/views.md).")
@@ -332,11 +353,17 @@ def query(
     sql: Annotated[Optional[str], typer.Argument(help="One read-only SQL statement; omit to list the views.")] = None,
     db: DbOption = None,
     fmt: Annotated[str, typer.Option("--format", help="table, csv or json.")] = "table",
+    timeout: Annotated[
+        float, typer.Option("--timeout", min=0.0, help="Stop the query after this many seconds (0: no limit).")
+    ] = 30.0,
 ) -> None:
-    """Run one read-only SQL query on the results (writes, ATTACH, PRAGMA and a second statement are refused)."""
+    """Run one read-only SQL query on the results (writes, ATTACH, PRAGMA and a second statement are refused).
+
+    Exit status 0 done, 1 the database reported an error, 2 refused or stopped at --timeout.
+    """
     from pipeline.query import query_command
 
-    raise typer.Exit(query_command(sql, db, fmt))
+    raise typer.Exit(query_command(sql, db, fmt, timeout_s=timeout))
 
 
 @app.command()
@@ -540,7 +567,7 @@ def simulate(
     repetitions: Annotated[int, typer.Option(min=1, help="Tests per scheme.")] = 3,
     seed: Annotated[int, typer.Option(help="Seed of every random stream.")] = 2018,
     sigma: Annotated[float, typer.Option(min=0.0, help="Log-normal scatter of each marker's discharge.")] = 0.12,
-    step_mass: Annotated[float, typer.Option(min=1e-6, help="Nominal mass of a draw step [kg].")] = 2.0,
+    step_mass: Annotated[float, typer.Option(min=1e-6, help="Nominal mass of a draw step \\[kg].")] = 2.0,
     step_cv: Annotated[float, typer.Option(min=0.0, help="Log-normal scatter of a step's mass.")] = 0.05,
     scheme: Annotated[
         Optional[list[str]],
@@ -549,8 +576,15 @@ def simulate(
             "(repeatable; replaces the preset)."
         ),
     ] = None,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace test folders that already exist (refused otherwise).")
+    ] = False,
 ) -> None:
-    """Write synthetic tests in the lab's format from known parameters (seeded, byte-reproducible)."""
+    """Write synthetic tests in the lab's format from known parameters (seeded, byte-reproducible).
+
+    An existing test folder of the same name is never replaced without --overwrite: the
+    command then writes nothing and exits with status 2.
+    """
     from pipeline import simulate as sim
     from pipeline.theory import TwoZoneParams
 
@@ -567,7 +601,12 @@ def simulate(
     else:
         raise typer.BadParameter(f"unknown preset {preset!r} (known: table1)", param_hint="--preset")
     layout = sim.with_layout(sim.Layout(), sigma=sigma, step_mass_kg=step_mass, step_mass_cv=step_cv)
-    folders = sim.simulate_batch(out, specs, repetitions=repetitions, seed=seed, layout=layout)
+    try:
+        folders = sim.simulate_batch(out, specs, repetitions=repetitions, seed=seed, layout=layout,
+                                     overwrite=overwrite)
+    except sim.ExistingTestFolder as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
     typer.echo(f"wrote {len(folders)} tests of {len(specs)} schemes to {out} (truth in {out / 'TRUTH.csv'})")
 
 
