@@ -16,9 +16,10 @@ measured against in ``reference``:
   route (on each level, x where the numerical ln Q0 equals that of the apex, ln Q_F, also
   numerical); contouring a sampled ln Q0 grid (contourpy) at several resolutions against
   the direct solve. Error = largest horizontal distance [dm], relative to the IEZ half-width.
-- ``fit``: ``paper`` and ``censored`` across scatter sigma and marker row spacing, a few
-  seeds of three pooled repetitions each; errors are relative parameter errors against the
-  simulation's truth.
+- ``fit``: ``paper``, ``censored`` and ``robust`` across scatter sigma and marker row
+  spacing, a few seeds of three pooled repetitions each; errors are relative parameter
+  errors against the simulation's truth. Then the default fit's median time, clean and
+  with lab errors, with z_L given (target 150 ms) and estimated (target 2 s).
 - ``scaling``: simulate + ingest (temp SQLite) + analyse against tests and markers, and
   ln Q0 over n x n grids by the grid path (per-level factors, ``combine``) against a plain
   broadcast formula written here from the closed forms (values: largest |d ln Q0|; time);
@@ -334,7 +335,7 @@ def bench_fit(quick: bool) -> list[dict]:
         for spacing, per_side in spacings:
             layout = Layout(row_spacing_mm=spacing, markers_per_side=per_side, sigma=sigma)
             obs = [simulated_observations(spec, layout, [3 * s + k + 1 for k in range(3)]) for s in range(n_seeds)]
-            for method in ("paper", "censored"):
+            for method in ("paper", "censored", "robust"):
                 seconds, err_a, err_a1, err_b1, statuses = [], [], [], [], []
                 for o in obs:
                     t0 = time.perf_counter()
@@ -355,6 +356,39 @@ def bench_fit(quick: bool) -> list[dict]:
                                 sigma=sigma, row_spacing_mm=spacing, seeds=n_seeds, repetitions=3,
                                 max_rel_error_alpha1=worst[1], max_rel_error_beta1=worst[2],
                                 statuses={s: statuses.count(s) for s in sorted(set(statuses))}))
+    rows += bench_default_fit_time(spec, n_seeds)
+    return rows
+
+
+TARGET_FIT_GIVEN_S = 0.150  # one scheme's default fit, median, z_L given
+TARGET_FIT_ESTIMATED_S = 2.0  # the same with z_L estimated (the whole profile)
+
+
+def bench_default_fit_time(spec, n_seeds: int) -> list[dict]:
+    """Median wall and CPU time of one scheme's default fit (sample layout, three
+    repetitions), with z_L given and estimated, against the targets."""
+    from pipeline.fits import DEFAULT_METHOD, fit_scheme
+    from pipeline.simulate import Layout, contaminate_observations, simulated_observations
+
+    rows = []
+    for given, target in ((True, TARGET_FIT_GIVEN_S), (False, TARGET_FIT_ESTIMATED_S)):
+        wall, cpu, statuses = [], [], []
+        for s in range(n_seeds):
+            obs = simulated_observations(spec, Layout(), [100 + 3 * s + k for k in range(3)])
+            for o in (obs, contaminate_observations(obs, 0.02, 0.05, seed=s)):  # clean and with lab errors
+                t0, c0 = time.perf_counter(), time.process_time()
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    res = fit_scheme(o, DEFAULT_METHOD, spec.params.z_l if given else None)
+                wall.append(time.perf_counter() - t0)
+                cpu.append(time.process_time() - c0)
+                statuses.append(res.status)
+        label = "z_L given" if given else "z_L estimated"
+        rows.append(row("fit", f"{DEFAULT_METHOD} ({label})", None, obs.x.size, float(np.median(wall)), None,
+                        seconds_max=float(np.max(wall)), cpu_seconds=float(np.median(cpu)), seeds=n_seeds,
+                        statuses={k: statuses.count(k) for k in sorted(set(statuses))},
+                        target=f"median <= {target:g} s ({label})", target_met=bool(np.median(wall) <= target),
+                        load_average=list(os.getloadavg())))
     return rows
 
 
@@ -664,7 +698,11 @@ def report_targets(rows: list[dict]) -> bool:
         if "target" not in r:
             continue
         verdict = "MET" if r["target_met"] else "MISSED"
-        if r["case"] == "discharge":
+        if r["case"] == "fit":  # a speed target: reported, not enforced
+            print(f"target {verdict}: {r['method']} fit {r['target']}: median {1000 * r['seconds']:.0f} ms "
+                  f"(CPU {1000 * r['cpu_seconds']:.0f} ms, max {1000 * r['seconds_max']:.0f} ms), "
+                  f"load average {r['load_average'][0]:.2f}")
+        elif r["case"] == "discharge":
             print(f"target {verdict}: closed form {r['target']}: min speedup {r['speedup_min']:.0f}x; max |d ln Q0| "
                   f"{r['max_rel_error']:.2e} against the {r['reference']} ({r['n_error_points']} points), "
                   f"{r['max_float_error']:.2e} against the {REF_50_DIGITS}, i.e. closed form, float64 vs 50 digits")

@@ -177,20 +177,31 @@ def write_test(folder: Path, test: SimulatedTest) -> Path:
     return folder
 
 
+class ExistingTestFolder(FileExistsError):
+    """A test folder the batch would write already exists (and overwriting was not asked)."""
+
+
 def simulate_batch(out: Path, schemes: list[SchemeSpec], repetitions: int = 3, seed: int = 2018,
-                   layout: Layout = Layout()) -> list[Path]:
+                   layout: Layout = Layout(), overwrite: bool = False) -> list[Path]:
     """Write ``repetitions`` tests of every scheme under ``out`` plus ``TRUTH.csv``.
 
     Each test draws from its own stream ``default_rng([seed, scheme index, repetition])``,
-    so adding schemes or repetitions leaves the others unchanged.
+    so adding schemes or repetitions leaves the others unchanged. Raises
+    ``ExistingTestFolder`` before writing anything when one of the test folders exists,
+    unless ``overwrite``.
     """
-    out.mkdir(parents=True, exist_ok=True)
-    folders = []
+    tests = []
     for i, spec in enumerate(schemes):
         for rep in range(1, repetitions + 1):
             rng = np.random.default_rng([seed, i, rep])
-            test = simulate_test(spec, rep, layout, rng, date(2018, 5, 14) + timedelta(days=3 * len(folders)))
-            folders.append(write_test(out / test.meta["test_id"], test))
+            tests.append(simulate_test(spec, rep, layout, rng, date(2018, 5, 14) + timedelta(days=3 * len(tests))))
+    if not overwrite:
+        for test in tests:
+            if (out / test.meta["test_id"]).exists():
+                raise ExistingTestFolder(f"test folder {out / test.meta['test_id']} already exists; nothing was "
+                                         "written (give --overwrite to replace it, or choose another folder)")
+    out.mkdir(parents=True, exist_ok=True)
+    folders = [write_test(out / test.meta["test_id"], test) for test in tests]
     truth = "dip_deg,ore_width_mm,param_unit,alpha,beta,alpha1,beta1,f,z_l\n" + "".join(
         f"{s.dip_deg:g},{s.ore_width_mm:g},{s.param_unit},{s.params.alpha!r},{s.params.beta!r},"
         f"{s.params.alpha1!r},{s.params.beta1!r},{s.params.f!r},{s.params.z_l!r}\n"
@@ -222,10 +233,36 @@ def simulated_observations(spec: SchemeSpec, layout: Layout, seeds, unit: str = 
     """Pooled MarkerObservations of one repetition per seed (for recovery tests and benchmarks)."""
     from pipeline.fits.observations import MarkerObservations
 
-    parts = []
+    parts, cum = [], []
+    per_kg = 1.0 / (layout.bulk_density_kg_m3 * layout.model_thickness_mm * 1e-3)
     for i, seed in enumerate(seeds):
         test = simulate_test(spec, i + 1, layout, np.random.default_rng(seed))
         lo, hi = discharge_intervals_m2(test, layout)
-        parts.append((test.x0_mm * 1e-3, test.z0_mm * 1e-3, lo, hi, np.full(lo.size, i)))
-    x, z, lo, hi, idx = (np.concatenate(v) for v in zip(*parts))
-    return MarkerObservations.from_si(x, z, lo, hi, idx, spec.dip_deg, unit)
+        parts.append((test.x0_mm * 1e-3, test.z0_mm * 1e-3, lo, hi, np.full(lo.size, i), test.step,
+                      np.array(test.marker_id, object)))
+        cum.append(np.cumsum(test.mass_kg) * per_kg)
+    x, z, lo, hi, idx, step, ids = (np.concatenate(v) for v in zip(*parts))
+    return MarkerObservations.from_si(x, z, lo, hi, idx, spec.dip_deg, unit, step=step, cum_m2=cum, marker_id=ids)
+
+
+def contaminate_observations(obs, misread: float, lost: float, seed: int):
+    """A copy of ``obs`` with lab errors (pure, seeded): a share ``misread`` of the drawn
+    markers get a step drawn uniformly from their test's steps, then a share ``lost`` of
+    the drawn markers are recorded as never drawn. Intervals follow the recorded steps.
+    """
+    from dataclasses import replace as _replace
+
+    rng = np.random.default_rng(seed)
+    step, lo, hi = obs.step.copy(), obs.ln_lo.copy(), obs.ln_hi.copy()
+    drawn = np.flatnonzero(obs.drawn)
+    n_steps = obs.n_steps().astype(int)
+    wrong = rng.choice(drawn, size=int(round(misread * drawn.size)), replace=False)
+    step[wrong] = rng.integers(1, n_steps[wrong] + 1)
+    gone = rng.choice(drawn, size=int(round(lost * drawn.size)), replace=False)
+    step[gone] = 0
+    for i in np.flatnonzero(step != obs.step):
+        cum = obs.ln_cum[obs.test_index[i]]
+        k = step[i]
+        lo[i] = cum[-1] if k == 0 else (cum[k - 2] if k > 1 else -np.inf)
+        hi[i] = np.inf if k == 0 else cum[k - 1]
+    return _replace(obs, ln_lo=lo, ln_hi=hi, step=step)

@@ -24,7 +24,7 @@ from models.analysis import FitResult as FitRow
 from pipeline.analysis import analyse_database
 from pipeline.db import make_engine
 from pipeline.grids import GridCounters, compute_grid, skip_cutoff
-from pipeline.gridstore import (grid_command, grid_path, read_all_inputs, write_default_grids, write_grid,
+from pipeline.gridstore import (SceneError, grid_command, grid_path, read_all_inputs, write_default_grids, write_grid,
                                 write_scheme_grid)
 from pipeline.ingest import ingest_paths
 from pipeline.scene import VARIABLES, Scene, default_scene
@@ -246,7 +246,7 @@ def database(tmp_path_factory):
     ingest_paths(engine, [folder / "batch"], echo=quiet, echo_err=quiet)
     analyse_database(engine, echo=quiet)
     with engine.begin() as c:
-        c.execute(text("INSERT INTO scheme (dip_deg, ore_width_m) VALUES (40.0, 0.3)"))
+        c.execute(text("INSERT INTO scheme (dip_deg, ore_width_m, label) VALUES (40.0, 0.3, 'D40-W30')"))
     engine.dispose()
     return folder / "drawlab.db"
 
@@ -271,7 +271,7 @@ def test_written_file_passes_cf_check_and_carries_provenance_and_points(db, tmp_
     with xr.open_dataset(path) as ds:
         a = ds.attrs
         assert a["Conventions"] == "CF-1.8" and "Zhang, Tao & Zhu" in a["references"]
-        assert a["fit_method"] == "censored" and a["length_unit"] == "dm" and a["dip_deg"] == 55.0
+        assert a["fit_method"] == "robust" and a["length_unit"] == "dm" and a["dip_deg"] == 55.0
         assert a["alpha"] == inputs.params.alpha and a["z_l"] == inputs.params.z_l
         assert a["tests_content_sha256"].split() == list(inputs.tests_content_sha256) and len(inputs.test_ids) == 2
         assert {"title", "source", "history", "drawlab_version", "scene_key", "parameters_sha256"} <= set(a)
@@ -325,13 +325,14 @@ def test_write_scheme_grid_as_the_flow_calls_it(db, tmp_path):
 def test_grid_command(db, tmp_path, capsys):
     url = str(db.url)
     scene = tmp_path / "scene.toml"
-    scene.write_text('x_count = 64\nz_count = 32\nvariables = ["log_discharge", "iez"]\nheights = [1.0, 3.0]\n')
+    scene.write_text('name = "coarse"\nx_count = 64\nz_count = 32\nvariables = ["log_discharge", "iez"]\n'
+                     'heights = [1.0, 3.0]\n')
     assert grid_command("D55-W40", scene, url, tmp_path / "out") == 0
-    with xr.open_dataset(grid_path(tmp_path / "out", 55, 0.4)) as ds:
+    with xr.open_dataset(grid_path(tmp_path / "out", 55, 0.4, "coarse")) as ds:
         assert ds.sizes["x"] == 64 and ds.sizes["z"] == 32 and set(ds.height_of_draw.values) == {1.0, 3.0}
         assert "velocity_x" not in ds
     assert grid_command("D55-W40", scene, url, tmp_path / "out", z_count=40) == 0  # override after the file
-    with xr.open_dataset(grid_path(tmp_path / "out", 55, 0.4)) as ds:
+    with xr.open_dataset(grid_path(tmp_path / "out", 55, 0.4, "coarse")) as ds:
         assert ds.sizes["z"] == 40
     assert grid_command("D40-W30", None, url, tmp_path / "out") == 1  # no usable fit
     assert grid_command("D10-W10", None, url, tmp_path / "out") == 2
@@ -395,3 +396,30 @@ def test_grid_path_names_dip_and_width():
 def test_scene_in_another_unit_is_refused():
     with pytest.raises(ValueError, match="cm"):
         compute_grid(TwoZoneParams(1, 1, 1, 1, 1, 1, 60), SCENE.replace(length_unit="cm"), length_unit="dm")
+
+
+def test_a_scene_grid_has_its_own_name_and_the_run_never_replaces_it(db, tmp_path):
+    fitted = read_all_inputs(db)[0].scheme_id
+    scene = tmp_path / "fine.toml"
+    scene.write_text('name = "fine"\nx_count = 70\nz_count = 60\n')
+    mine = write_scheme_grid(db, fitted, tmp_path / "grids", scene_file=scene)
+    assert mine.path == grid_path(tmp_path, 55, 0.4, "fine")
+    assert mine.path == tmp_path / "grids" / "scene-fine" / "drawlab_grid_dip55_width0.40m.nc"
+    before = os.stat(mine.path)
+    run_grid = write_scheme_grid(db, fitted, tmp_path / "grids")  # what `drawlab run` writes
+    assert run_grid.status == "written" and run_grid.path == grid_path(tmp_path, 55, 0.4) != mine.path
+    after = os.stat(mine.path)
+    assert (after.st_mtime_ns, after.st_ino) == (before.st_mtime_ns, before.st_ino)
+    with xr.open_dataset(mine.path) as ds:
+        assert (ds.sizes["x"], ds.sizes["z"]) == (70, 60)
+    unnamed = tmp_path / "unnamed.toml"
+    unnamed.write_text("x_count = 71\n")
+    other = write_scheme_grid(db, fitted, tmp_path / "grids", scene_file=unnamed)
+    with xr.open_dataset(other.path) as ds:  # named by the start of its scene key
+        assert other.path.parent.name == f"scene-{ds.attrs['scene_key'][:12]}" and ds.sizes["x"] == 71
+    overridden = write_scheme_grid(db, fitted, tmp_path / "grids", scene_overrides={"z_count": 33})
+    assert overridden.path.parent.name.startswith("scene-") and overridden.path not in (mine.path, other.path)
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "../up"\n')
+    with pytest.raises(SceneError, match="bad.toml: name must be"):
+        write_scheme_grid(db, fitted, tmp_path / "grids", scene_file=bad)

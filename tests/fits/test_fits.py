@@ -41,7 +41,7 @@ def test_paper_fit_runs_the_two_zones_in_turn(pooled):
     assert res.usable, res.message
     assert res.estimate["alpha"] == pytest.approx(SPEC.params.alpha, rel=0.05)
     assert res.estimate["beta"] == pytest.approx(SPEC.params.beta, rel=0.05)
-    assert "zone A" in res.message and "zone B" in res.message
+    assert res.status == "ok" and res.message == ""  # a good fit says nothing more
 
 
 def test_z_l_is_estimated_within_one_marker_level_when_not_given(pooled):
@@ -77,7 +77,7 @@ def test_degenerate_data_give_a_failed_result_with_a_reason(pooled, case, method
     assert res.status == "failed" and res.message
     assert all(math.isnan(v) for v in res.estimate.values())
     if case == "all zone A":  # estimating z_L may split them into two zones: a fit, not a crash
-        assert estimated.status in ("ok", "boundary", "failed") and estimated.message
+        assert estimated.status in ("ok", "suspect", "failed")
     else:
         assert estimated.status == "failed" and estimated.message
 
@@ -85,3 +85,33 @@ def test_degenerate_data_give_a_failed_result_with_a_reason(pooled, case, method
 def test_unknown_method_is_refused():
     with pytest.raises(ValueError, match="unknown fit method"):
         fit_scheme(simulated_observations(SPEC, Layout(), [1]), "magic", 2.0)
+
+
+@pytest.mark.parametrize("method", ["censored", "robust"])
+def test_an_estimated_z_l_widens_the_other_intervals_and_has_its_own(pooled, method):
+    estimated = fit_scheme(pooled, method, None)
+    at_best = fit_scheme(pooled, method, estimated.z_l)  # the same level, taken as known
+    assert estimated.status == "ok", estimated.message
+    assert estimated.z_l_low < estimated.z_l < estimated.z_l_high
+    assert estimated.z_l_high - estimated.z_l_low < 1.0  # dm: the profile is informative
+    wider = 0
+    for name in (*FLOW_PARAMETERS, "sigma"):
+        assert estimated.estimate[name] == pytest.approx(at_best.estimate[name], rel=1e-3)
+        w_est = math.log(estimated.ci_high[name] / estimated.ci_low[name])
+        w_given = math.log(at_best.ci_high[name] / at_best.ci_low[name])
+        assert w_est >= w_given * (1 - 1e-3), name
+        wider += w_est > w_given * 1.01
+    assert wider >= 1  # z_L's uncertainty reaches at least one parameter
+
+
+def test_the_paper_fit_model_at_a_huge_step_warns_nothing():
+    """LM may try ln alpha = 800: exp overflows to inf inside the fit, silently."""
+    from pipeline.fits.paper import _model
+
+    obs = simulated_observations(SPEC, Layout(), [1])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        mu, jac = _model(np.array([800.0, 0.0]), ("alpha", "beta"), dict(alpha1=1.0, beta1=1.0, f=1.0),
+                         obs.x, obs.z, 2.2, 55.0)
+    assert mu.shape == obs.x.shape and jac.shape == (obs.x.size, 2)
+    assert np.all(np.isnan(mu)) and np.all(jac == 0)  # no model there: LM backs off
