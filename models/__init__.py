@@ -1,6 +1,6 @@
 """drawlab's database schema: tables (ORM) and views. Lengths in m, masses in kg."""
 
-from models.analysis import FitResult, IEZBoundaryPoint, IEZComparison, SuspectMarker
+from models.analysis import FitResult, IEZBoundaryPoint, IEZComparison, LawFitRow, SuspectMarker
 from models.base import NAMING_CONVENTION, Base
 from models.tables import (
     ID_MAX_LENGTH,
@@ -24,6 +24,7 @@ __all__ = [
     "FitResult",
     "IEZBoundaryPoint",
     "IEZComparison",
+    "LawFitRow",
     "DrawStep",
     "ID_MAX_LENGTH",
     "MARKER_DISCHARGE",

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import datetime as dt
 
-from sqlalchemy import Boolean, CheckConstraint, DateTime, Float, ForeignKey, Integer, String, Text, false
+from sqlalchemy import Boolean, CheckConstraint, DateTime, Float, ForeignKey, Integer, String, Text, UniqueConstraint, false
 from sqlalchemy.orm import Mapped, mapped_column
 
 from models.base import Base
@@ -145,3 +145,37 @@ class SuspectMarker(Base):
     expected_step_low: Mapped[int | None] = mapped_column(Integer)  # steps the model expects it in
     expected_step_high: Mapped[int | None] = mapped_column(Integer)  # NULL: beyond the last step
     probability: Mapped[float] = mapped_column(Float)  # posterior probability of ``kind``
+
+
+class LawFitRow(Base):
+    """One flow law fitted to a scheme's pooled markers, and its place in the comparison.
+
+    ``parameters`` is JSON text: {name: {"estimate": value, "se": value}} in ``length_unit``
+    (null where unknown). The comparison is ``pipeline.comparison`` (docs/laws.md).
+    """
+
+    __tablename__ = "law_fit"
+    __table_args__ = (
+        CheckConstraint("status IN ('ok', 'suspect', 'boundary', 'failed')", name="status_valid"),
+        UniqueConstraint("scheme_id", "model"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    scheme_id: Mapped[int] = mapped_column(ForeignKey("scheme.id", ondelete="CASCADE"), index=True)
+    model: Mapped[str] = mapped_column(String(16))  # two_zone | one_zone | kinematic | ellipse
+    length_unit: Mapped[str] = mapped_column(String(8))
+    n_parameters: Mapped[int] = mapped_column(Integer)  # everything fitted, sigma and contamination included
+    n_observations: Mapped[int] = mapped_column(Integer)  # markers
+    loglik: Mapped[float | None] = mapped_column(Float)
+    aic: Mapped[float | None] = mapped_column(Float)
+    bic: Mapped[float | None] = mapped_column(Float)
+    delta_aic: Mapped[float | None] = mapped_column(Float)
+    akaike_weight: Mapped[float] = mapped_column(Float)  # 0 for a failed fit
+    preferred: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false())
+    lrt_against: Mapped[str | None] = mapped_column(String(16))  # the law this one is nested in
+    lrt_p_value: Mapped[float | None] = mapped_column(Float)
+    status: Mapped[str] = mapped_column(String(16))
+    message: Mapped[str] = mapped_column(Text)
+    parameters: Mapped[str] = mapped_column(Text)  # JSON
+    inputs_sha256: Mapped[str] = mapped_column(String(64))
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utc_now)

@@ -148,3 +148,28 @@ ANALYSIS_VIEWS_V2 = (
     ("iez_agreement", IEZ_AGREEMENT_V2),
     ("suspect_marker", SUSPECT_MARKER_V1),
 )
+
+# schema 0004: every flow law fitted to a scheme, ranked (pipeline.comparison, docs/laws.md)
+MODEL_COMPARISON_V1 = """
+CREATE VIEW model_comparison AS
+SELECT
+    s.dip_deg AS dip_deg,
+    s.ore_width_m AS ore_width_m,
+    s.label AS scheme,
+    lf.model AS model,
+    lf.n_parameters AS n_parameters,
+    lf.loglik AS loglik,
+    lf.aic AS aic,
+    lf.bic AS bic,
+    lf.delta_aic AS delta_aic,
+    lf.akaike_weight AS akaike_weight,
+    lf.preferred AS preferred,
+    lf.lrt_against AS lrt_against,
+    lf.lrt_p_value AS lrt_p_value,
+    lf.status AS status,
+    lf.message AS message
+FROM law_fit lf
+JOIN scheme s ON s.id = lf.scheme_id
+"""
+
+COMPARISON_VIEWS_V1 = (("model_comparison", MODEL_COMPARISON_V1),)

@@ -1,6 +1,7 @@
 """Analysis of a scheme: fits, experimental and theoretical IEZ, their agreement.
 
-``analyse_scheme`` is pure (observations in, results out). ``load_scheme`` and
+``analyse_scheme`` is pure (observations in, results out); it also compares the flow
+laws (``pipeline.comparison``). ``load_scheme`` and
 ``store_analysis`` move data between it and the database; they take a session and
 never commit. ``analyse_database`` runs every scheme whose inputs changed, one
 transaction each. Positions are stored in m; parameters in the fit's length unit.
@@ -8,6 +9,7 @@ transaction each. Positions are stored in m; parameters in the fit's length unit
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Callable
@@ -19,7 +21,8 @@ from sqlalchemy.orm import Session
 
 from models import MARKER_DISCHARGE, DrawStep, Scheme, Test
 from models.analysis import FitResult as FitRow
-from models.analysis import IEZBoundaryPoint, IEZComparison, SuspectMarker
+from models.analysis import IEZBoundaryPoint, IEZComparison, LawFitRow, SuspectMarker
+from pipeline.comparison import LawFit, compare_laws
 from pipeline.contours import agreement, experimental_iez, level_contours
 from pipeline.fits import DEFAULT_METHOD, METHODS, FitResult, MarkerObservations, fit_scheme
 from pipeline.fits.observations import LENGTH_UNITS_M
@@ -86,7 +89,9 @@ class SchemeAnalysis:
     iez: list[IEZSet] = field(default_factory=list)
     agreement: list[tuple[str, object]] = field(default_factory=list)  # (method, contours.Agreement)
     notes: list[str] = field(default_factory=list)
+    laws: list[LawFit] = field(default_factory=list)  # every flow law, ranked (pooled markers)
     fit_seconds: float = 0.0
+    comparison_seconds: float = 0.0  # the flow laws other than the default fit
     contour_seconds: float = 0.0  # contours, theoretical IEZ and agreement
 
     def pooled(self, method: str) -> FitResult | None:
@@ -114,14 +119,19 @@ def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS) -> Schem
                 rep.z_l_source = "estimated" if pooled.z_l_source == "estimated" else "given"
             out.fits.append((i, rep))
 
+    t_laws = time.perf_counter()
+    # the default fit is the two-zone law of the comparison: reused, not refitted
+    out.laws = compare_laws(obs, z_l, two_zone_fit=out.pooled(DEFAULT_METHOD))
+    out.comparison_seconds = time.perf_counter() - t_laws
+
     reference = out.pooled(DEFAULT_METHOD) if DEFAULT_METHOD in methods else out.pooled(methods[0])
     if reference is None or not reference.usable:
         reference = next((f for i, f in out.fits if i is None and f.usable), None)
     if reference is None:
         out.notes.append("no usable fit: no contours")
-        out.fit_seconds = time.perf_counter() - t0
+        out.fit_seconds = time.perf_counter() - t0 - out.comparison_seconds
         return out
-    out.fit_seconds = time.perf_counter() - t0
+    out.fit_seconds = time.perf_counter() - t0 - out.comparison_seconds
     sigma, z_l_fit = reference.estimate["sigma"], reference.z_l
     for index in [None, *range(len(data.tests))]:
         part = obs if index is None else obs.subset(obs.test_index == index)
@@ -148,7 +158,7 @@ def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS) -> Schem
             zs = exp.z[sel_e]
             t_left, t_right = iez_outline(h, zs, p)
             out.agreement.append((method, agreement(h, zs, exp.x_left[sel_e], exp.x_right[sel_e], t_left, t_right)))
-    out.contour_seconds = time.perf_counter() - t0 - out.fit_seconds
+    out.contour_seconds = time.perf_counter() - t0 - out.fit_seconds - out.comparison_seconds
     return out
 
 
@@ -226,6 +236,17 @@ def _fit_row(data: SchemeData, index: int | None, fit: FitResult, unit: str, inp
     return row
 
 
+def _law_row(data: SchemeData, lf: LawFit, unit: str, inputs: str) -> dict:
+    return dict(
+        scheme_id=data.scheme_id, model=lf.model, length_unit=unit, n_parameters=lf.n_parameters,
+        n_observations=lf.n_observations, loglik=_none_if_nan(lf.loglik), aic=_none_if_nan(lf.aic),
+        bic=_none_if_nan(lf.bic), delta_aic=_none_if_nan(lf.delta_aic), akaike_weight=float(lf.akaike_weight),
+        preferred=bool(lf.preferred), lrt_against=lf.lrt_against, lrt_p_value=_none_if_nan(lf.lrt_p_value),
+        status=lf.status, message=lf.message or "", parameters=json.dumps(lf.parameters(), sort_keys=True),
+        inputs_sha256=inputs,
+    )
+
+
 def store_analysis(session: Session, data: SchemeData, result: SchemeAnalysis, unit: str) -> None:
     """Replace the scheme's derived rows with ``result`` (no commit).
 
@@ -233,9 +254,11 @@ def store_analysis(session: Session, data: SchemeData, result: SchemeAnalysis, u
     """
     session.execute(delete(SuspectMarker).where(SuspectMarker.fit_id.in_(
         select(FitRow.id).where(FitRow.scheme_id == data.scheme_id))))
-    for table in (FitRow, IEZBoundaryPoint, IEZComparison):
+    for table in (FitRow, IEZBoundaryPoint, IEZComparison, LawFitRow):
         session.execute(delete(table).where(table.scheme_id == data.scheme_id))
     inputs = data.inputs_sha256(unit)
+    if result.laws:
+        session.execute(LawFitRow.__table__.insert(), [_law_row(data, lf, unit, inputs) for lf in result.laws])
     suspects = []
     for i, f in result.fits:
         row = _fit_row(data, i, f, unit, inputs)

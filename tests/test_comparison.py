@@ -137,3 +137,29 @@ def test_ellipse_data_with_z_l_estimated_compare_without_a_crash():
     fits = compare_laws(_obs("ellipse"), None, ("two_zone", "ellipse"))
     assert [lf.model for lf in fits if lf.preferred] == ["ellipse"]
     assert fits[0].n_parameters == 7 + P and (fits[0].usable or fits[0].message)
+
+
+def _misread(obs, share=0.05, seed=0):
+    """The same markers with ``share`` of the drawn ones recorded in another marker's step."""
+    rng = np.random.default_rng(seed)
+    drawn = np.flatnonzero(obs.drawn & (obs.test_index == 0))
+    pick = rng.choice(drawn, max(2, int(share * drawn.size)), replace=False)
+    lo, hi = obs.ln_lo.copy(), obs.ln_hi.copy()
+    lo[pick], hi[pick] = lo[np.roll(pick, 1)], hi[np.roll(pick, 1)]
+    return type(obs)(obs.x, obs.z, lo, hi, obs.test_index, obs.dip_deg, obs.unit)
+
+
+def test_every_law_shares_the_default_fits_contamination_terms():
+    assert uses_contamination()  # the default fit is robust: the comparison must follow it
+    clean = _obs("one_zone")
+    with_terms = fit_law(make_law("one_zone"), clean)
+    without = fit_law(make_law("one_zone"), clean, contamination=False)
+    assert with_terms.n_parameters == without.n_parameters + 2 == 5
+    assert {"p_misread", "p_lost"} <= set(with_terms.estimate)
+    # nested at p = 0: the contaminated likelihood is never worse, and on clean records barely better
+    assert without.loglik - 1e-3 <= with_terms.loglik <= without.loglik + 3.0
+    dirty = _misread(clean)
+    fits = {lf.model: lf for lf in compare_laws(dirty, Z_L)}
+    assert fits["one_zone"].preferred
+    assert fits["one_zone"].estimate["p_misread"] > 0.005
+    assert fits["one_zone"].estimate["alpha"] == pytest.approx(TRUTH["one_zone"][0], rel=0.05)
