@@ -256,14 +256,19 @@ def read_scene_file(path: Path) -> tuple[str | None, dict]:
     return name, values
 
 
-def scene_name(scene: Scene, scene_file: Path | None = None, scene_overrides: dict | None = None) -> str | None:
-    """The name a non-default scene's grid files carry: the file's ``name``, else the
-    start of the scene's key; None for the default scene (no file, no overrides)."""
+def scene_name(scene_file: Path | None = None, scene_overrides: dict | None = None) -> str | None:
+    """The name a non-default scene's grid files carry: the file's ``name``, else the start
+    of a hash of what was asked for (the file's keys and the overrides), so that every
+    scheme's grid of one request shares one folder; None for the default scene."""
+    import hashlib
+    import json
+
     overrides = {k: v for k, v in (scene_overrides or {}).items() if v is not None}
     if scene_file is None and not overrides:
         return None
-    name = read_scene_file(scene_file)[0] if scene_file is not None else None
-    return name or scene.key()[:SCENE_HASH_CHARS]
+    name, values = read_scene_file(scene_file) if scene_file is not None else (None, {})
+    asked = json.dumps({"scene": values, "overrides": overrides}, sort_keys=True, default=str)
+    return name or hashlib.sha256(asked.encode()).hexdigest()[:SCENE_HASH_CHARS]
 
 
 def scene_for(inputs: SchemeGridInputs, scene_file: Path | None = None, scene_overrides: dict | None = None) -> Scene:
@@ -309,7 +314,7 @@ def write_scheme_grid(bind: Engine | Session, scheme_id: int, grids_dir: Path | 
         return GridOutcome(inputs.label, inputs.dip_deg, inputs.ore_width_m, "skipped-no-fit", None,
                            time.perf_counter() - t0, reason)
     scene = scene_for(inputs, scene_file, scene_overrides)
-    name = scene_name(scene, scene_file, scene_overrides)
+    name = scene_name(scene_file, scene_overrides)
     path = Path(grids_dir) / grid_path(".", inputs.dip_deg, inputs.ore_width_m, name).relative_to("grids")
     work = GridCounters()
     status = write_grid_if_changed(inputs, scene, path, force=force, counters=work)

@@ -74,7 +74,7 @@ def write_grid(path, dip, label, x, z, heights, n_points, alpha):
 
 @pytest.fixture(scope="module")
 def grids_dir(db_path, tmp_path_factory):
-    """Both schemes' default grids as `drawlab run` writes them (a smaller scene): different x ranges."""
+    """Both schemes' grids of a smaller scene (different x ranges), in that scene's own folder."""
     out = tmp_path_factory.mktemp("out")
     engine = make_engine(f"sqlite:///{db_path}")
     try:
@@ -82,7 +82,9 @@ def grids_dir(db_path, tmp_path_factory):
     finally:
         engine.dispose()
     assert [o.status for o in outcomes] == ["written", "written"]
-    return out / "grids"
+    folders = {o.path.parent for o in outcomes}
+    assert len(folders) == 1  # a scene's grids share its folder
+    return folders.pop()
 
 
 def read_back(path, fmt):

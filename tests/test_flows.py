@@ -159,13 +159,13 @@ def test_unchanged_rerun_leaves_grid_files_untouched(batch, tmp_path):
 
 
 def _default_fit_of_50_degrees(monkeypatch, change):
-    """Make the pooled default (censored) fit of the 50-degree scheme come back changed."""
+    """Make the pooled default fit of the 50-degree scheme come back changed."""
     import pipeline.analysis as analysis
 
     real = analysis.fit_scheme
 
-    def fit(obs, method, z_l=None):
-        result = real(obs, method, z_l)
+    def fit(obs, method, z_l=None, **options):
+        result = real(obs, method, z_l, **options)
         pooled = obs.dip_deg == 50.0 and len(set(obs.test_index.tolist())) > 1
         return change(result) if pooled and method == analysis.DEFAULT_METHOD else result
 
@@ -179,7 +179,9 @@ def test_a_failed_default_fit_is_a_failed_step_and_the_run_completed_with_failur
                                                              n_tests=r.n_tests))
     result, db_url = run(batch, tmp_path)
     fits = {s.subject: (s.status, s.reason) for s in result["steps"] if s.step == "fit"}
-    assert fits["D50-W40"] == ("failed", "D50-W40: censored fit failed: injected: no convergence")
+    from pipeline.fits import DEFAULT_METHOD
+
+    assert fits["D50-W40"] == ("failed", f"D50-W40: {DEFAULT_METHOD} fit failed: injected: no convergence")
     assert fits["D55-W32"][0] == "ran"
     assert result["status"] == "completed_with_failures"
     with make_engine(db_url).connect() as c:
@@ -191,10 +193,13 @@ def test_a_failed_default_fit_is_a_failed_step_and_the_run_completed_with_failur
 def test_a_suspect_default_fit_ran_and_says_it_is_suspect(batch, tmp_path, monkeypatch):
     import dataclasses
 
-    _default_fit_of_50_degrees(monkeypatch, lambda r: dataclasses.replace(r, status="boundary"))
+    from pipeline.fits import DEFAULT_METHOD
+
+    _default_fit_of_50_degrees(monkeypatch, lambda r: dataclasses.replace(r, status="suspect",
+                                                                          message="at a bound: beta1"))
     result, _ = run(batch, tmp_path)
     fits = {s.subject: (s.status, s.reason) for s in result["steps"] if s.step == "fit"}
-    assert fits["D50-W40"][0] == "ran" and "censored fit boundary, suspect" in fits["D50-W40"][1]
+    assert fits["D50-W40"] == ("ran", f"{DEFAULT_METHOD} fit suspect: at a bound: beta1")
     assert "suspect" not in fits["D55-W32"][1]
     assert result["status"] == "completed"
 

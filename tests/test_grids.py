@@ -25,7 +25,7 @@ from pipeline.analysis import analyse_database
 from pipeline.db import make_engine
 from pipeline.grids import GridCounters, compute_grid, skip_cutoff
 from pipeline.gridstore import (SceneError, grid_command, grid_path, read_all_inputs, write_default_grids, write_grid,
-                                write_scheme_grid)
+                                scene_name, write_scheme_grid)
 from pipeline.ingest import ingest_paths
 from pipeline.scene import VARIABLES, Scene, default_scene
 from pipeline.simulate import simulate_batch, table1_schemes
@@ -415,10 +415,12 @@ def test_a_scene_grid_has_its_own_name_and_the_run_never_replaces_it(db, tmp_pat
     unnamed = tmp_path / "unnamed.toml"
     unnamed.write_text("x_count = 71\n")
     other = write_scheme_grid(db, fitted, tmp_path / "grids", scene_file=unnamed)
-    with xr.open_dataset(other.path) as ds:  # named by the start of its scene key
-        assert other.path.parent.name == f"scene-{ds.attrs['scene_key'][:12]}" and ds.sizes["x"] == 71
+    with xr.open_dataset(other.path) as ds:  # named by a hash of what was asked, the same for every scheme
+        assert other.path.parent.name == f"scene-{scene_name(unnamed)}" and ds.sizes["x"] == 71
+    assert scene_name(unnamed) != scene_name(None, {"x_count": 71}) != scene_name(None, {"x_count": 72})
     overridden = write_scheme_grid(db, fitted, tmp_path / "grids", scene_overrides={"z_count": 33})
-    assert overridden.path.parent.name.startswith("scene-") and overridden.path not in (mine.path, other.path)
+    assert overridden.path.parent.name == f"scene-{scene_name(None, {'z_count': 33})}"
+    assert overridden.path not in (mine.path, other.path)
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "../up"\n')
     with pytest.raises(SceneError, match="bad.toml: name must be"):

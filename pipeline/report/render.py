@@ -20,6 +20,7 @@ import jinja2
 from pipeline import __version__
 from pipeline.report.data import ReportData
 from pipeline.report.document import Document, build_document
+from pipeline.tempfiles import temporary_name
 
 TEMPLATES = Path(__file__).with_name("templates")
 
@@ -95,9 +96,13 @@ def stored_report_key(html_path: Path) -> str | None:
 
 def _write_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename (never half a file)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    tmp = temporary_name(path)  # names its host and process, so a leftover can be removed
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def write_report(data: ReportData, out_dir: Path) -> tuple[Path, Path]:
