@@ -3,9 +3,9 @@
 For every law and seed, a scheme of three repetitions is simulated with the sample-data
 layout (sigma = 0.12, ``pipeline.laws.simulate``) from one of the law's parameter sets
 (two_zone and one_zone from Table 1, in dm; kinematic and ellipse ours), with the scheme's
-z_L given. ``compare_laws`` fits every law; the preferred law (smallest AIC) is counted
+z_L given. ``compare_laws`` fits every law; the preferred law (smallest BIC) is counted
 against the generating one. Prints the confusion table, the share of correct choices per
-law, the same table had the smallest BIC been preferred (for reference only), and the
+law, the same table had the smallest AIC been preferred (for comparison), and the
 time every law but two_zone adds to a scheme's analysis (two_zone is the analysis's fit).
 
     python benchmarks/bench_laws.py --seeds 20 [--json out/bench_laws.json]
@@ -47,9 +47,9 @@ def run(seeds: int) -> list[dict]:
             fits = compare_laws(obs, z_l)
             seconds = time.perf_counter() - t0
             usable = [lf for lf in fits if lf.usable]
-            by_bic = min(usable, key=lambda lf: (lf.bic, lf.n_parameters)).model if usable else None
+            by_aic = min(usable, key=lambda lf: (lf.aic, lf.n_parameters)).model if usable else None
             rows.append(dict(truth=truth, seed=seed, theta=list(theta), dip_deg=dip, z_l=z_l,
-                             preferred=next((lf.model for lf in fits if lf.preferred), None), preferred_bic=by_bic,
+                             preferred=next((lf.model for lf in fits if lf.preferred), None), preferred_aic=by_aic,
                              seconds=seconds,
                              added_seconds=sum(lf.seconds for lf in fits if lf.model != "two_zone"),
                              fits={lf.model: dict(status=lf.status, loglik=lf.loglik, delta_aic=lf.delta_aic,
@@ -68,10 +68,10 @@ def confusion(rows: list[dict], key: str) -> None:
 
 
 def summarise(rows: list[dict]) -> None:
-    print(f"preferred = smallest AIC ({len(rows)} schemes, columns: the preferred law; None: no usable fit)")
+    print(f"preferred = smallest BIC ({len(rows)} schemes, columns: the preferred law; None: no usable fit)")
     confusion(rows, "preferred")
-    print("\nfor reference: had the smallest BIC been preferred")
-    confusion(rows, "preferred_bic")
+    print("\nfor comparison: had the smallest AIC been preferred")
+    confusion(rows, "preferred_aic")
     failed = {n: sum(r["fits"][n]["status"] == "failed" for r in rows) for n in LAW_NAMES}
     print("\nfailed fits per law:", ", ".join(f"{n} {k}" for n, k in failed.items()))
     added = np.array([r["added_seconds"] for r in rows])

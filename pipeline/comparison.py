@@ -265,7 +265,13 @@ def compare_laws(observations: MarkerObservations, z_l: float | None, laws=LAW_N
 
 
 def rank(fits: list[LawFit]) -> list[LawFit]:
-    """Fill in AIC, BIC, ΔAIC, Akaike weights, the preferred law and the nested LRTs."""
+    """Fill in AIC, BIC, ΔAIC, Akaike weights, the preferred law and the nested LRTs.
+
+    The preferred law has the smallest BIC: between nested laws AIC picks the larger one
+    whenever the likelihood ratio exceeds e^(extra parameters) (for one parameter 16 % of
+    the time when the smaller is true); BIC's penalty grows with the markers' number and
+    chose the generating law in every scheme of ``benchmarks/bench_laws.py``.
+    """
     for lf in fits:
         if lf.usable:
             lf.aic = 2 * lf.n_parameters - 2 * lf.loglik
@@ -275,9 +281,10 @@ def rank(fits: list[LawFit]) -> list[LawFit]:
         lf.preferred, lf.akaike_weight, lf.delta_aic = False, 0.0, math.nan
     usable = [lf for lf in fits if lf.usable]
     if usable:
-        best = min(usable, key=lambda lf: (lf.aic, lf.n_parameters))
+        best = min(usable, key=lambda lf: (lf.bic, lf.n_parameters))
         best.preferred = True
-        rel = np.array([lf.aic - best.aic for lf in usable])
+        least_aic = min(lf.aic for lf in usable)
+        rel = np.array([lf.aic - least_aic for lf in usable])
         w = np.exp(-0.5 * rel)
         for lf, d, wi in zip(usable, rel, w / w.sum()):
             lf.delta_aic, lf.akaike_weight = float(d), float(wi)
@@ -301,9 +308,9 @@ def preference_sentence(fits: list[LawFit]) -> str:
     if best is None:
         reasons = "; ".join(f"{lf.model}: {lf.message}" for lf in fits)
         return f"no law could be fitted ({reasons})"
-    others = sorted((lf for lf in fits if lf.usable and lf is not best), key=lambda lf: lf.aic)
+    others = sorted((lf for lf in fits if lf.usable and lf is not best), key=lambda lf: lf.bic)
     if not others:
         return f"{best.model} preferred: the only law that could be fitted"
     runner = others[0]
-    return (f"{best.model} preferred: ΔAIC {runner.aic - best.aic:.1f} over {runner.model} "
-            f"(Akaike weight {best.akaike_weight:.3f})")
+    return (f"{best.model} preferred: BIC {runner.bic - best.bic:.1f} lower than {runner.model}'s "
+            f"(ΔAIC {runner.aic - best.aic:+.1f}, Akaike weight {best.akaike_weight:.3f})")

@@ -125,7 +125,13 @@ def test_rank_numbers_and_the_sentence():
     assert by["one_zone"].akaike_weight == pytest.approx(w[0] / w.sum())
     assert by["ellipse"].akaike_weight == 0.0 and math.isnan(by["ellipse"].delta_aic)
     assert by["one_zone"].lrt_statistic == pytest.approx(2.0) and by["one_zone"].lrt_df == 3
-    assert preference_sentence(fits) == "one_zone preferred: ΔAIC 4.0 over two_zone (Akaike weight 0.881)"
+    assert by["one_zone"].bic == pytest.approx(3 * math.log(100) + 202.0)
+    assert preference_sentence(fits) == \
+        "one_zone preferred: BIC 11.8 lower than two_zone's (ΔAIC +4.0, Akaike weight 0.881)"
+    # AIC would take the larger nested law here (205 < 206); the smaller BIC keeps one_zone
+    split = {lf.model: lf for lf in rank([_lf("two_zone", 6, -96.5), _lf("one_zone", 3, -100.0)])}
+    assert split["two_zone"].aic < split["one_zone"].aic and split["one_zone"].preferred
+    assert split["two_zone"].delta_aic == 0.0 and not split["two_zone"].preferred
     only = rank([_lf("ellipse", 2, -5.0), _lf("kinematic", 2, math.nan, "failed")])
     assert preference_sentence(only) == "ellipse preferred: the only law that could be fitted"
     tie = rank([_lf("one_zone", 3, -50.0), _lf("kinematic", 2, -49.0)])

@@ -182,8 +182,9 @@ def widen_for_z_l(best: FitResult, results: dict[float, FitResult]) -> None:
             best.ci_high[name] = value + Z95 * s
         else:
             best.se[name] = value * s
-            best.ci_low[name] = value * np.exp(-Z95 * s)
-            best.ci_high[name] = value * np.exp(Z95 * s)
+            with np.errstate(over="ignore"):  # an unidentified parameter's interval is (0, inf)
+                best.ci_low[name] = value * np.exp(-Z95 * s)
+                best.ci_high[name] = value * np.exp(Z95 * s)
 
 
 def coarse_guess(obs: MarkerObservations, fit: Fitter) -> float | None:
