@@ -75,6 +75,7 @@ class SchemeReport:
     theoretical: dict[float, dict] = field(default_factory=dict)
     residuals: dict | None = None  # level, observed, fitted arrays
     agreement: list[dict] = field(default_factory=list)
+    laws: list[dict] = field(default_factory=list)  # model_comparison rows (none before schema 0004)
 
     @property
     def unit(self) -> str:
@@ -141,8 +142,8 @@ def _same_scheme(row: dict, fit: dict) -> bool:
 
 
 def _optional_view(session, name: str, columns: tuple[str, ...], order: str, where: str = "TRUE",
-                   counts: dict | None = None) -> list[dict] | None:
-    """Up to LIST_LIMIT rows of a view that databases before schema 0003 lack (None when it is not there).
+                   counts: dict | None = None, limit: int | None = LIST_LIMIT) -> list[dict] | None:
+    """Up to ``limit`` rows of a view that older databases lack (None when it is not there).
 
     ``counts[name]`` gets the number of all its rows.
     """
@@ -151,7 +152,8 @@ def _optional_view(session, name: str, columns: tuple[str, ...], order: str, whe
         return None
     if counts is not None:
         counts[name] = session.execute(text(f"SELECT COUNT(*) FROM {name} WHERE {where}")).scalar_one()
-    return _rows(session, f"SELECT {', '.join(columns)} FROM {name} WHERE {where} ORDER BY {order} LIMIT {LIST_LIMIT}")
+    tail = f" LIMIT {int(limit)}" if limit is not None else ""
+    return _rows(session, f"SELECT {', '.join(columns)} FROM {name} WHERE {where} ORDER BY {order}{tail}")
 
 
 def _scheme_reports(session) -> list[SchemeReport]:
@@ -161,6 +163,7 @@ def _scheme_reports(session) -> list[SchemeReport]:
     per_rep = _rows(session, "SELECT * FROM scheme_fit_all WHERE test_id IS NOT NULL ORDER BY repetition, test_id")
     points = _rows(session, "SELECT * FROM iez_point WHERE test_id IS NULL ORDER BY height_m, z_m")
     agreement = _rows(session, "SELECT * FROM iez_agreement ORDER BY height_m")
+    laws = _optional_view(session, "model_comparison", ("*",), "scheme, bic", limit=None) or []
     ids = {(r["dip_deg"], r["ore_width_m"]): r["id"] for r in _rows(session, "SELECT * FROM scheme")}
     schemes = []
     for fit in fits:
@@ -173,6 +176,7 @@ def _scheme_reports(session) -> list[SchemeReport]:
             _boundaries([p for p in mine if p["source"] == "theoretical" and p["method"] == fit["method"]],
                         fit["length_unit"]),
             agreement=[a for a in agreement if _same_scheme(a, fit) and a["method"] == fit["method"]],
+            laws=[row for row in laws if row["scheme"] == fit.get("scheme")],
         )
         if scheme.usable and (fit["dip_deg"], fit["ore_width_m"]) in ids:
             scheme.residuals = _residuals(session, ids[(fit["dip_deg"], fit["ore_width_m"])], fit)

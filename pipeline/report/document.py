@@ -63,6 +63,8 @@ class SchemeSection:
     agreement: Table | None = None
     residuals: Image | None = None
     repeatability: Image | None = None
+    flow_law: str = ""  # which law the markers support, in one sentence
+    laws: Table | None = None
 
 
 @dataclass
@@ -192,6 +194,33 @@ def agreement_table(rows: list[dict], unit: str) -> Table:
                  "union, 1 = identical; view iez_agreement).")
 
 
+def law_sentence(rows: list[dict]) -> str:
+    """The model_comparison rows of one scheme in one sentence (``comparison.preference_sentence``)."""
+    from pipeline.comparison import LawFit, preference_sentence
+
+    def num(value):
+        return math.nan if value is None else float(value)
+
+    fits = [LawFit(model=r["model"], status=r["status"], message=r["message"] or "",
+                   n_parameters=int(r["n_parameters"] or 0), loglik=num(r["loglik"]), aic=num(r["aic"]),
+                   bic=num(r["bic"]), akaike_weight=num(r["akaike_weight"]) if r["akaike_weight"] is not None else 0.0,
+                   preferred=bool(r["preferred"])) for r in rows]
+    return "Flow law: " + preference_sentence(fits) + "."
+
+
+def law_table(rows: list[dict]) -> Table:
+    """Every flow law fitted to the scheme with the same likelihood (view model_comparison)."""
+    body = [[Cell(("★ " if r["preferred"] else "") + r["model"]), Cell(str(r["n_parameters"])),
+             Cell(fmt(r["loglik"], 1)), Cell(fmt(r["aic"], 1)), Cell(fmt(r["bic"], 1)),
+             Cell(fmt(r["delta_aic"], 1)), Cell(fmt(r["akaike_weight"], 3)),
+             Cell(f"{fmt(r['lrt_p_value'], 3)} vs {r['lrt_against']}" if r["lrt_against"] else "–"),
+             Cell(r["status"] if r["status"] != "failed" else f"failed: {r['message']}")] for r in rows]
+    return Table(["law", "k", "ln L", "AIC", "BIC", "ΔAIC", "Akaike weight", "LRT p", "status"], body,
+                 "Every flow law fitted to the pooled markers with the default fit's likelihood; ★ the preferred "
+                 "law (smallest BIC); LRT p: likelihood-ratio test against the larger nested law (approximate "
+                 "for one_zone against two_zone, docs/laws.md).")
+
+
 def scheme_section(s: SchemeReport) -> SchemeSection:
     fit, unit = s.fit, s.unit
     facts = (f"fit {fit['method']} (pooled over {fit['n_tests']} tests, {fit['n_markers']} markers, "
@@ -203,6 +232,8 @@ def scheme_section(s: SchemeReport) -> SchemeSection:
     if not s.ok and fit.get("message"):
         notes.append(f"fit message: {fit['message']}")
     section = SchemeSection(f"{s.label}: dip {s.dip_deg:g}°, ore width {s.ore_width_m * 100:g} cm", facts, notes)
+    if s.laws:
+        section.flow_law, section.laws = law_sentence(s.laws), law_table(s.laws)
     if not s.usable:
         notes.append("No usable fit: no figures for this scheme.")
         return section
