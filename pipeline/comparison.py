@@ -18,11 +18,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import minimize
 from scipy.special import expit
 from scipy.stats import chi2
 
 from pipeline.fits import DEFAULT_METHOD, FLOW_PARAMETERS, FitResult, MarkerObservations, fit_scheme
+from pipeline.fits.optimise import preconditioned_bfgs
 from pipeline.laws import LAW_NAMES, NESTED_IN, FlowLaw, make_law
 from pipeline.stats.censored import censored_normal_loglik
 
@@ -134,17 +134,7 @@ class _Objective:
 
 
 def _minimise(objective: _Objective, u0):
-    """BFGS preconditioned by the curvature at the start (the scales differ by orders)."""
-    options = dict(maxiter=400, gtol=1e-6)
-    h0 = objective.hessian(u0)
-    if np.all(np.isfinite(h0)):
-        lam, vec = np.linalg.eigh(h0)
-        lam = np.abs(lam)
-        if lam.max() > 0:
-            lam = np.maximum(lam, 1e-8 * lam.max())
-            inv = (vec / lam) @ vec.T
-            options["hess_inv0"] = 0.5 * (inv + inv.T)
-    return minimize(objective, u0, jac=True, method="BFGS", options=options)
+    return preconditioned_bfgs(objective, u0, objective.hessian(u0), maxiter=400)
 
 
 def _converged(sol) -> bool:

@@ -14,9 +14,9 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy.optimize import minimize
 
 from pipeline.fits.observations import MarkerObservations
+from pipeline.fits.optimise import preconditioned_bfgs
 from pipeline.fits.result import FLOW_PARAMETERS, PLAUSIBLE, FitResult, correlation_r, failed, log_scale_intervals
 from pipeline.fits.status import pinned, run_checks, status_of
 from pipeline.stats.censored import censored_normal_loglik
@@ -59,24 +59,6 @@ def _hessian(log_theta, obs, z_l, h=1e-5):
 _RESTARTS = 4
 
 
-def _bfgs(x0, obs, z_l):
-    """BFGS preconditioned by the observed information at the start.
-
-    The parameters' scales differ by orders of magnitude; an unscaled first step leaves
-    the range where the model is representable.
-    """
-    options = dict(maxiter=500, gtol=1e-6)
-    h0 = _hessian(x0, obs, z_l)
-    if np.all(np.isfinite(h0)):
-        lam, vec = np.linalg.eigh(h0)
-        lam = np.abs(lam)  # |curvature|: a saddle direction still gets a step of its own scale
-        if lam.max() > 0:  # floored, so a flat direction gets a finite step
-            lam = np.maximum(lam, 1e-8 * lam.max())
-            inv = (vec / lam) @ vec.T
-            options["hess_inv0"] = 0.5 * (inv + inv.T)  # scipy checks exact symmetry
-    return minimize(negative_loglik, x0, args=(obs, z_l), jac=True, method="BFGS", options=options)
-
-
 def fit_censored(obs: MarkerObservations, z_l: float, *, start: dict | None = None,
                  z_l_source: str = "given") -> FitResult:
     """Fit both zones and sigma by censored maximum likelihood; failures are returned."""
@@ -99,7 +81,7 @@ def fit_censored(obs: MarkerObservations, z_l: float, *, start: dict | None = No
     x0 = np.clip(np.log([values[k] for k in NAMES]), _LOWER + 1e-3, _UPPER - 1e-3)
     sol, n_eval = None, 0
     for _ in range(_RESTARTS):  # a restart re-measures the curvature where the last run stopped
-        sol = _bfgs(x0, obs, z_l)
+        sol = preconditioned_bfgs(negative_loglik, x0, _hessian(x0, obs, z_l), args=(obs, z_l))
         n_eval += int(sol.nfev)
         if sol.success:
             break

@@ -22,10 +22,10 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy.optimize import minimize
 from scipy.special import expit
 
 from pipeline.fits.observations import MarkerObservations
+from pipeline.fits.optimise import preconditioned_bfgs
 from pipeline.fits.result import (CONTAMINATION, FLOW_PARAMETERS, PLAUSIBLE, Z95, FitResult, SuspectMarker,
                                   correlation_r, failed, log_scale_intervals)
 from pipeline.fits.status import pinned, run_checks, status_of
@@ -112,25 +112,13 @@ def _objective(u, model: _Model, frame: _Frame):
     return f, g[frame.free]
 
 
-def _bfgs(u0, model, frame, hess0):
-    options = dict(maxiter=500, gtol=1e-6)
-    if np.all(np.isfinite(hess0)):
-        lam, vec = np.linalg.eigh(hess0)
-        lam = np.abs(lam)
-        if lam.max() > 0:
-            lam = np.maximum(lam, 1e-8 * lam.max())
-            inv = (vec / lam) @ vec.T
-            options["hess_inv0"] = 0.5 * (inv + inv.T)
-    return minimize(_objective, u0, args=(model, frame), jac=True, method="BFGS", options=options)
-
-
 def _minimise(frame: _Frame, model: _Model):
     """BFGS with restarts; a flow parameter the gradient holds at a bound is then pinned
     there and the rest refitted (BFGS stalls against the wall). Returns (full u, n_eval)."""
     u0, n_eval = frame.template[frame.free], 0
     for attempt in range(2):
         for _ in range(4 if attempt == 0 else 2):  # a restart re-measures the curvature
-            sol = _bfgs(u0, model, frame, _hessian_u(u0, model, frame))
+            sol = preconditioned_bfgs(_objective, u0, _hessian_u(u0, model, frame), args=(model, frame))
             n_eval += int(sol.nfev)
             u0 = sol.x
             if sol.success:

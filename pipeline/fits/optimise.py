@@ -1,0 +1,37 @@
+"""BFGS preconditioned by the curvature at the start: the one minimiser of the likelihood fits.
+
+The parameters' scales differ by orders of magnitude; an unscaled first step leaves the
+range where the model is representable, so the first inverse-Hessian guess is the inverse
+of the observed information at the start (|eigenvalues|, floored).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import OptimizeResult, minimize
+
+
+def inverse_curvature(hess0) -> np.ndarray | None:
+    """A symmetric positive definite inverse of ``hess0``; None when it is not finite or all zero."""
+    hess0 = np.asarray(hess0, float)
+    if not np.all(np.isfinite(hess0)):
+        return None
+    lam, vec = np.linalg.eigh(hess0)
+    lam = np.abs(lam)  # |curvature|: a saddle direction still gets a step of its own scale
+    if not lam.max() > 0:
+        return None
+    lam = np.maximum(lam, 1e-8 * lam.max())  # floored, so a flat direction gets a finite step
+    inv = (vec / lam) @ vec.T
+    return 0.5 * (inv + inv.T)  # scipy checks exact symmetry
+
+
+def preconditioned_bfgs(fun, x0, hess0, args=(), maxiter: int = 500) -> OptimizeResult:
+    """``scipy.optimize.minimize(fun, x0, jac=True, method="BFGS")`` started with ``hess0``'s inverse.
+
+    ``fun(x, *args)`` returns the objective and its gradient.
+    """
+    options = dict(maxiter=maxiter, gtol=1e-6)
+    inv = inverse_curvature(hess0)
+    if inv is not None:
+        options["hess_inv0"] = inv
+    return minimize(fun, x0, args=args, jac=True, method="BFGS", options=options)
