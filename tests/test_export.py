@@ -27,7 +27,7 @@ from pipeline.export import (GRIDS_FILE, GRIDS_LAYOUT, MANIFEST_FILE, TABLE_SQL,
                              column_unit, export_all, export_command, read_grid)
 from pipeline.gridstore import write_default_grids
 from pipeline.ingest import ingest_paths
-from pipeline.simulate import table1_schemes
+from pipeline.simulate import simulate_batch, table1_schemes
 from tests.labfiles import analysed_database
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -403,3 +403,27 @@ def test_integers_and_masses_as_recorded_on_both_backends(engine, db_url, tmp_pa
     assert {r["mass_hi_kg"] for r in rows if r["step"]} == {"0.1", "0.2", "0.4", "0.6"}
     assert {r["mass_lo_kg"] for r in rows if not r["step"]} == {"0.7"}
     assert csv_text_rows(tmp_path / "csv" / "tests.csv")[0]["total_mass_kg"] == "0.7"
+
+
+@pytest.mark.parametrize("fmt", ["csv", "netcdf"])
+def test_an_analysed_database_exports_every_view_whole_on_both_backends(engine, db_url, tmp_path, fmt):
+    """Ingest, analysis and export end to end: each file holds its view's rows, the fits its numbers."""
+    from sqlalchemy import text
+
+    from pipeline.analysis import analyse_database
+
+    simulate_batch(tmp_path / "batch", [table1_schemes()[4]], repetitions=2, seed=3)
+    ingest_paths(engine, [tmp_path / "batch"], echo=quiet, echo_err=quiet)
+    analyse_database(engine, echo=quiet)
+    paths = export_all(db_url, tmp_path / fmt, fmt, None)
+    suffix = {"csv": ".csv", "netcdf": ".nc"}[fmt]
+    by_name = {p.name: p for p in paths}
+    with engine.connect() as c:
+        for table, view in VIEW_COUNTS.items():
+            n = c.execute(text(f"SELECT COUNT(*) FROM {view}")).scalar_one()
+            assert len(read_back(by_name[f"{table}{suffix}"], fmt)) == n and n > 0, table
+        stored = c.execute(text("SELECT beta, z_l, alpha_ci_low FROM scheme_fit")).one()
+    fits = read_back(by_name[f"fits_default{suffix}"], fmt)
+    assert fits["beta_dm_pow_2_minus_alpha"].tolist() == pytest.approx([stored.beta], rel=1e-12)
+    assert fits["z_l_dm"].tolist() == pytest.approx([stored.z_l], rel=1e-12)
+    assert fits["alpha_ci_low"].tolist() == pytest.approx([stored.alpha_ci_low], rel=1e-12)

@@ -35,8 +35,8 @@ def batch(tmp_path):
     return tmp_path / "batch"
 
 
-def run(batch, tmp_path, **kw):
-    db_url = f"sqlite:///{tmp_path / 'flow.db'}"
+def run(batch, tmp_path, db_url=None, **kw):
+    db_url = db_url or f"sqlite:///{tmp_path / 'flow.db'}"
     return flows.drawlab_run(data=str(batch), db_url=db_url, out=str(tmp_path / "out"),
                              grids=kw.pop("grids", False), report=kw.pop("report", False), **kw), db_url
 
@@ -46,8 +46,8 @@ def counts(result, step):
     return {k: sum(s.status == k for s in mine) for k in ("ran", "skipped", "failed")}
 
 
-def test_first_run_runs_everything_and_records_each_step(batch, tmp_path):
-    result, db_url = run(batch, tmp_path)
+def test_first_run_runs_everything_and_records_each_step(batch, tmp_path, db_url):
+    result, _ = run(batch, tmp_path, db_url)
     assert result["status"] == "completed" and result["run_id"] == 1
     assert counts(result, "ingest") == {"ran": 4, "skipped": 0, "failed": 0}
     assert counts(result, "fit") == {"ran": 2, "skipped": 0, "failed": 0}
@@ -58,9 +58,9 @@ def test_first_run_runs_everything_and_records_each_step(batch, tmp_path):
         assert c.execute(text("SELECT status FROM pipeline_run WHERE run_id = 1")).scalar() == "completed"
 
 
-def test_unchanged_rerun_fits_nothing_and_says_why(batch, tmp_path):
-    run(batch, tmp_path)
-    result, db_url = run(batch, tmp_path)
+def test_unchanged_rerun_fits_nothing_and_says_why(batch, tmp_path, db_url):
+    run(batch, tmp_path, db_url)
+    result, _ = run(batch, tmp_path, db_url)
     assert result["run_id"] == 2
     assert counts(result, "ingest") == {"ran": 0, "skipped": 4, "failed": 0}
     assert counts(result, "fit") == {"ran": 0, "skipped": 2, "failed": 0}
@@ -69,13 +69,13 @@ def test_unchanged_rerun_fits_nothing_and_says_why(batch, tmp_path):
     assert reasons == [("inputs and code unchanged",)]
 
 
-def test_a_replaced_test_reruns_only_its_scheme(batch, tmp_path):
-    run(batch, tmp_path)
+def test_a_replaced_test_reruns_only_its_scheme(batch, tmp_path, db_url):
+    run(batch, tmp_path, db_url)
     changed = tmp_path / "changed"
     shutil.copytree(batch, changed)
     with open(changed / "D50-W40-R2" / "test.toml", "a") as fh:
         fh.write("drawpoint_width = 120.0\n")
-    result, _ = run(changed, tmp_path, replace=True)
+    result, _ = run(changed, tmp_path, db_url, replace=True)
     assert counts(result, "ingest") == {"ran": 1, "skipped": 3, "failed": 0}
     fits = {s.subject: s.status for s in result["steps"] if s.step == "fit"}
     assert fits == {"D50-W40": "ran", "D55-W32": "skipped"}
@@ -109,11 +109,11 @@ def test_refused_tests_are_failed_ingest_steps(batch, tmp_path):
     assert counts(result, "fit") == {"ran": 2, "skipped": 0, "failed": 0}  # the other tests still fit
 
 
-def test_run_command_against_the_api_ingests_fits_and_summarises(batch, tmp_path):
+def test_run_command_against_the_api_ingests_fits_and_summarises(batch, tmp_path, db_url):
     from prefect.settings import PREFECT_API_URL
 
     env = {**os.environ, "PREFECT_API_URL": PREFECT_API_URL.value()}
-    db = f"sqlite:///{tmp_path / 'run.db'}"
+    db = db_url
     cmd = [DRAWLAB, "run", "--data", str(batch), "--db", db, "--out", str(tmp_path / "out")]
     done = subprocess.run(cmd, capture_output=True, text=True, env=env)
     assert done.returncode == 0, done.stderr
@@ -128,7 +128,14 @@ def test_run_command_against_the_api_ingests_fits_and_summarises(batch, tmp_path
     assert missing.returncode == 2 and "does not exist" in missing.stderr
 
 
-def test_dask_runs_the_scheme_tasks_in_worker_processes(batch, tmp_path, monkeypatch):
+@pytest.fixture
+def four_schemes(tmp_path):
+    """Four schemes x 2 repetitions: 8 ingest and 4 fit tasks, enough to occupy two workers."""
+    simulate_batch(tmp_path / "four", [table1_schemes()[i] for i in (0, 1, 3, 4)], repetitions=2, seed=9)
+    return tmp_path / "four"
+
+
+def test_dask_runs_the_tasks_in_two_worker_processes(four_schemes, tmp_path, monkeypatch):
     from prefect.settings import PREFECT_API_URL
     from prefect_dask import DaskTaskRunner
 
@@ -136,23 +143,39 @@ def test_dask_runs_the_scheme_tasks_in_worker_processes(batch, tmp_path, monkeyp
     runner = DaskTaskRunner(cluster_kwargs={"n_workers": 2, "processes": True, "threads_per_worker": 1})
     db_url = f"sqlite:///{tmp_path / 'dask.db'}"
     result = flows.drawlab_run.with_options(task_runner=runner)(
-        data=str(batch), db_url=db_url, out=str(tmp_path / "out"), grids=False, report=False)
+        data=str(four_schemes), db_url=db_url, out=str(tmp_path / "out"), grids=False, report=False)
     assert result["status"] == "completed"
-    fit_processes = {s.process for s in result["steps"] if s.step == "fit"}
-    assert os.getpid() not in fit_processes and len(fit_processes) >= 1
-    assert counts(result, "fit") == {"ran": 2, "skipped": 0, "failed": 0}
+    processes = {s.process for s in result["steps"] if s.step in ("ingest", "fit")}
+    assert os.getpid() not in processes and len(processes) == 2, processes  # both workers, never this process
+    assert counts(result, "ingest") == {"ran": 8, "skipped": 0, "failed": 0}
+    assert counts(result, "fit") == {"ran": 4, "skipped": 0, "failed": 0}
     with make_engine(db_url).connect() as c:
+        assert c.execute(text("SELECT COUNT(*) FROM scheme_fit")).scalar() == 4
+
+
+def test_run_command_with_a_local_dask_cluster_stores_every_fit(batch, tmp_path):
+    from prefect.settings import PREFECT_API_URL
+
+    env = {**os.environ, "PREFECT_API_URL": PREFECT_API_URL.value()}
+    db = f"sqlite:///{tmp_path / 'dask-cli.db'}"
+    done = subprocess.run([DRAWLAB, "run", "--dask", "local", "--data", str(batch), "--db", db, "--out",
+                           str(tmp_path / "out")], capture_output=True, text=True, env=env, timeout=600)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "ingest  4 ran" in done.stdout and "fit     2 ran" in done.stdout and "run 1 completed" in done.stdout
+    with make_engine(db).connect() as c:
+        assert c.execute(text("SELECT status FROM pipeline_run")).all() == [("completed",)]
         assert c.execute(text("SELECT COUNT(*) FROM scheme_fit")).scalar() == 2
+        assert c.execute(text("SELECT COUNT(*) FROM run_step WHERE step = 'fit' AND status = 'ran'")).scalar() == 2
 
 
-def test_unchanged_rerun_leaves_grid_files_untouched(batch, tmp_path):
-    first, _ = run(batch, tmp_path, grids=True, report=True)
+def test_unchanged_rerun_leaves_grid_files_untouched(batch, tmp_path, db_url):
+    first, _ = run(batch, tmp_path, db_url, grids=True, report=True)
     assert counts(first, "grid") == {"ran": 2, "skipped": 0, "failed": 0}
     assert counts(first, "report") == {"ran": 1, "skipped": 0, "failed": 0}
     grids = sorted((tmp_path / "out" / "grids").glob("*.nc"))
     assert len(grids) == 2
     before = {g: (g.stat().st_mtime_ns, g.stat().st_ino) for g in grids}
-    second, _ = run(batch, tmp_path, grids=True, report=True)
+    second, _ = run(batch, tmp_path, db_url, grids=True, report=True)
     assert counts(second, "fit") == {"ran": 0, "skipped": 2, "failed": 0}
     assert counts(second, "grid") == {"ran": 0, "skipped": 2, "failed": 0}
     assert {g: (g.stat().st_mtime_ns, g.stat().st_ino) for g in grids} == before

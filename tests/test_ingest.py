@@ -19,7 +19,7 @@ from sqlalchemy import select, text
 from models import MARKER_DISCHARGE, TEST_SUMMARY
 from pipeline.db import make_engine
 from pipeline.ingest import ingest_paths
-from pipeline.labformat import read_test_folder
+from pipeline.labformat import RecordError, read_test_folder
 from tests.labfiles import default_markers, write_batch, write_test_folder
 from tests.test_labformat import MUTATION, mutate, valid_files
 
@@ -218,9 +218,22 @@ def test_garbled_folders_are_stored_or_refused(sqlite_engine, mutation):
         folder.mkdir()
         for file_name, data in files.items():
             (folder / file_name).write_bytes(data)
+        try:  # the reader alone decides whether the folder is valid
+            record, problem = read_test_folder(folder), None
+        except RecordError as exc:
+            record, problem = None, exc
         outcomes, _, err = ingest(sqlite_engine, folder, replace=True)
-    assert [o.status for o in outcomes][0] in {"stored", "replaced", "skipped", "refused"}
+    (outcome,) = outcomes
     assert all("\n" not in line for line in err)
+    if problem is not None:  # refused in one line saying what the reader said, nothing stored under it
+        assert outcome.status == "refused" and str(problem) in outcome.message, (outcome, problem)
+        assert outcome.message in err
+        return
+    assert outcome.status in {"stored", "replaced", "skipped"}, outcome  # skipped: this content stored already
+    with sqlite_engine.connect() as c:
+        stored = c.execute(text("SELECT content_sha256, (SELECT COUNT(*) FROM marker m WHERE m.test_pk = t.id) "
+                                "FROM test t WHERE test_id = :id"), {"id": record.test_id}).one()
+    assert stored == (record.content_sha256, record.n_markers)
 
 
 # --- the real command line, other processes --------------------------------------------

@@ -240,10 +240,8 @@ def test_paths_with_uri_special_characters(tmp_path, db_file):
     assert code == EXIT_OK and json.loads(out) == [{"n": 1}]
 
 
-def test_on_postgresql_the_transaction_is_read_only(engine, db_url, tmp_path):
-    """Runs on PostgreSQL only when DRAWLAB_TEST_PG_URL is set (conftest)."""
-    if engine.dialect.name != "postgresql":
-        pytest.skip("the SQLite variant is covered above")
+def test_the_connection_is_read_only_on_both_backends(engine, db_url, tmp_path):
+    """SQLite opens the file read-only; PostgreSQL runs a read-only transaction."""
     simulate_batch(tmp_path / "b", [table1_schemes()[0]], repetitions=1, seed=3)
     ingest_paths(engine, [tmp_path / "b"], echo=quiet, echo_err=quiet)
     code, out = query(db_url, "SELECT COUNT(*) AS n FROM marker_discharge WHERE test_id LIKE 'D55%'", "json")
@@ -251,7 +249,7 @@ def test_on_postgresql_the_transaction_is_read_only(engine, db_url, tmp_path):
     assert query(db_url, "DELETE FROM marker")[0] == EXIT_REFUSED
     ro = read_only_engine(db_url)
     try:
-        with pytest.raises(Exception, match="read-only transaction"):
+        with pytest.raises(Exception, match="read-only transaction|readonly database"):
             read_only_rows(ro, "DELETE FROM marker")
     finally:
         ro.dispose()
@@ -284,12 +282,12 @@ def test_the_timeout_flag_of_the_command(url):
     assert fine.returncode == 0 and "one" in fine.stdout, fine.stderr
 
 
-def test_on_postgresql_a_query_that_never_ends_is_stopped_at_its_timeout(engine, db_url, capsys):
-    """statement_timeout, set for the read-only transaction only."""
-    if engine.dialect.name != "postgresql":
-        pytest.skip("the SQLite variant is covered above")
+def test_a_query_that_never_ends_is_stopped_at_its_timeout_on_both_backends(engine, db_url, capsys):
+    """SQLite: the progress handler; PostgreSQL: statement_timeout, set for the read-only transaction only."""
     out = io.StringIO()
     assert run_query(db_url, ENDLESS, out=out, timeout_s=0.5) == EXIT_REFUSED
-    assert capsys.readouterr().err == "error: query stopped after 0.5 s (--timeout)\n"
-    with engine.connect() as connection:  # a new session: the limit was local to that transaction
-        assert connection.exec_driver_sql("SHOW statement_timeout").scalar() == "0"
+    assert capsys.readouterr().err == "error: query stopped after 0.5 s (--timeout)\n" and out.getvalue() == ""
+    assert query(db_url, "SELECT COUNT(*) AS n FROM scheme", "json") == (EXIT_OK, '[\n {\n  "n": 0\n }\n]\n')
+    if engine.dialect.name == "postgresql":
+        with engine.connect() as connection:  # a new session: the limit was local to that transaction
+            assert connection.exec_driver_sql("SHOW statement_timeout").scalar() == "0"
