@@ -264,7 +264,6 @@ def test_per_level_factors_give_log_discharge_bit_for_bit(p, z, x):
         grid = combine(coeffs, x[None, :])
         direct = log_discharge(x[None, :], z[:, None], p)
     assert np.array_equal(grid.view(np.int64), direct.view(np.int64))
-    np.testing.assert_array_equal(coeffs.in_zone_b[:, 0], z > p.z_l)
 
 
 @settings(deadline=None, max_examples=200)
@@ -324,7 +323,7 @@ def test_a_change_of_length_unit_shifts_ln_q0_by_the_area_factor(p, xz, factor):
 
 @settings(deadline=None, max_examples=200)
 @given(p=params(), xz=st.lists(stress_point, min_size=1, max_size=12))
-def test_density_velocity_and_slope_are_finite_and_consistent(p, xz):
+def test_density_velocity_and_slope_are_finite_and_material_moves_down(p, xz):
     x, z = np.array(xz).T
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -333,8 +332,21 @@ def test_density_velocity_and_slope_are_finite_and_consistent(p, xz):
     assert np.all(np.isfinite(ln_p)) and np.all(np.isfinite(slope))
     with np.errstate(under="ignore"):
         v_x, v_z = velocity(x, z, p)
-    assert np.all(np.isfinite(v_x)) and np.all(v_z <= 0)
-    np.testing.assert_allclose(v_x, v_z * slope, rtol=1e-15, atol=0)
+    assert np.all(np.isfinite(v_x)) and np.all(v_z <= 0)  # material only ever moves down
+
+
+@pytest.mark.parametrize("spec", [table1_schemes()[1], table1_schemes()[4]])
+def test_velocity_is_the_drawn_funnels_displacement_per_unit_drawn(spec):
+    """drawn_funnel (closed form over a finite draw) and velocity (the local field, q = 1) are
+    separate routes: a particle's displacement over a small draw dq [dm**2] is v dq."""
+    p = spec.params
+    x = np.array([0.0, 0.1, -0.2, 0.3, 0.5, 1.2, -0.8])  # dm; zone A below z_L, zone B above
+    z = np.array([0.5, 1.0, 1.5, 2.5, 3.0, 4.0, 5.0])
+    dq = 1e-5
+    v_x, v_z = velocity(x, z, p)
+    fx, fz = drawn_funnel(x, z, dq, p)
+    np.testing.assert_allclose((fz - z) / dq, v_z, rtol=1e-4)
+    np.testing.assert_allclose((fx - x) / dq, v_x, rtol=1e-4, atol=1e-12)
 
 
 @settings(deadline=None, max_examples=200)

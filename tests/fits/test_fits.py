@@ -76,8 +76,12 @@ def test_degenerate_data_give_a_failed_result_with_a_reason(pooled, case, method
         estimated = fit_scheme(obs, method, None)
     assert res.status == "failed" and res.message
     assert all(math.isnan(v) for v in res.estimate.values())
-    if case == "all zone A":  # estimating z_L may split them into two zones: a fit, not a crash
-        assert estimated.status in ("ok", "suspect", "failed")
+    if case == "all zone A":  # estimating z_L splits them into two zones: a fit, not a crash
+        levels = np.unique(obs.z)
+        assert estimated.usable and estimated.z_l_source == "estimated", estimated.message
+        assert levels[0] < estimated.z_l < levels[-1]  # inside the markers' levels [dm]
+        for name in ("alpha", "beta"):  # the lower levels still carry zone A's law
+            assert estimated.estimate[name] == pytest.approx(getattr(SPEC.params, name), rel=0.05), name
     else:
         assert estimated.status == "failed" and estimated.message
 
