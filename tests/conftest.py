@@ -1,5 +1,8 @@
 """Shared fixtures. Database fixtures (engine, db_url) run on SQLite, and also on
-PostgreSQL when DRAWLAB_TEST_PG_URL is set (e.g. postgresql+psycopg://u:p@localhost/db).
+PostgreSQL when DRAWLAB_TEST_PG_URL is set (e.g. postgresql+psycopg://u:p@localhost/db):
+a test taking ``db_url`` shows as ``[sqlite]`` and ``[postgresql]``. The tests that prove
+a behaviour end to end take it (flow runs and skips, ``drawlab run``, SIGKILL and concurrent
+runs, query, export, report); variants of one behaviour stay on SQLite to keep the suite short.
 
 Under CI (``CI`` set to true, as ``.ci/run`` is run) a skipped test is a failed test: a
 missing backend, browser or tool must not let the suite pass by not running. Locally

@@ -1,15 +1,15 @@
-"""Fault tests of ``drawlab run`` as a subprocess: SIGKILL at random points, two runs on one
-database at once, and an output folder the process cannot write.
+"""Fault tests of ``drawlab run`` as a subprocess: SIGKILL in each phase of a run, two runs on
+one database at once, and an output folder the process cannot write.
 
 All subprocesses talk to one Prefect API (the test harness, started once for the module).
-Kill points are seeded: a number of finished-step lines to wait for, then a delay [s].
+Kill points follow what the run is doing, never a fixed delay: the tests stored in its
+database, its output lines, the temporary files (``pipeline.tempfiles``) it begins to write.
 """
 
 from __future__ import annotations
 
 import os
 import queue
-import random
 import re
 import shutil
 import signal
@@ -33,7 +33,6 @@ DRAWLAB = str(Path(sys.executable).with_name("drawlab"))
 SCHEMES = [table1_schemes()[1], table1_schemes()[4]]  # 55/32 and 50/40: z_L recorded, quick fits
 REPETITIONS = 2
 RUN_TIMEOUT_S = 600
-STEP_LINE = re.compile(r"^\s+(ingest|fit|grid|report)\s+\[\d+/\d+\]")
 # root writes anywhere: its run drops the capabilities that override file modes
 DROP_DAC = ["setpriv", "--bounding-set", "-dac_override,-dac_read_search"]
 
@@ -66,8 +65,25 @@ def batch(work_dir) -> Path:
     return folder
 
 
-def command(batch: Path, db: Path, out: Path, *extra: str) -> list[str]:
-    return [DRAWLAB, "run", "--data", str(batch), "--db", f"sqlite:///{db}", "--out", str(out), *extra]
+def as_url(db: Path | str) -> str:
+    """A database URL: a Path is a SQLite file."""
+    return f"sqlite:///{db}" if isinstance(db, Path) else db
+
+
+def sql(db: Path | str, statement: str, **params) -> list:
+    """Rows of one read, on either backend (an engine of its own, closed after)."""
+    from sqlalchemy import create_engine, text
+
+    engine = create_engine(as_url(db))
+    try:
+        with engine.connect() as c:
+            return c.execute(text(statement), params).all()
+    finally:
+        engine.dispose()
+
+
+def command(batch: Path, db: Path | str, out: Path, *extra: str) -> list[str]:
+    return [DRAWLAB, "run", "--data", str(batch), "--db", as_url(db), "--out", str(out), *extra]
 
 
 def expected_counts(batch: Path) -> dict[str, tuple[int, int]]:
@@ -78,111 +94,340 @@ def expected_counts(batch: Path) -> dict[str, tuple[int, int]]:
     return {f.name: (rows(f / "markers.csv"), rows(f / "draws.csv")) for f in batch.iterdir() if f.is_dir()}
 
 
-def check_consistent(db: Path, batch: Path) -> dict[int, int]:
+def check_consistent(db: Path | str, batch: Path) -> dict[int, int]:
     """Integrity, foreign keys, whole tests, whole fit sets; returns fit rows per scheme id."""
-    con = sqlite3.connect(db)
+    from sqlalchemy import create_engine, inspect
+
+    if isinstance(db, Path):
+        with closing(sqlite3.connect(db)) as con:
+            assert con.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
+            assert con.execute("PRAGMA foreign_key_check").fetchall() == []
+    else:  # PostgreSQL enforces its foreign keys: every one must still be in force
+        assert sql(db, "SELECT conname FROM pg_constraint c JOIN pg_namespace n ON n.oid = c.connamespace "
+                       "WHERE c.contype = 'f' AND NOT c.convalidated AND n.nspname = current_schema()") == []
+    engine = create_engine(as_url(db))
     try:
-        assert con.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
-        assert con.execute("PRAGMA foreign_key_check").fetchall() == []
-        tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
-        if "test" not in tables:  # killed before the schema was committed: nothing to check
-            return {}
-        want = expected_counts(batch)
-        stored = con.execute(
-            "SELECT t.test_id, (SELECT COUNT(*) FROM marker m WHERE m.test_pk = t.id),"
-            " (SELECT COUNT(*) FROM draw_step d WHERE d.test_pk = t.id) FROM test t").fetchall()
-        assert len({r[0] for r in stored}) == len(stored)  # no test twice
-        for test_id, n_markers, n_steps in stored:
-            assert (n_markers, n_steps) == want[test_id], test_id
-        fit_rows = {}
-        if "fit_result" not in tables:
-            return fit_rows
-        for (scheme_id,) in con.execute("SELECT id FROM scheme"):
-            tests = [r[0] for r in con.execute("SELECT id FROM test WHERE scheme_id = ?", (scheme_id,))]
-            fits = sorted(con.execute("SELECT method, COALESCE(test_pk, 0) FROM fit_result WHERE scheme_id = ?",
-                                      (scheme_id,)).fetchall())
-            complete = sorted((m, t) for m in METHODS for t in [0, *tests])
-            assert fits in ([], complete), (scheme_id, fits)
-            points = con.execute("SELECT COUNT(*) FROM iez_boundary_point WHERE scheme_id = ?", (scheme_id,)).fetchone()
-            assert fits or points[0] == 0, f"scheme {scheme_id}: IEZ points without fits"
-            fit_rows[scheme_id] = len(fits)
-        return fit_rows
+        tables = set(inspect(engine).get_table_names())
     finally:
-        con.close()
+        engine.dispose()
+    if "test" not in tables:  # killed before the schema was committed: nothing to check
+        return {}
+    want = expected_counts(batch)
+    stored = sql(db, "SELECT t.test_id, (SELECT COUNT(*) FROM marker m WHERE m.test_pk = t.id),"
+                     " (SELECT COUNT(*) FROM draw_step d WHERE d.test_pk = t.id) FROM test t")
+    assert len({r[0] for r in stored}) == len(stored)  # no test twice
+    for test_id, n_markers, n_steps in stored:
+        assert (n_markers, n_steps) == want[test_id], test_id
+    fit_rows = {}
+    if "fit_result" not in tables:
+        return fit_rows
+    for (scheme_id,) in sql(db, "SELECT id FROM scheme"):
+        tests = [r[0] for r in sql(db, "SELECT id FROM test WHERE scheme_id = :s", s=scheme_id)]
+        fits = sorted(tuple(r) for r in sql(db, "SELECT method, COALESCE(test_pk, 0) FROM fit_result "
+                                                "WHERE scheme_id = :s", s=scheme_id))
+        complete = sorted((m, t) for m in METHODS for t in [0, *tests])
+        assert fits in ([], complete), (scheme_id, fits)
+        points = sql(db, "SELECT COUNT(*) FROM iez_boundary_point WHERE scheme_id = :s", s=scheme_id)[0][0]
+        assert fits or points == 0, f"scheme {scheme_id}: IEZ points without fits"
+        fit_rows[scheme_id] = len(fits)
+    return fit_rows
 
 
-def run_and_kill(cmd, env, lines_before_kill: int, delay_s: float) -> tuple[bool, list[str]]:
-    """Start ``cmd``; SIGKILL its process group after that many step lines plus ``delay_s``.
+class FileWatch:
+    """inotify (Linux, through libc) on folders: which files were created there, as they are."""
 
-    Returns (killed, stdout lines seen). A run that ends first is not killed.
-    """
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    IN_CREATE, IN_MOVED_TO = 0x100, 0x80
+
+    def __init__(self, *folders: Path) -> None:
+        import ctypes
+        import ctypes.util
+        import struct
+
+        self._libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+        self._fd = self._libc.inotify_init()
+        assert self._fd >= 0, ctypes.get_errno()
+        self._struct = struct
+        for folder in folders:
+            folder.mkdir(parents=True, exist_ok=True)
+            wd = self._libc.inotify_add_watch(self._fd, str(folder).encode(), self.IN_CREATE | self.IN_MOVED_TO)
+            assert wd >= 0, ctypes.get_errno()
+
+    def next_created(self, timeout_s: float) -> str | None:
+        """The name of the next file created in a watched folder; None after ``timeout_s``."""
+        import select
+
+        if not select.select([self._fd], [], [], timeout_s)[0]:
+            return None
+        data = os.read(self._fd, 65536)
+        _wd, _mask, _cookie, length = self._struct.unpack_from("iIII", data)
+        return data[16:16 + length].rstrip(b"\0").decode()
+
+    def close(self) -> None:
+        os.close(self._fd)
+
+
+def start_run(cmd, env) -> tuple[subprocess.Popen, queue.Queue]:
+    """``cmd`` in its own process group; its stdout lines arrive on the queue (None at its end)."""
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True)
     lines: queue.Queue = queue.Queue()
     threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout] + [lines.put(None)], daemon=True).start()
-    seen, steps, deadline = [], 0, time.monotonic() + RUN_TIMEOUT_S
-    started = False
-    while True:
-        line = lines.get(timeout=max(1.0, deadline - time.monotonic()))
-        if line is None:
-            proc.wait(timeout=60)
-            return False, seen
-        seen.append(line.rstrip())
-        started |= line.startswith("prefect:")
-        steps += bool(STEP_LINE.match(line))
-        if started and steps >= lines_before_kill:
-            break
-    time.sleep(delay_s)
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
+    return proc, lines
+
+
+def kill(proc: subprocess.Popen) -> bool:
+    """SIGKILL the run's process group; whether the run was still going when it landed."""
+    alive = proc.poll() is None
+    os.killpg(proc.pid, signal.SIGKILL)
     proc.wait(timeout=60)
-    return proc.returncode == -signal.SIGKILL, seen
+    return alive and proc.returncode == -signal.SIGKILL
 
 
-def scheme_count(db: Path) -> int:
-    with closing(sqlite3.connect(db)) as con:
-        return con.execute("SELECT COUNT(*) FROM scheme").fetchone()[0]
+def kill_at_line(proc, lines, pattern: re.Pattern) -> list[str]:
+    """Kill at the first output line matching ``pattern``; fail if the run ends before one."""
+    seen = []
+    while (line := lines.get(timeout=RUN_TIMEOUT_S)) is not None:
+        seen.append(line.rstrip())
+        if pattern.match(line):
+            assert kill(proc), "the run ended before the kill landed"
+            return seen
+    proc.wait(timeout=60)
+    pytest.fail(f"the kill point ({pattern.pattern}) was never reached:\n" + "\n".join(seen[-40:]))
 
 
-def test_sigkill_at_random_points_leaves_a_consistent_database_and_the_next_run_finishes(
-        prefect_env, batch, work_dir):
-    rng = random.Random(20181105)
-    db, out = work_dir / "kill.db", work_dir / "kill-out"
-    kills = []
-    # one kill point per phase: start-up and ingest (4 lines), fits (2), grids and report (3)
-    for first, last in ((0, 4), (4, 6), (6, 8)):
-        point = (rng.randrange(first, last), rng.uniform(0.0, 1.0))  # -v: skipped steps print lines too
-        killed, seen = run_and_kill(command(batch, db, out, "-v"), prefect_env, *point)
-        kills.append((point, killed, [s for s in seen if STEP_LINE.match(s)][-1:]))
-        if db.exists():
-            check_consistent(db, batch)
-    assert any(k for _, k, _ in kills), f"no run was killed: {kills}"
-    done = subprocess.run(command(batch, db, out), env=prefect_env, capture_output=True, text=True,
+def kill_while_writing(proc, folders: list[Path]) -> Path:
+    """Kill as soon as a temporary file (a write in progress) appears in one of ``folders``.
+
+    The killed process cannot rename it any more: the temporary file still there afterwards
+    proves the kill landed mid-write. Returns it.
+    """
+    watch = FileWatch(*folders)
+    try:
+        deadline = time.monotonic() + RUN_TIMEOUT_S
+        while time.monotonic() < deadline:
+            name = watch.next_created(1.0)
+            if name is not None and name.endswith(".tmp"):
+                assert kill(proc), "the run ended before the kill landed"
+                break
+            if name is None and proc.poll() is not None:
+                pytest.fail(f"the run ended (exit {proc.returncode}) before writing under {folders}")
+        else:
+            pytest.fail(f"no file was written under {folders}")
+    finally:
+        watch.close()
+    written = [f / name for f in folders if (f / name).exists()]
+    assert written, f"{name} was renamed into place before the kill: the kill missed the write"
+    return written[0]
+
+
+class RowCounter:
+    """Counts rows of a table while a run writes, without writing: 0 while there is no table."""
+
+    def __init__(self, db: Path | str) -> None:
+        self.db, self.con = db, None
+
+    def __call__(self, table: str) -> int:
+        try:
+            if self.con is None:
+                self.con = self._connect()
+            return self.con.execute(f"SELECT COUNT(*) FROM {table}").fetchone()[0]
+        except Exception:  # no database or no table yet, or locked for a moment: not there yet
+            self.close()
+            return 0
+
+    def _connect(self):
+        if isinstance(self.db, Path):
+            return sqlite3.connect(f"file:{self.db}?mode=ro", uri=True, timeout=0.05)
+        import psycopg
+        from sqlalchemy.engine import make_url
+
+        url = make_url(self.db)
+        return psycopg.connect(host=url.host, port=url.port, user=url.username, password=url.password,
+                               dbname=url.database, options=url.query.get("options", ""), autocommit=True)
+
+    def close(self) -> None:
+        if self.con is not None:
+            self.con.close()
+        self.con = None
+
+
+def kill_during_ingest(proc, db: Path | str, n_tests: int) -> int:
+    """Kill after the first test is stored and before the last; the tests stored then.
+
+    Ingest takes a fraction of a second: once the run is recorded (its ingest comes next) the
+    run is let go in slices of a few milliseconds (SIGSTOP/SIGCONT), the tests counted while
+    it is stopped, and killed at the first count above zero.
+    """
+    count = RowCounter(db)
+    deadline = time.monotonic() + RUN_TIMEOUT_S
+    try:
+        while not count("pipeline_run"):
+            assert proc.poll() is None and time.monotonic() < deadline, "the run ended before it was recorded"
+            time.sleep(0.001)
+        stored = 0
+        while not stored:
+            assert proc.poll() is None, "the run ended before the kill point"
+            os.killpg(proc.pid, signal.SIGSTOP)
+            stored = count("test")
+            if not stored:
+                os.killpg(proc.pid, signal.SIGCONT)
+                time.sleep(0.002)
+    finally:
+        count.close()
+    assert kill(proc), "the run ended before the kill landed"
+    assert 0 < stored < n_tests, f"{stored} of {n_tests} tests stored: the kill missed the ingest"
+    assert sql(db, "SELECT COUNT(*) FROM test")[0][0] == stored
+    return stored
+
+
+def check_files(out: Path) -> None:
+    """Every grid and report file under ``out`` is whole (or absent); temporary files aside."""
+    import xarray as xr
+
+    for path in out.rglob("*"):
+        if path.name.endswith(".tmp") or not path.is_file():
+            continue
+        if path.suffix == ".nc":
+            with xr.open_dataset(path) as ds:
+                assert ds.attrs["parameters_sha256"] and ds["log_discharge"].values.size > 0, path
+        elif path.suffix == ".html":
+            assert path.read_text(encoding="utf-8").rstrip().endswith("</html>"), path
+        elif path.suffix == ".md":
+            assert path.read_text(encoding="utf-8").strip(), path
+        elif path.suffix == ".png":
+            assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", path
+
+
+def temporary_files(out: Path) -> list[Path]:
+    return sorted(p for p in out.rglob("*") if p.name.endswith(".tmp"))
+
+
+FIT_VALUES = ("z_l", "alpha", "beta", "r_a", "alpha1", "beta1", "f", "r_b", "sigma", "alpha_se", "beta_se",
+              "alpha1_se", "beta1_se", "f_se", "sigma_se", "alpha_ci_low", "alpha_ci_high", "n_markers", "n_drawn")
+
+
+def fits_of(db: Path | str) -> dict[tuple, dict]:
+    """The default pooled fit of each scheme: (dip, width) -> its numbers and status."""
+    rows = sql(db, f"SELECT dip_deg, ore_width_m, method, status, {', '.join(FIT_VALUES)} FROM scheme_fit")
+    return {(r.dip_deg, r.ore_width_m): dict(r._mapping) for r in rows}
+
+
+def assert_same_fits(got: dict, want: dict) -> None:
+    assert got.keys() == want.keys() and want
+    for key, row in want.items():
+        for name, value in row.items():
+            if isinstance(value, float):
+                assert got[key][name] == pytest.approx(value, rel=1e-9, nan_ok=True), (key, name)
+            else:
+                assert got[key][name] == value, (key, name)
+
+
+@pytest.fixture(scope="module")
+def clean_run(prefect_env, batch, work_dir) -> Path:
+    """The database of one uninterrupted ``drawlab run`` of the batch."""
+    db = work_dir / "clean.db"
+    done = subprocess.run(command(batch, db, work_dir / "clean-out"), env=prefect_env, capture_output=True, text=True,
                           timeout=RUN_TIMEOUT_S)
-    fit_rows = check_consistent(db, batch)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return db
+
+
+def scheme_count(db: Path | str) -> int:
+    return sql(db, "SELECT COUNT(*) FROM scheme")[0][0]
+
+
+LAST_FIT = re.compile(rf"^\s+fit\s+\[{len(SCHEMES)}/{len(SCHEMES)}\]")
+
+
+def db_of(db_url: str) -> Path | str:
+    """The conftest ``db_url`` as these helpers take it: a SQLite file's Path, else the URL."""
+    return Path(db_url.removeprefix("sqlite:///")) if db_url.startswith("sqlite:///") else db_url
+
+
+def test_sigkill_at_each_phase_leaves_whole_files_and_a_consistent_database_and_a_rerun_matches_a_clean_run(
+        prefect_env, batch, clean_run, db_url, tmp_path):
+    """Four runs killed, each where the run before stopped: during ingest, between the fits and
+    the grids, while a grid file is written, while the report is written. A fifth run finishes."""
+    db, out = db_of(db_url), tmp_path / "kill-out"
     n_tests = len(expected_counts(batch))
+    cmd = command(batch, db, out)
+    hit = []
+
+    def after_kill(point: str) -> None:
+        """The kill landed where meant: say so; the database and every file are whole."""
+        hit.append(point)
+        print(f"kill point hit ({db_url.split(':')[0]}): {point}")
+        check_consistent(db, batch)
+        check_files(out)
+
+    proc, _ = start_run(cmd, prefect_env)
+    stored = kill_during_ingest(proc, db, n_tests)
+    after_kill(f"during ingest: {stored} of {n_tests} tests stored")
+
+    proc, lines = start_run(cmd, prefect_env)
+    seen = kill_at_line(proc, lines, LAST_FIT)
+    assert not (out / "grids").exists() or not list((out / "grids").iterdir()), "a grid was begun before the kill"
+    after_kill(f"between fit and grid: after '{seen[-1].strip()}'")
+
+    proc, _ = start_run(cmd, prefect_env)
+    grid_tmp = kill_while_writing(proc, [out / "grids"])
+    after_kill(f"while writing a grid: {grid_tmp.name} left behind")
+
+    proc, _ = start_run(cmd, prefect_env)
+    report_tmp = kill_while_writing(proc, [out / "report"])
+    assert not grid_tmp.exists(), "the run after the grid kill did not remove its temporary file"
+    after_kill(f"while writing the report: {report_tmp.name} left behind")
+
+    done = subprocess.run(cmd, env=prefect_env, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    assert done.returncode == 0, f"kills {hit}\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
+    assert run_status(db) == [(1, "interrupted"), (2, "interrupted"), (3, "interrupted"), (4, "interrupted"),
+                              (5, "completed")], hit
+    assert not temporary_files(out), temporary_files(out)
+    fit_rows = check_consistent(db, batch)
     assert len(fit_rows) == len(SCHEMES) == scheme_count(db)
     assert all(n == len(METHODS) * (1 + REPETITIONS) for n in fit_rows.values()), fit_rows
-    with closing(sqlite3.connect(db)) as con:
-        assert con.execute("SELECT COUNT(*) FROM test").fetchone()[0] == n_tests
-    assert done.returncode == 0, f"kills {kills}\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
+    assert_complete_files(out)
+    assert (out / "report" / "report.html").exists() and len(list((out / "grids").glob("*.nc"))) == len(SCHEMES)
+    assert_same_fits(fits_of(db), fits_of(clean_run))
 
 
-def test_two_runs_on_one_database_at_once_both_finish_and_lose_nothing(prefect_env, batch, work_dir):
-    db, out = work_dir / "twice.db", work_dir / "twice-out"
-    procs = [subprocess.Popen(command(batch, db, out), env=prefect_env, stdout=subprocess.PIPE,
-                              stderr=subprocess.STDOUT, text=True) for _ in range(2)]
+def stored_by_url(url: str) -> tuple[int, dict[int, int], list]:
+    """Through SQLAlchemy, on either backend: tests stored, fit rows per scheme id, the runs."""
+    from sqlalchemy import select, text
+
+    from models.tables import PipelineRun
+    from pipeline.db import make_engine
+
+    engine = make_engine(url)
+    try:
+        with engine.connect() as c:
+            n_tests = c.execute(text("SELECT COUNT(*) FROM test")).scalar_one()
+            fits = dict(c.execute(text("SELECT scheme_id, COUNT(*) FROM fit_result GROUP BY scheme_id")).all())
+            runs = c.execute(select(PipelineRun.run_id, PipelineRun.status, PipelineRun.started_at,
+                                    PipelineRun.finished_at).order_by(PipelineRun.run_id)).all()
+    finally:
+        engine.dispose()
+    return n_tests, fits, runs
+
+
+def test_two_runs_on_one_database_at_once_overlap_both_finish_and_lose_nothing(prefect_env, batch, work_dir,
+                                                                               db_url, tmp_path):
+    out = tmp_path / "twice-out"
+    cmd = [DRAWLAB, "run", "--data", str(batch), "--db", db_url, "--out", str(out)]
+    procs = [subprocess.Popen(cmd, env=prefect_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for _ in range(2)]
     outputs = [p.communicate(timeout=RUN_TIMEOUT_S)[0] for p in procs]
-    fit_rows = check_consistent(db, batch)
-    with closing(sqlite3.connect(db)) as con:
-        assert con.execute("SELECT COUNT(*) FROM test").fetchone()[0] == len(expected_counts(batch))
-        assert sorted(r[0] for r in con.execute("SELECT run_id FROM pipeline_run")) == [1, 2]
-    assert len(fit_rows) == len(SCHEMES)
-    assert all(n == len(METHODS) * (1 + REPETITIONS) for n in fit_rows.values()), fit_rows
     for p, text in zip(procs, outputs):
         assert p.returncode == 0, text[-3000:]
+    check_consistent(db_of(db_url), batch)
+    n_tests, fit_rows, runs = stored_by_url(db_url)
+    assert n_tests == len(expected_counts(batch))
+    assert [(r.run_id, r.status) for r in runs] == [(1, "completed"), (2, "completed")]
+    (_, _, start_1, end_1), (_, _, start_2, end_2) = runs
+    assert start_1 < end_2 and start_2 < end_1, f"the runs did not overlap: {runs}"
+    assert len(fit_rows) == len(SCHEMES)
+    assert all(n == len(METHODS) * (1 + REPETITIONS) for n in fit_rows.values()), fit_rows
+    assert_complete_files(out)
 
 
 def test_a_read_only_output_folder_gives_a_clear_error_not_a_traceback(prefect_env, batch, work_dir):
@@ -286,9 +531,8 @@ def big_batch(work_dir) -> Path:
     return folder
 
 
-def run_status(db: Path) -> list[tuple[int, str]]:
-    with closing(sqlite3.connect(db)) as con:
-        return con.execute("SELECT run_id, status FROM pipeline_run ORDER BY run_id").fetchall()
+def run_status(db: Path | str) -> list[tuple[int, str]]:
+    return [tuple(r) for r in sql(db, "SELECT run_id, status FROM pipeline_run ORDER BY run_id")]
 
 
 def test_ctrl_c_mid_run_stops_it_records_it_interrupted_and_leaves_only_whole_files(big_batch, work_dir):
