@@ -359,6 +359,9 @@ def test_sigkill_at_each_phase_leaves_whole_files_and_a_consistent_database_and_
         print(f"kill point hit ({db_url.split(':')[0]}): {point}")
         check_consistent(db, batch)
         check_files(out)
+        # the killed run is still 'running' (nobody could record it); its start marked the one before
+        statuses = [status for _, status in run_status(db)]
+        assert statuses == ["interrupted"] * (len(hit) - 1) + ["running"], statuses
 
     proc, _ = start_run(cmd, prefect_env)
     stored = kill_during_ingest(proc, db, n_tests)
@@ -463,11 +466,8 @@ def copied_alone(db: Path, where: Path) -> Path:
     return Path(shutil.copy2(db, where / db.name))
 
 
-def test_after_run_and_ingest_the_database_file_alone_holds_every_row(prefect_env, batch, work_dir):
-    db, out = work_dir / "alone.db", work_dir / "alone-out"
-    done = subprocess.run(command(batch, db, out), env=prefect_env, capture_output=True, text=True,
-                          timeout=RUN_TIMEOUT_S)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+def test_after_run_and_ingest_the_database_file_alone_holds_every_row(batch, work_dir, clean_run):
+    db = clean_run  # a finished drawlab run's database
     copy = copied_alone(db, work_dir / "mailed-run")
     rows = table_rows(copy)
     assert rows == table_rows(db)  # the copy has what the database has, side files or not
