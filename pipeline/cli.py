@@ -106,7 +106,7 @@ def _summary_table(rows: list[dict], steps) -> str:
     from rich.table import Table
     from rich.text import Text
 
-    from pipeline.analysis import scheme_label
+    from pipeline.plan import scheme_label
 
     status = {s.subject: s.status for s in steps if s.step == "fit"}
     units = sorted({r["length_unit"] for r in rows}) or ["-"]
@@ -243,12 +243,17 @@ def run(
         typer.Option("--dask", help="Run per-scheme tasks on Dask: a scheduler ADDRESS, or 'local' for a local cluster."),
     ] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Show Prefect's own log lines too.")] = False,
+    show_plan: Annotated[
+        bool, typer.Option("--plan", help="Print what would run and why, and change nothing (no file, no row).")
+    ] = False,
 ) -> None:
     """The main job, as a Prefect flow: ingest DATA, fit every changed scheme, write grids and the report.
 
-    Unchanged inputs are skipped (and said so). Works without a Prefect server (a temporary
-    local one is started) or against the one PREFECT_API_URL names. Exit status 1 when any
-    test was refused or any step failed.
+    First the plan, from content keys alone: unchanged inputs are skipped (and said so);
+    when nothing changed, the run is recorded without starting Prefect. Otherwise the
+    planned steps run as a Prefect flow, without a server (a temporary local one is
+    started) or against the one PREFECT_API_URL names. Exit status 1 when any test was
+    refused or any step failed.
     """
     from pipeline import db as dbmod
     from pipeline.fits.observations import LENGTH_UNITS_M
@@ -267,11 +272,20 @@ def run(
         typer.echo(f"error: no test folder found under {data.resolve()} (a test folder holds test.toml, "
                    "markers.csv and draws.csv)", err=True)
         raise typer.Exit(1)
+    from pipeline.plan import make_plan
+
+    plan = make_plan(url, data.resolve(), out.resolve(), unit=fit_unit, force=force)
+    if show_plan:  # the make -n of drawlab: nothing written, not even the output folder
+        typer.echo(f"database: {dbmod.display_url(url)}; data: {data}; output: {out}")
+        typer.echo(plan.describe())
+        raise typer.Exit(0)
     problem = _unwritable(out)
     if problem:
         typer.echo(f"error: output folder {out} {problem} (choose another with --out)", err=True)
         raise typer.Exit(2)
     typer.echo(f"database: {dbmod.display_url(url)}; data: {data}; output: {out}")
+    if plan.empty:
+        raise typer.Exit(_run_without_tasks(url, out.resolve(), plan))
     import contextlib
     import os
 
@@ -296,10 +310,17 @@ def run(
         flows.PROGRESS_HOOKS.append(progress)
         try:
             result = flow_fn(data=str(data.resolve()), db_url=url, out=str(out.resolve()), replace=replace,
-                             unit=fit_unit, force=force)
+                             unit=fit_unit, force=force, plan=plan.to_dict())
         finally:
             flows.PROGRESS_HOOKS.remove(progress)
-    from pipeline.analysis import default_fits
+    flows.close_engines()  # the database file alone now holds everything
+    raise typer.Exit(_report_run(url, result))
+
+
+def _report_run(url: str, result: dict) -> int:
+    """The run's summary and the fitted parameters on stdout; the exit code."""
+    from pipeline import db as dbmod
+    from pipeline.plan import scheme_fit_rows
 
     steps = result["steps"]
     if result.get("found_dead"):
@@ -309,14 +330,46 @@ def run(
     typer.echo(_run_summary(steps))
     summary_engine = dbmod.make_engine(url)
     try:
-        typer.echo(_summary_table(default_fits(summary_engine), steps))
+        with summary_engine.connect() as connection:
+            from sqlalchemy.orm import Session
+
+            typer.echo(_summary_table(scheme_fit_rows(Session(connection)), steps))
     finally:
         summary_engine.dispose()
-    flows.close_engines()  # the database file alone now holds everything
     failed = sum(s.status == "failed" for s in steps)
     typer.echo(f"run {result['run_id']} {result['status']}: {failed} failed steps. "
                "Query the results with SQL, e.g. drawlab query \"SELECT * FROM scheme_fit\" (views: docs/views.md).")
-    raise typer.Exit(1 if failed else 0)
+    return 1 if failed else 0
+
+
+def _run_without_tasks(url: str, out: Path, plan) -> int:
+    """An empty plan: the run and its skipped steps recorded in one transaction, no Prefect."""
+    from pipeline import db as dbmod
+    from pipeline.plan import write_last_run
+    from pipeline.provenance import code_version
+    from pipeline.runlog import StepOutcome, last_run_text, record_run_without_tasks
+    from pipeline.tempfiles import remove_leftovers
+
+    typer.echo("prefect: not started (nothing changed)")
+    steps = [StepOutcome(s.step, s.subject, "skipped", s.reason, 0.0) for s in plan.skipped]
+    engine = dbmod.make_engine(url)
+    try:
+        dbmod.upgrade_to_head(engine)
+        try:
+            with dbmod.session_factory(engine).begin() as session:
+                run_id, status, dead = record_run_without_tasks(session, code_version(), steps)
+        except KeyboardInterrupt:  # the transaction rolled back: no run recorded, nothing changed
+            typer.echo("interrupted (Ctrl-C): nothing recorded, nothing changed", err=True)
+            return 130
+    finally:
+        dbmod.close_engine(engine)
+    removed = remove_leftovers(out)
+    try:
+        write_last_run(out, last_run_text(run_id, status, steps))
+    except OSError as exc:
+        typer.echo(f"warning: cannot write {out / 'report'}/last_run.txt: {exc}", err=True)
+    return _report_run(url, {"run_id": run_id, "status": status, "steps": steps, "found_dead": dead,
+                             "removed": [str(p) for p in removed]})
 
 
 @app.command()

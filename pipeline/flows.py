@@ -307,22 +307,31 @@ def _outcome_of(future, step: str, subject: str):
         return StepOutcome(step, subject, "failed", f"{type(exc).__name__}: {exc}", 0.0)
 
 
+def _recorded_skips(db_url: str, run_id: int, planned_skips) -> list[StepOutcome]:
+    """Steps the plan decided need not run: recorded skipped with their reasons, without a task."""
+    return [_record(db_url, run_id, StepOutcome(s.step, s.subject, "skipped", s.reason, 0.0)) for s in planned_skips]
+
+
 @flow(name="drawlab-run")
 def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False, unit: str = "dm",
-                force: bool = False, grids: bool = True, report: bool = True) -> dict:
-    """Ingest every test under ``data``, analyse every scheme, write grids and the report.
+                force: bool = False, grids: bool = True, report: bool = True, plan: dict | None = None) -> dict:
+    """Ingest every changed test under ``data``, analyse every changed scheme, write grids and the report.
 
-    First marks ``interrupted`` the runs of this host whose process is gone and removes
-    their temporary files under ``out``. Returns ``{"run_id": ..., "status": ...,
-    "steps": [StepOutcome, ...], "found_dead": [run ids], "removed": [paths]}``.
+    Only the steps of the plan (``pipeline.plan``; given as ``Plan.to_dict()``, or made here)
+    get a task; the others are recorded skipped with the plan's reasons. When tests were
+    ingested, the schemes are planned again from what was stored. First marks
+    ``interrupted`` the runs of this host whose process is gone and removes their temporary
+    files under ``out``. Returns ``{"run_id": ..., "status": ..., "steps": [StepOutcome,
+    ...], "found_dead": [run ids], "removed": [paths]}``.
     """
-    from pipeline.analysis import scheme_ids
-    from pipeline.db import session_factory
-    from pipeline.labformat import find_test_folders
+    from pipeline.db import display_url, session_factory
+    from pipeline.plan import Plan, make_plan, remember_verified, write_last_run
     from pipeline.provenance import code_version
-    from pipeline.runlog import finish_run, mark_dead_runs, start_run
+    from pipeline.runlog import finish_run, last_run_text, mark_dead_runs, start_run
     from pipeline.tempfiles import remove_leftovers
 
+    options = dict(unit=unit, force=force, grids=grids, report=report)
+    the_plan = Plan.from_dict(plan) if plan is not None else make_plan(db_url, Path(data), Path(out), **options)
     logger = get_run_logger()
     engine = _engine(db_url)
     sessions = session_factory(engine)
@@ -332,39 +341,50 @@ def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False,
     removed = remove_leftovers(Path(out))
     if found_dead:
         logger.info(f"runs {', '.join(map(str, found_dead))} had stopped (process gone): marked interrupted")
-    logger.info(f"run {run_id}: data {data}, output {out}")
-    steps: list[StepOutcome] = []
-
-    folders = list(find_test_folders([Path(data)]))
-    futures = {ingest_task.submit(db_url, str(f), replace, f.name, run_id): f.name for f in folders}
+    logger.info(f"run {run_id}: data {data}, output {out}; {len(the_plan.todo)} steps planned")
+    steps: list[StepOutcome] = _recorded_skips(db_url, run_id, [s for s in the_plan.skipped if s.step == "ingest"])
+    planned = the_plan.planned("ingest")
+    futures = {ingest_task.submit(db_url, s.folder, replace, s.subject, run_id): s.subject for s in planned}
     for done, fut in enumerate(as_completed(list(futures)), start=1):
         steps.append(_outcome_of(fut, "ingest", futures[fut]))
         _progress("ingest", done, len(futures), steps[-1])
+    if planned:  # the stored tests changed: plan the schemes (and what follows) again
+        the_plan = make_plan(db_url, None, Path(out), **options)
 
-    from pipeline.analysis import load_scheme_labels
-
-    with sessions() as session:
-        labels = load_scheme_labels(session, scheme_ids(session))
+    steps += _recorded_skips(db_url, run_id, [s for s in the_plan.skipped if s.step in ("fit", "contour", "grid")])
+    fits = {s.scheme_id: s.subject for s in the_plan.planned("fit")}
+    grids_due = {s.scheme_id: s.subject for s in the_plan.planned("grid")}
     analyses = {analyse_task.submit(db_url, sid, label, unit, force, run_id): (sid, label)
-                for sid, label in labels}
-    later = {}
+                for sid, label in fits.items()}
+    later = {grid_task.submit(db_url, sid, label, out, run_id): label  # fit unchanged, file to be checked
+             for sid, label in grids_due.items() if sid not in fits}
     for done, fut in enumerate(as_completed(list(analyses)), start=1):
         sid, label = analyses[fut]
         result = _outcome_of(fut, "fit", label)
         outcomes = result if isinstance(result, list) else [result]
         steps.extend(outcomes)
         _progress("fit", done, len(analyses), outcomes[0])
-        if grids and outcomes[0].status != "failed":
+        if sid in grids_due and outcomes[0].status != "failed":
             later[grid_task.submit(db_url, sid, label, out, run_id)] = label
     for done, fut in enumerate(as_completed(list(later)), start=1):
         steps.append(_outcome_of(fut, "grid", later[fut]))
         _progress("grid", done, len(later), steps[-1])
     if report:
-        steps.append(_outcome_of(report_task.submit(db_url, out, run_id), "report", "all"))
-        _progress("report", 1, 1, steps[-1])
+        changed = any(s.status != "skipped" for s in steps)
+        if the_plan.planned("report") or changed:
+            steps.append(_outcome_of(report_task.submit(db_url, out, run_id), "report", "all"))
+            _progress("report", 1, 1, steps[-1])
+        else:
+            steps += _recorded_skips(db_url, run_id, [s for s in the_plan.skipped if s.step == "report"])
 
     with sessions.begin() as session:
         status = finish_run(session, run_id)
+    try:  # the run is recorded: a file that cannot be written is said, not a failed run
+        with sessions() as session:
+            remember_verified(session, Path(out), display_url(db_url), steps)
+        write_last_run(Path(out), last_run_text(run_id, status, steps))
+    except OSError as exc:
+        logger.warning(f"cannot write the run log or the verified keys under {out}: {exc}")
     logger.info(f"run {run_id} {status}")
     return {"run_id": run_id, "status": status, "steps": steps, "found_dead": found_dead,
             "removed": [str(p) for p in removed]}

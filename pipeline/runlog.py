@@ -99,3 +99,29 @@ def finish_run(session: Session, run_id: int) -> str:
 def run_steps(session: Session, run_id: int) -> list[StepOutcome]:
     rows = session.execute(select(RunStep).where(RunStep.run_id == run_id).order_by(RunStep.id)).scalars()
     return [StepOutcome(r.step, r.subject, r.status, r.reason or "", r.seconds or 0.0) for r in rows]
+
+
+LAST_RUN_FILE = "last_run.txt"  # in OUT/report: the latest run's steps (kept out of the report itself)
+
+
+def last_run_text(run_id: int, status: str, steps: list[StepOutcome]) -> str:
+    """The latest run's steps as text: counts per step, each skip and failure with its reason."""
+    lines = [f"drawlab run {run_id}: {status}"]
+    for name in ("ingest", "fit", "contour", "grid", "report"):
+        mine = [s for s in steps if s.step == name]
+        if mine:
+            counts = {k: sum(s.status == k for s in mine) for k in ("ran", "skipped", "failed")}
+            lines.append(f"{name}: " + ", ".join(f"{n} {k}" for k, n in counts.items() if n))
+            lines.extend(f"  {s.status} {s.subject}: {s.reason}" for s in mine if s.status != "ran")
+    return "\n".join(lines) + "\n"
+
+
+def record_run_without_tasks(session: Session, code_version: str, steps: list[StepOutcome]) -> tuple[int, str, list[int]]:
+    """A whole run whose every step was decided by the plan (nothing to execute): the run,
+    its steps and its end, in ``session`` (no commit). Returns (run_id, status, runs found dead)."""
+    found_dead = mark_dead_runs(session)
+    run_id = start_run(session, code_version)
+    for outcome in steps:
+        record_step(session, run_id, outcome)
+    session.flush()
+    return run_id, finish_run(session, run_id), found_dead

@@ -96,8 +96,6 @@ class ReportData:
     schemes: list[SchemeReport]
     tests: list[dict]
     refused: list[dict]
-    skipped: list[dict]
-    runs: list[dict]
     code_versions: list[dict]
     grid_files: list[Path]
     generated_at: str
@@ -190,10 +188,6 @@ def load_report_data(session, database: str, grids_dir: Path | None = None) -> R
         refused=_rows(session, "SELECT test_id, path, file, line, field, reason, MAX(refused_at) AS last_refused_at, "
                                "COUNT(*) AS times FROM refused_input GROUP BY test_id, path, file, line, field, "
                                f"reason ORDER BY MAX(refused_at) DESC LIMIT {LIST_LIMIT}"),
-        skipped=_rows(session, "SELECT s.run_id, s.step, s.subject, s.reason FROM run_step s "
-                               "WHERE s.status = 'skipped' AND s.run_id = (SELECT MAX(run_id) FROM run_step) "
-                               "ORDER BY s.id"),
-        runs=_rows(session, "SELECT * FROM pipeline_run ORDER BY started_at DESC LIMIT 5"),
         code_versions=_rows(session, "SELECT code_version, COUNT(*) AS fits, MIN(created_at) AS first_fit, "
                                      "MAX(created_at) AS last_fit FROM scheme_fit_all GROUP BY code_version "
                                      "ORDER BY MAX(created_at) DESC"),

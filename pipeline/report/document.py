@@ -16,6 +16,7 @@ import numpy as np
 from pipeline import __version__
 from pipeline import figures as fg
 from pipeline.fits.observations import LENGTH_UNITS_M
+from pipeline.runlog import LAST_RUN_FILE
 from pipeline.report.data import LIST_LIMIT, PAPER_LENGTH_UNIT, SUSPECT_COLUMNS, WARNING_COLUMNS, ReportData, \
     SchemeReport, in_unit
 
@@ -239,20 +240,6 @@ def scheme_section(s: SchemeReport) -> SchemeSection:
     return section
 
 
-def skipped_table(skipped: list[dict], shown: int = 8) -> Table:
-    """The latest run's skipped steps, one row per step and reason, with the subjects."""
-    groups: dict[tuple[str, str], list[str]] = {}
-    for row in skipped:  # a reason that names its subject is grouped with the same reason for others
-        reason = (row["reason"] or "").replace(row["subject"], "…") if row["subject"] else row["reason"] or ""
-        groups.setdefault((row["step"], reason), []).append(row["subject"])
-    rows = [[Cell(step), Cell(str(len(subjects))), Cell(reason, css="wrap"),
-             Cell(", ".join(subjects[:shown]) + (f" … (+{len(subjects) - shown})" if len(subjects) > shown else ""),
-                  css="wrap")]
-            for (step, reason), subjects in groups.items()]
-    return Table(["step", "skipped", "reason", "subjects"], rows,
-                 f"Steps that run {skipped[0]['run_id']}, the latest recorded run, skipped.")
-
-
 WRAPPED = {"path", "reason", "message", "content_sha256", "code_version", "file"}
 
 
@@ -295,17 +282,15 @@ def _list_sections(data: ReportData) -> list[Section]:
                         "probability of that kind.")
             if data.suspects else None,
             "No marker looks misread or lost."))
-    sections.append(Section("Skipped steps", skipped_table(data.skipped) if data.skipped else None,
-                            "None in the latest recorded run."))
+    # run-specific facts live in last_run.txt, so an unchanged run leaves this page as it is
+    sections.append(Section("Latest run", None, f"The latest run's steps, the skipped ones with their reasons: "
+                            f"{LAST_RUN_FILE} next to this report (drawlab run writes it on every run)."))
     return sections
 
 
 def _provenance(data: ReportData) -> list[Table]:
     tables = [plain_table(data.code_versions, ["code_version", "fits", "first_fit", "last_fit"],
                           "Code that made the stored fits (fit_result.code_version) and when (UTC).")]
-    if data.runs:
-        tables.append(plain_table(data.runs, ["run_id", "started_at", "finished_at", "status", "code_version"],
-                                  "Latest pipeline runs when this report was made (UTC)."))
     tables.append(plain_table(data.tests, ["test_id", "repetition", "n_markers", "n_drawn", "total_mass_kg",
                                            "content_sha256", "ingested_at"],
                               "Inputs: every stored test and the SHA-256 of its files as ingested (UTC times)."))
@@ -328,7 +313,6 @@ def build_document(data: ReportData) -> Document:
              (str(sum(r["times"] for r in data.refused)), "refusals recorded")]
     if data.warnings is not None:
         cards.append((str(data.counts.get("test_warning", len(data.warnings))), "ingest warnings"))
-    cards.append((str(len(data.skipped)), "steps skipped"))
     return Document(
         title="drawlab report: two-zone gravity-flow fits",
         facts=f"database {data.database} · generated {data.generated_at} · drawlab {__version__}",

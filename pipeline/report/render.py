@@ -54,27 +54,25 @@ def to_markdown(doc: Document, figures_dir: str = "figures") -> str:
 
 def report_code_version() -> str:
     """drawlab's version plus a digest of the code and templates that draw and render the report."""
-    import matplotlib
+    from importlib.metadata import version  # not matplotlib itself: a second of imports
 
-    from pipeline import figures
-
-    digest = hashlib.sha256(matplotlib.__version__.encode() + jinja2.__version__.encode())
-    sources = [Path(figures.__file__), *sorted(Path(__file__).parent.glob("*.py")), *sorted(TEMPLATES.iterdir())]
+    digest = hashlib.sha256(version("matplotlib").encode() + jinja2.__version__.encode())
+    sources = [Path(__file__).parent.parent / "figures.py", *sorted(Path(__file__).parent.glob("*.py")), *sorted(TEMPLATES.iterdir())]
     for source in sources:
         digest.update(source.name.encode() + source.read_bytes())
     return f"{__version__}+{digest.hexdigest()[:12]}"
 
 
 def report_key(data: ReportData) -> str:
-    """SHA-256 of everything the report shows that a rerun can change, but not of times that
-    change on every run (generation time, run list, how often a refusal repeated)."""
+    """SHA-256 of everything the report shows, but not of times that change on every run
+    (generation time, how often a refusal repeated); run-specific facts are not in the
+    report at all (``last_run.txt``)."""
     content = dict(
         code=report_code_version(), database=data.database,
         schemes=[dict(fit=s.fit, repetitions=s.repetitions, agreement=s.agreement) for s in data.schemes],
         tests=data.tests, code_versions=data.code_versions, grids=[p.name for p in data.grid_files],
         refused=sorted({json.dumps([r[k] for k in ("test_id", "path", "file", "line", "field", "reason")], default=str)
                         for r in data.refused}),
-        skipped=sorted((r["step"], r["subject"], r["reason"] or "") for r in data.skipped),
         warnings=data.warnings, suspects=data.suspects, counts=data.counts,
     )
     return hashlib.sha256(json.dumps(content, default=str, sort_keys=True).encode()).hexdigest()

@@ -1,0 +1,328 @@
+"""The plan of a run: which steps must run and why, which need not and why.
+
+Computed from content keys alone, before anything is orchestrated: a test folder's
+content hash against the stored ``test.content_sha256``; a scheme's inputs hash (its
+tests' hashes, the fit unit, the computing code: ``pipeline.analysis.inputs_sha256``)
+against its stored fits' ``inputs_sha256``; for a grid file and the report, a cheap key of
+what they are made from (the stored fit rows, the tests, the code files, the files' own
+size and mtime) against the key recorded when a run last verified them
+(``OUT/.drawlab_verified.json``). A step in doubt (no record, a key that differs) is
+planned: its task then checks its exact key (the grid's parameter and scene key, the
+report's content key) and may still skip. Reading a grid's exact key needs netCDF and the
+grid modules (seconds of imports), which is why the plan keeps its own record instead.
+
+Reads keys, never marker rows; imports neither Prefect nor matplotlib, xarray or scipy,
+and writes nothing (``remember_verified`` is called by the run, not by the plan).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tomllib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from sqlalchemy import inspect, select, text
+from sqlalchemy.orm import Session
+
+from pipeline.labformat import TEST_FILE, TEST_FILES, content_sha256, find_test_folders
+from pipeline.provenance import code_version, combined_sha256
+
+_PACKAGE = Path(__file__).resolve().parent
+VERIFIED_FILE = ".drawlab_verified.json"  # in OUT: keys of the grid and report files a run checked
+
+UNCHANGED_TEST = "already stored with identical content"
+UNCHANGED_SCHEME = "inputs and code unchanged"
+UNCHANGED_GRID = "fit parameters and scene unchanged"
+UNCHANGED_REPORT = "results, inputs and report code unchanged"
+
+
+@dataclass(frozen=True)
+class PlannedStep:
+    """One step for one subject: a test id (or folder name), a scheme label, or 'all'."""
+
+    step: str  # ingest | fit | contour | grid | report
+    subject: str
+    reason: str  # why it must run, or why it need not
+    folder: str | None = None  # ingest: the test folder
+    scheme_id: int | None = None  # fit, contour, grid
+
+
+@dataclass(frozen=True)
+class Plan:
+    todo: tuple[PlannedStep, ...] = ()
+    skipped: tuple[PlannedStep, ...] = ()
+    notes: tuple[str, ...] = field(default=())
+
+    @property
+    def empty(self) -> bool:
+        return not self.todo
+
+    def planned(self, step: str) -> list[PlannedStep]:
+        return [s for s in self.todo if s.step == step]
+
+    def to_dict(self) -> dict:
+        return {"todo": [asdict(s) for s in self.todo], "skipped": [asdict(s) for s in self.skipped],
+                "notes": list(self.notes)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Plan:
+        return cls(tuple(PlannedStep(**s) for s in d["todo"]), tuple(PlannedStep(**s) for s in d["skipped"]),
+                   tuple(d.get("notes", ())))
+
+    def describe(self) -> str:
+        """The plan as text: each step to run with its reason, skipped steps counted by reason."""
+        from collections import Counter
+
+        lines = [f"plan: {len(self.todo)} step{'s' if len(self.todo) != 1 else ''} to run"
+                 + ("" if self.todo else ": nothing changed")]
+        for s in self.todo:
+            lines.append(f"  run   {s.step:<8}{s.subject}: {s.reason}")
+        for (step, reason), n in Counter((s.step, s.reason) for s in self.skipped).items():
+            lines.append(f"  skip  {step:<8}x{n}: {reason}")
+        lines.extend(f"  note: {n}" for n in self.notes)
+        return "\n".join(lines)
+
+
+# --- the keys ------------------------------------------------------------------------------
+
+
+def folder_key(folder: Path) -> tuple[str | None, str | None]:
+    """(test_id, content hash) of a test folder as ingest computes them; None where unreadable."""
+    try:
+        files = {name: (folder / name).read_bytes() for name in TEST_FILES}
+    except OSError:
+        return None, None
+    try:
+        test_id = tomllib.loads(files[TEST_FILE].decode("utf-8")).get("test_id")
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError):
+        test_id = None
+    return (test_id if isinstance(test_id, str) else None), content_sha256(files)
+
+
+def scheme_inputs_sha256(test_hashes, unit: str) -> str:
+    """Same as ``pipeline.analysis.inputs_sha256``, from the tests' content hashes alone."""
+    return combined_sha256(unit, code_version(), *sorted(test_hashes))
+
+
+def scheme_label(dip_deg: float, ore_width_m: float) -> str:
+    """Same as ``pipeline.analysis.scheme_label`` ('D55-W40'), without its imports."""
+    return f"D{dip_deg:g}-W{round(ore_width_m * 100, 6):g}"
+
+
+def default_grid_name(dip_deg: float, width_m: float) -> str:
+    """The default scene's grid file name, as ``pipeline.gridstore.grid_path`` names it."""
+    width = f"{width_m:.2f}" if round(width_m, 2) == width_m else f"{width_m:g}"
+    return f"drawlab_grid_dip{dip_deg:g}_width{width}m.nc"
+
+
+def _files_digest(paths) -> str:
+    digest = hashlib.sha256()
+    for path in paths:
+        digest.update(path.name.encode() + b"\0")
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def _stat(path: Path) -> str:
+    try:
+        st = path.stat()
+    except OSError:
+        return "missing"
+    return f"{st.st_size}:{st.st_mtime_ns}:{st.st_ino}"
+
+
+def _version_of(dist: str) -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(dist)
+    except PackageNotFoundError:
+        return "-"
+
+
+def grid_verify_key(session: Session, scheme_id: int, path: Path) -> str:
+    """What a default grid file is made from, cheaply: the scheme's default pooled fit row,
+    its tests, the computing and grid code, and the file itself (size, mtime, inode)."""
+    fit = session.execute(text(
+        "SELECT id, created_at, status FROM fit_result WHERE scheme_id = :s AND test_pk IS NULL AND is_default "
+        "ORDER BY id LIMIT 1"), {"s": scheme_id}).one_or_none()
+    tests = session.execute(text("SELECT test_id, content_sha256 FROM test WHERE scheme_id = :s ORDER BY test_id"),
+                            {"s": scheme_id}).all()
+    code = _files_digest(_PACKAGE / n for n in ("grids.py", "scene.py", "gridstore.py"))
+    return combined_sha256(code_version(), code, str(fit), *(f"{t}:{h}" for t, h in tests), _stat(path))
+
+
+def report_verify_key(session: Session, out: Path, database: str) -> str:
+    """What the report is made from, cheaply: its code, the stored rows it reads (by id and
+    time), the grid files and the report's own files (size, mtime, inode)."""
+    sources = sorted((_PACKAGE / "report").glob("*.py")) + sorted((_PACKAGE / "report" / "templates").iterdir())
+    code = _files_digest([_PACKAGE / "figures.py", *sources])
+    tables = ["test", "scheme", "fit_result", "iez_boundary_point", "iez_comparison", "suspect_marker_row",
+              "refused_input", "ingest_warning"]
+    present = set(inspect(session.connection()).get_table_names())
+    parts = [code, _version_of("matplotlib"), _version_of("jinja2"), database]
+    for table in tables:
+        if table in present:  # a count and the largest id: any insert or delete changes one of them
+            parts.append(f"{table}:{session.execute(text(f'SELECT COUNT(*), MAX(id) FROM {table}')).one()}")
+    if "test" in present:
+        parts.extend(f"{r}" for r in session.execute(text(
+            "SELECT id, test_id, content_sha256, stale FROM test ORDER BY id")))
+    if "fit_result" in present:
+        parts.extend(f"{r}" for r in session.execute(text("SELECT id, created_at FROM fit_result ORDER BY id")))
+    grids = out / "grids"
+    parts.extend(f"{p.name}:{_stat(p)}" for p in sorted(grids.glob("*.nc")) if grids.is_dir())
+    parts.extend(_stat(out / "report" / n) for n in ("report.html", "report.md"))
+    return combined_sha256(*parts)
+
+
+def read_verified(out: Path) -> dict[str, str]:
+    try:
+        data = json.loads((Path(out) / VERIFIED_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+# --- the plan ------------------------------------------------------------------------------
+
+
+def _stored(session: Session | None, sql: str, params: dict | None = None) -> list:
+    return [] if session is None else session.execute(text(sql), params or {}).all()
+
+
+def make_plan_with(session: Session | None, data: Path | None, out: Path, database: str, *, unit: str = "dm",
+                   force: bool = False, grids: bool = True, report: bool = True) -> Plan:
+    """The plan through ``session`` (None: no database yet, so everything runs); reads only.
+
+    ``data`` None: the stored tests only (no ingest steps), as after an ingest."""
+    out = Path(out)
+    todo: list[PlannedStep] = []
+    skipped: list[PlannedStep] = []
+    stored_tests = dict(_stored(session, "SELECT test_id, content_sha256 FROM test"))
+    for folder in find_test_folders([Path(data)] if data is not None else []):
+        test_id, sha = folder_key(folder)
+        if test_id is not None and stored_tests.get(test_id) == sha:
+            skipped.append(PlannedStep("ingest", test_id, UNCHANGED_TEST, str(folder)))
+            continue
+        why = ("new test" if test_id not in stored_tests else "content changed") if test_id else \
+            "unreadable here: ingest checks it"
+        todo.append(PlannedStep("ingest", test_id or folder.name, why, str(folder)))
+    notes = []
+    if todo:
+        notes.append("schemes are planned again after the tests are ingested")
+    schemes = _stored(session, "SELECT id, dip_deg, ore_width_m FROM scheme ORDER BY dip_deg DESC, ore_width_m DESC")
+    hashes: dict[int, list[str]] = {}
+    for sid, sha in _stored(session, "SELECT scheme_id, content_sha256 FROM test"):
+        hashes.setdefault(sid, []).append(sha)
+    fitted = dict(_stored(session, "SELECT scheme_id, MIN(inputs_sha256) FROM fit_result GROUP BY scheme_id"))
+    default_status = dict(_stored(session, "SELECT scheme_id, status FROM fit_result "
+                                           "WHERE test_pk IS NULL AND is_default"))
+    verified = read_verified(out)
+    for sid, dip, width in schemes:
+        label = scheme_label(dip, width)
+        stored = fitted.get(sid)
+        if force or stored != scheme_inputs_sha256(hashes.get(sid, []), unit):
+            why = "--force" if force else ("not analysed yet" if stored is None else "tests, fit unit or code changed")
+            todo.append(PlannedStep("fit", label, why, scheme_id=sid))
+            if grids:
+                todo.append(PlannedStep("grid", label, "after its fit", scheme_id=sid))
+            continue
+        skipped.extend(PlannedStep(s, label, UNCHANGED_SCHEME, scheme_id=sid) for s in ("fit", "contour"))
+        if not grids:
+            continue
+        status = default_status.get(sid)
+        if status is None or status == "failed":
+            skipped.append(PlannedStep("grid", label, "no default fit" if status is None else "default fit failed",
+                                       scheme_id=sid))
+            continue
+        path = out / "grids" / default_grid_name(dip, width)
+        key = f"grid:{path.name}"
+        if key in verified and verified[key] == grid_verify_key(session, sid, path):
+            skipped.append(PlannedStep("grid", label, UNCHANGED_GRID, scheme_id=sid))
+        else:
+            todo.append(PlannedStep("grid", label, "no grid file yet" if not path.exists()
+                                    else "not checked since its fit, tests or code changed", scheme_id=sid))
+    if report:
+        if todo:
+            todo.append(PlannedStep("report", "all", "after the steps above"))
+        elif session is not None and verified.get("report") == report_verify_key(session, out, database):
+            skipped.append(PlannedStep("report", "all", UNCHANGED_REPORT))
+        else:
+            todo.append(PlannedStep("report", "all", "not checked since its inputs changed"))
+    return Plan(tuple(todo), tuple(skipped), tuple(notes))
+
+
+def make_plan(db_url: str, data: Path | None, out: Path, **options) -> Plan:
+    """The plan for ``drawlab run`` on the database at ``db_url``, opened read-only."""
+    from pipeline.db import display_url
+    from pipeline.query import read_only_engine
+
+    try:
+        engine = read_only_engine(db_url)
+    except FileNotFoundError:  # no database file yet: everything is to be done
+        return make_plan_with(None, data, out, display_url(db_url), **options)
+    try:
+        with Session(engine) as session:  # never committed: rolled back
+            if "test" not in inspect(session.connection()).get_table_names():
+                return make_plan_with(None, data, out, display_url(db_url), **options)
+            return make_plan_with(session, data, out, display_url(db_url), **options)
+    finally:
+        engine.dispose()
+
+
+def remember_verified(session: Session, out: Path, database: str, steps) -> None:
+    """Record the keys of the grid files and the report a run has just checked (steps that
+    ran or were skipped by their task), so the next plan can skip them without a task."""
+    out = Path(out)
+    verified = read_verified(out)
+    out.mkdir(parents=True, exist_ok=True)
+    schemes = {scheme_label(d, w): (i, d, w) for i, d, w in
+               session.execute(text("SELECT id, dip_deg, ore_width_m FROM scheme")).all()}
+    for s in steps:
+        if s.step == "grid" and s.subject in schemes:
+            sid, dip, width = schemes[s.subject]
+            path = out / "grids" / default_grid_name(dip, width)
+            key = f"grid:{path.name}"
+            if s.status in ("ran", "skipped") and path.exists():
+                verified[key] = grid_verify_key(session, sid, path)
+            else:
+                verified.pop(key, None)
+    for s in steps:
+        if s.step == "report":
+            if s.status in ("ran", "skipped"):
+                verified["report"] = report_verify_key(session, out, database)
+            else:
+                verified.pop("report", None)
+    path = out / VERIFIED_FILE
+    from pipeline.tempfiles import temporary_name
+
+    tmp = temporary_name(path)
+    try:
+        tmp.write_text(json.dumps(verified, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_last_run(out: Path, text_: str) -> None:
+    """``OUT/report/last_run.txt``: the run-specific facts the report itself leaves out."""
+    from pipeline.runlog import LAST_RUN_FILE
+    from pipeline.tempfiles import temporary_name
+
+    path = Path(out) / "report" / LAST_RUN_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = temporary_name(path)
+    try:
+        tmp.write_text(text_, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def scheme_fit_rows(session: Session) -> list[dict]:
+    """Rows of the ``scheme_fit`` view, steepest and widest first (``analysis.default_fits``)."""
+    result = session.execute(text("SELECT * FROM scheme_fit ORDER BY dip_deg DESC, ore_width_m DESC"))
+    return [dict(row._mapping) for row in result]
