@@ -256,11 +256,10 @@ def run(
     refused or any step failed.
     """
     from pipeline import db as dbmod
-    from pipeline.fits.observations import LENGTH_UNITS_M
-    from pipeline.labformat import find_test_folders
+    from pipeline.labformat import LENGTH_UNITS, find_test_folders  # the fit units too, without scipy
 
-    if fit_unit not in LENGTH_UNITS_M:
-        raise typer.BadParameter(f"{fit_unit!r} is not one of {', '.join(LENGTH_UNITS_M)}", param_hint="--fit-unit")
+    if fit_unit not in LENGTH_UNITS:
+        raise typer.BadParameter(f"{fit_unit!r} is not one of {', '.join(LENGTH_UNITS)}", param_hint="--fit-unit")
     if dask:
         from prefect_dask import DaskTaskRunner  # a missing extra is said before anything starts
     url = _absolute_url(dbmod.resolve_url(db))

@@ -18,15 +18,16 @@ import weakref
 from collections.abc import Iterator
 from pathlib import Path
 
-from alembic import command
-from alembic.config import Config
-from alembic.runtime.migration import MigrationContext
-from alembic.script import ScriptDirectory
+from typing import TYPE_CHECKING
+
 from sqlalchemy import Connection, Engine, create_engine, event
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 import migrations
+
+if TYPE_CHECKING:  # alembic loads only for the migration (a third of a second of imports)
+    from alembic.config import Config
 
 DEFAULT_DB_URL = "sqlite:///drawlab.db"
 DB_URL_ENV = "DRAWLAB_DB"
@@ -206,6 +207,8 @@ def session_factory(engine: Engine) -> sessionmaker[Session]:
 
 def alembic_config(connection: Connection | None = None) -> Config:
     """An Alembic config for drawlab's migrations, with no alembic.ini needed."""
+    from alembic.config import Config
+
     config = Config()
     config.set_main_option("script_location", str(MIGRATIONS_DIR))
     if connection is not None:
@@ -216,11 +219,15 @@ def alembic_config(connection: Connection | None = None) -> Config:
 @functools.cache
 def head_revision() -> str:
     """The revision id of the newest migration (there is exactly one head)."""
+    from alembic.script import ScriptDirectory
+
     return ScriptDirectory.from_config(alembic_config()).get_current_head()
 
 
 def current_revision(engine: Engine) -> str | None:
     """The revision the database is at, or None for an empty database."""
+    from alembic.runtime.migration import MigrationContext
+
     with engine.connect() as connection:
         return MigrationContext.configure(connection).get_current_revision()
 
@@ -258,11 +265,15 @@ def upgrade_to_head(engine: Engine) -> None:
     """Bring the database to the newest schema; a cheap no-op when it is there already."""
     if current_revision(engine) == head_revision():
         return
+    from alembic import command
+
     with migration_connection(engine) as connection:
         command.upgrade(alembic_config(connection), "head")
 
 
 def downgrade_to(engine: Engine, revision: str = "base") -> None:
     """Take the database back to ``revision`` ("base" drops every table and view)."""
+    from alembic import command
+
     with migration_connection(engine) as connection:
         command.downgrade(alembic_config(connection), revision)
