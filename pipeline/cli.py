@@ -273,7 +273,7 @@ def run(
         raise typer.Exit(1)
     from pipeline.plan import make_plan
 
-    plan = make_plan(url, data.resolve(), out.resolve(), unit=fit_unit, force=force)
+    plan = make_plan(url, data.resolve(), out.resolve(), unit=fit_unit, force=force, untouched=show_plan)
     if show_plan:  # the make -n of drawlab: nothing written, not even the output folder
         typer.echo(f"database: {dbmod.display_url(url)}; data: {data}; output: {out}")
         typer.echo(plan.describe())

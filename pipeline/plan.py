@@ -131,7 +131,7 @@ def _stat(path: Path) -> str:
         st = path.stat()
     except OSError:
         return "missing"
-    return f"{st.st_size}:{st.st_mtime_ns}:{st.st_ino}"
+    return f"{st.st_size}:{st.st_mtime_ns}"  # not the inode: a copy that keeps mtimes stays checked
 
 
 def _version_of(dist: str) -> str:
@@ -145,7 +145,7 @@ def _version_of(dist: str) -> str:
 
 def grid_verify_key(session: Session, scheme_id: int, path: Path) -> str:
     """What a default grid file is made from, cheaply: the scheme's default pooled fit row,
-    its tests, the computing and grid code, and the file itself (size, mtime, inode)."""
+    its tests, the computing and grid code, and the file itself (size, mtime)."""
     fit = session.execute(text(
         "SELECT id, created_at, status FROM fit_result WHERE scheme_id = :s AND test_pk IS NULL AND is_default "
         "ORDER BY id LIMIT 1"), {"s": scheme_id}).one_or_none()
@@ -157,7 +157,7 @@ def grid_verify_key(session: Session, scheme_id: int, path: Path) -> str:
 
 def report_verify_key(session: Session, out: Path, database: str) -> str:
     """What the report is made from, cheaply: its code, the stored rows it reads (by id and
-    time), the grid files and the report's own files (size, mtime, inode)."""
+    time), the grid files and the report's own files (size, mtime)."""
     sources = sorted((_PACKAGE / "report").glob("*.py")) + sorted((_PACKAGE / "report" / "templates").iterdir())
     code = _files_digest([_PACKAGE / "figures.py", *sources])
     tables = ["test", "scheme", "fit_result", "iez_boundary_point", "iez_comparison", "suspect_marker_row",
@@ -255,13 +255,34 @@ def make_plan_with(session: Session | None, data: Path | None, out: Path, databa
     return Plan(tuple(todo), tuple(skipped), tuple(notes))
 
 
-def make_plan(db_url: str, data: Path | None, out: Path, **options) -> Plan:
-    """The plan for ``drawlab run`` on the database at ``db_url``, opened read-only."""
+def _untouched_engine(db_url: str):
+    """A SQLite file with no write-ahead log beside it, opened ``immutable``: SQLite then
+    creates no ``-wal``/``-shm`` files either (a log beside it: read-only as usual)."""
+    from urllib.parse import quote
+
+    from sqlalchemy.engine import URL
+
+    from pipeline.db import make_engine
+    from pipeline.query import read_only_engine, sqlite_path
+
+    path = sqlite_path(db_url)
+    if path is None or not path.is_file() or Path(f"{path}-wal").exists():
+        return read_only_engine(db_url)
+    url = URL.create("sqlite", database="file:" + quote(str(path.resolve())),
+                     query={"mode": "ro", "immutable": "1", "uri": "true"})
+    return make_engine(url.render_as_string(hide_password=False))
+
+
+def make_plan(db_url: str, data: Path | None, out: Path, *, untouched: bool = False, **options) -> Plan:
+    """The plan for ``drawlab run`` on the database at ``db_url``, opened read-only.
+
+    ``untouched``: not a byte written next to the database either (``drawlab run --plan``).
+    """
     from pipeline.db import display_url
     from pipeline.query import read_only_engine
 
     try:
-        engine = read_only_engine(db_url)
+        engine = _untouched_engine(db_url) if untouched else read_only_engine(db_url)
     except FileNotFoundError:  # no database file yet: everything is to be done
         return make_plan_with(None, data, out, display_url(db_url), **options)
     try:

@@ -1,0 +1,186 @@
+"""The plan of ``drawlab run``: steps planned from content keys, an empty plan run without Prefect."""
+
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+os.environ.setdefault("PREFECT_HOME", tempfile.mkdtemp(prefix="drawlab-prefect-"))
+os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+
+import pytest  # noqa: E402
+from sqlalchemy import text  # noqa: E402
+from sqlalchemy.orm import Session  # noqa: E402
+
+from pipeline.db import make_engine  # noqa: E402
+from pipeline.plan import make_plan, make_plan_with, read_verified  # noqa: E402
+from pipeline.simulate import simulate_batch, table1_schemes  # noqa: E402
+
+SCHEMES = [table1_schemes()[1], table1_schemes()[4]]  # 55/32 and 50/40
+HEAVY = ("prefect", "matplotlib", "xarray", "netCDF4", "pandas", "scipy")
+
+
+@pytest.fixture(scope="module")
+def done(tmp_path_factory):
+    """A batch after one complete run (grids and report), through the real flow."""
+    from prefect.testing.utilities import prefect_test_harness
+
+    from pipeline import flows
+
+    root = tmp_path_factory.mktemp("plan") / "work"  # the report names the database: each test works here
+    simulate_batch(root / "batch", SCHEMES, repetitions=2, seed=9)
+    url = f"sqlite:///{root / 'run.db'}"
+    with prefect_test_harness():
+        result = flows.drawlab_run(data=str(root / "batch"), db_url=url, out=str(root / "out"))
+    flows.close_engines()
+    assert result["status"] == "completed"
+    shutil.copytree(root, root.with_name("pristine"))
+    return root
+
+
+@pytest.fixture
+def state(done):
+    """The finished run as it was, at its own path (copies keep mtimes, so its files stay checked)."""
+    shutil.rmtree(done)
+    shutil.copytree(done.with_name("pristine"), done)
+    return done
+
+
+def url_of(root: Path) -> str:
+    return f"sqlite:///{root / 'run.db'}"
+
+
+def drawlab(root: Path, *args: str, probe: bool = False) -> subprocess.CompletedProcess:
+    """``drawlab run ARGS`` in a fresh interpreter; with ``probe`` it prints, last, the heavy
+    libraries it imported."""
+    script = ("import sys\nfrom pipeline.cli import app\ntry:\n    app(sys.argv[1:])\nexcept SystemExit as e:\n"
+              "    code = e.code\nprint('IMPORTED', [m for m in %r if m in sys.modules])\nsys.exit(code)\n" % (HEAVY,))
+    command = [sys.executable, "-c", script] if probe else [str(Path(sys.executable).with_name("drawlab"))]
+    env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
+    return subprocess.run([*command, "run", "--db", url_of(root), "--data", str(root / "batch"), "--out",
+                           str(root / "out"), *args], capture_output=True, text=True, env=env, cwd=root, timeout=600)
+
+
+def imported(proc: subprocess.CompletedProcess) -> list[str]:
+    line = [x for x in proc.stdout.splitlines() if x.startswith("IMPORTED")][-1]
+    return eval(line.removeprefix("IMPORTED "))
+
+
+def files_under(folder: Path) -> dict[str, tuple[int, int, str]]:
+    return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns,
+                                         hashlib.sha256(p.read_bytes()).hexdigest())
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_without_a_database_every_test_and_the_report_are_planned(tmp_path):
+    simulate_batch(tmp_path / "batch", SCHEMES, repetitions=2, seed=9)
+    plan = make_plan(f"sqlite:///{tmp_path / 'none.db'}", tmp_path / "batch", tmp_path / "out")
+    assert [(s.step, s.reason) for s in plan.todo] == [("ingest", "new test")] * 4 + [("report", "after the steps above")]
+    assert not (tmp_path / "none.db").exists() and not (tmp_path / "out").exists()
+
+
+def test_plan_flag_prints_the_plan_and_changes_nothing(state):
+    before_db, before_out = (state / "run.db").read_bytes(), files_under(state / "out")
+    proc = drawlab(state, "--plan", probe=True)
+    assert proc.returncode == 0, proc.stderr
+    assert "plan: 0 steps to run: nothing changed" in proc.stdout
+    assert "skip  ingest  x4: already stored with identical content" in proc.stdout
+    assert "skip  grid    x2: fit parameters and scene unchanged" in proc.stdout
+    assert imported(proc) == []
+    assert (state / "run.db").read_bytes() == before_db and files_under(state / "out") == before_out
+    assert sorted(p.name for p in state.iterdir()) == ["batch", "out", "run.db"]  # no -wal, no -shm left
+
+
+def test_an_unchanged_run_is_recorded_without_prefect_and_leaves_the_report_alone(state):
+    report = state / "out" / "report" / "report.html"
+    before = (report.read_bytes(), report.stat().st_mtime_ns)
+    proc = drawlab(state, probe=True)
+    assert proc.returncode == 0, proc.stderr
+    assert "prefect: not started (nothing changed)" in proc.stdout
+    assert "ingest  4 skipped" in proc.stdout and "skipped x2: inputs and code unchanged" in proc.stdout
+    assert "prefect" not in imported(proc) and "scipy" not in imported(proc)
+    assert (report.read_bytes(), report.stat().st_mtime_ns) == before
+    engine = make_engine(url_of(state))
+    with engine.connect() as c:
+        run_id, status = c.execute(text("SELECT run_id, status FROM pipeline_run ORDER BY run_id DESC")).first()
+        steps = c.execute(text("SELECT step, status, reason FROM run_step WHERE run_id = :r"), {"r": run_id}).all()
+    engine.dispose()
+    assert status == "completed" and run_id == 2
+    assert {s for _, s, _ in steps} == {"skipped"} and len(steps) == 4 + 2 * 3 + 1
+    assert ("report", "skipped", "results, inputs and report code unchanged") in steps
+    last_run = (state / "out" / "report" / "last_run.txt").read_text()
+    assert last_run.startswith("drawlab run 2: completed") and "skipped D50-W40: inputs and code unchanged" in last_run
+
+
+def test_a_changed_test_plans_its_ingest_then_only_its_scheme(state):
+    toml = state / "batch" / "D50-W40-R1" / "test.toml"
+    toml.write_text(toml.read_text().replace('operator = "drawlab simulate"', 'operator = "someone else"'))
+    plan = make_plan(url_of(state), state / "batch", state / "out")
+    assert [(s.step, s.subject, s.reason) for s in plan.todo] == [
+        ("ingest", "D50-W40-R1", "content changed"), ("report", "all", "after the steps above")]
+    from pipeline.ingest import ingest_paths
+
+    engine = make_engine(url_of(state))
+    ingest_paths(engine, [toml.parent], replace=True, echo=lambda m: None)
+    with Session(engine) as session:
+        after = make_plan_with(session, None, state / "out", "db")
+    engine.dispose()
+    assert [(s.step, s.subject) for s in after.todo] == [("fit", "D50-W40"), ("grid", "D50-W40"), ("report", "all")]
+    assert {(s.step, s.subject) for s in after.skipped} == {("fit", "D55-W32"), ("contour", "D55-W32"),
+                                                            ("grid", "D55-W32")}
+
+
+def test_a_grid_file_removed_or_replaced_is_planned_again(state):
+    grids = sorted((state / "out" / "grids").glob("*.nc"))
+    grids[0].unlink()
+    os.utime(grids[1], ns=(0, 0))  # not the file that was checked
+    plan = make_plan(url_of(state), state / "batch", state / "out")
+    assert [(s.step, s.reason) for s in plan.todo] == [
+        ("grid", "not checked since its fit, tests or code changed"), ("grid", "no grid file yet"),
+        ("report", "after the steps above")]
+
+
+def test_force_plans_every_scheme(state):
+    plan = make_plan(url_of(state), state / "batch", state / "out", force=True)
+    assert [(s.step, s.reason) for s in plan.planned("fit")] == [("fit", "--force")] * 2
+
+
+def test_the_flow_runs_only_the_planned_steps(state):
+    """A removed grid: one grid task; the other steps recorded skipped with the plan's reasons."""
+    from prefect.testing.utilities import prefect_test_harness
+
+    from pipeline import flows
+
+    (state / "out" / "grids" / "drawlab_grid_dip50_width0.40m.nc").unlink()
+    plan = make_plan(url_of(state), state / "batch", state / "out")
+    with prefect_test_harness():
+        result = flows.drawlab_run(data=str(state / "batch"), db_url=url_of(state), out=str(state / "out"),
+                                   plan=plan.to_dict())
+    flows.close_engines()
+    ran = [(s.step, s.subject) for s in result["steps"] if s.status == "ran"]
+    assert ran == [("grid", "D50-W40")]
+    report = [s for s in result["steps"] if s.step == "report"]
+    assert [(s.status, s.reason) for s in report] == [("skipped", "results, inputs and report code unchanged")]
+    assert "grid:drawlab_grid_dip50_width0.40m.nc" in read_verified(state / "out")
+    assert make_plan(url_of(state), state / "batch", state / "out").empty  # checked: the next run has nothing
+
+
+def test_the_plan_computes_the_keys_as_the_steps_do(state):
+    from pipeline.analysis import inputs_sha256, scheme_label, scheme_tests
+    from pipeline.gridstore import grid_path
+    from pipeline.plan import default_grid_name, scheme_inputs_sha256
+    from pipeline.plan import scheme_label as plan_label
+
+    engine = make_engine(url_of(state))
+    with Session(engine) as session:
+        for sid, dip, width in session.execute(text("SELECT id, dip_deg, ore_width_m FROM scheme")).all():
+            tests = scheme_tests(session, sid)
+            assert scheme_inputs_sha256([t.content_sha256 for t in tests], "mm") == inputs_sha256(tests, "mm")
+            assert default_grid_name(dip, width) == grid_path("out", dip, width).name
+            assert plan_label(dip, width) == scheme_label(dip, width)
+    engine.dispose()
+    assert json.loads((state / "out" / ".drawlab_verified.json").read_text())["report"]

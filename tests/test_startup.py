@@ -1,0 +1,34 @@
+"""Start-up: the quick commands load no heavy library (what is imported is checked, never how long)."""
+
+import subprocess
+import sys
+
+import pytest
+
+HEAVY = ("prefect", "matplotlib", "xarray", "netCDF4", "pandas", "scipy", "alembic")
+PROBE = """import sys
+from pipeline.cli import app
+try:
+    app(sys.argv[1:])
+except SystemExit:
+    pass
+print('IMPORTED', sorted(m for m in %r if m in sys.modules))
+""" % (HEAVY,)
+
+
+def imported_by(*args: str, cwd=None) -> list[str]:
+    proc = subprocess.run([sys.executable, "-c", PROBE, *args], capture_output=True, text=True, cwd=cwd, timeout=120)
+    line = [x for x in proc.stdout.splitlines() if x.startswith("IMPORTED")][-1]
+    return eval(line.removeprefix("IMPORTED "))
+
+
+@pytest.mark.parametrize("args", [("--help",), ("run", "--help"), ("query", "--help")])
+def test_help_loads_no_heavy_library(args):
+    assert imported_by(*args) == []
+
+
+def test_query_loads_no_heavy_library(tmp_path):
+    import sqlite3
+
+    sqlite3.connect(tmp_path / "q.db").execute("CREATE TABLE t (x)").connection.commit()
+    assert imported_by("query", "--db", f"sqlite:///{tmp_path / 'q.db'}", "SELECT 1", cwd=tmp_path) == []
