@@ -1,6 +1,6 @@
 """Benchmarks of the closed forms, the IEZ outline, the fits and the pipeline (issues 8, 17).
 
-Four cases; each prints a table, adds JSON rows ``{case, method, tolerance, n_points,
+Five cases; each prints a table, adds JSON rows ``{case, method, tolerance, n_points,
 seconds, seconds_per_point, max_rel_error, reference, ...}`` and draws a PNG of time against
 error (``scaling``: time against size) into ``out``. Every error figure names what it is
 measured against in ``reference``:
@@ -25,9 +25,14 @@ measured against in ``reference``:
   broadcast formula written here from the closed forms (values: largest |d ln Q0|; time);
   fitted log-log exponents; the grid throughput target and the BLAS build and threads in
   use (measured again without OPENBLAS_CORETYPE/L2_SIZE).
+- ``pipeline``: ``drawlab run`` on the sample data in a fresh process, cold, unchanged
+  (no-op) and with one changed test, against the temporary Prefect server (and a running
+  one if PREFECT_API_URL is set); per row the wall time, the summed step seconds of the run
+  (``compute_s``, from its run_step rows) and the rest (``overhead_s``). No error figure.
 
 Targets: closed form >= 1000x faster per point than the numerical route, with |d ln Q0| <=
-1e-10 against it; a grid at >= 50 M points/s on one core. Speed figures depend on machine
+1e-10 against it; a grid at >= 50 M points/s on one core; a no-op ``drawlab run`` in at most
+1 s and a fifth of a cold one. Speed figures depend on machine
 load (the load average is printed). Run: ``python -m pipeline.bench [--quick] [--json P] [--out D]``.
 """
 
@@ -51,7 +56,7 @@ from pipeline.theory import (TwoZoneParams, iez_outline, level_coefficients, log
                              log_discharge_reference)
 from pipeline.theory.discharge import combine
 
-CASES = ("discharge", "outline", "fit", "scaling")
+CASES = ("discharge", "outline", "fit", "scaling", "pipeline")
 TARGET_SPEEDUP = 1000.0
 TARGET_REL_ERROR = 1e-10
 TARGET_GRID_POINTS_PER_S = 50e6
@@ -626,6 +631,7 @@ COLUMNS = {
                 "max_rel_error", "n_error_points", "missing_levels"],
     "fit": ["method", "sigma", "row_spacing_mm", "n_points", "seeds", "seconds", "max_rel_error",
             "max_rel_error_alpha1", "max_rel_error_beta1", "statuses"],
+    "pipeline": ["method", "server", "n_points", "seconds", "overhead_s", "compute_s", "steps_ran", "exit_code"],
     "scaling": ["method", "n_points", "seconds", "seconds_per_point", "loglog_exponent", "analyse_s",
                 "points_per_s", "points_per_s_plain", "max_rel_error"],
 }
@@ -640,7 +646,8 @@ DEFAULT_REFERENCE = {"fit": REF_TRUTH}
 Y_OF = {"discharge": "seconds_per_point", "outline": "seconds", "fit": "seconds"}
 X_LABEL = {"discharge": "max |d ln Q0| (relative error of Q0) against the legend's reference",
            "outline": "max horizontal error / IEZ half-width, against the legend's reference",
-           "fit": "max relative error of alpha, beta, f", "scaling": "size (tests, markers, grid cells)"}
+           "fit": "max relative error of alpha, beta, f", "scaling": "size (tests, markers, grid cells)",
+           "pipeline": "(no error figure: wall time, overhead and compute per row in the table)"}
 
 
 def plot_case(case: str, rows: list[dict], out: Path) -> Path:
@@ -728,7 +735,65 @@ def report_targets(rows: list[dict]) -> bool:
     return ok
 
 
-RUNNERS = {"discharge": bench_discharge, "outline": bench_outline, "fit": bench_fit, "scaling": bench_scaling}
+
+PIPELINE_NOOP_TARGET_S = 1.0  # an unchanged re-run (issue 13): at most this, and a fifth of a cold run
+
+
+def _drawlab_run(work: Path, env: dict) -> dict:
+    """One ``drawlab run`` on ``work``'s batch in a fresh process: wall time, the run's summed
+    step seconds (compute) and the rest (orchestration overhead), from its run_step rows."""
+    import sqlite3
+
+    command = [str(Path(sys.executable).with_name("drawlab")), "run", "--db", f"sqlite:///{work / 'bench.db'}",
+               "--data", str(work / "batch"), "--out", str(work / "out"), "--replace"]
+    t0 = time.perf_counter()
+    proc = subprocess.run(command, capture_output=True, text=True, env=env, cwd=work)
+    wall = time.perf_counter() - t0
+    with sqlite3.connect(work / "bench.db") as db:
+        run_id, = db.execute("SELECT MAX(run_id) FROM pipeline_run").fetchone()
+        compute, ran = db.execute("SELECT COALESCE(SUM(seconds), 0), SUM(status = 'ran') FROM run_step "
+                                  "WHERE run_id = ?", (run_id,)).fetchone()
+    return dict(seconds=wall, compute_s=compute, overhead_s=wall - compute, steps_ran=int(ran or 0),
+                exit_code=proc.returncode, prefect_started="prefect: not started" not in proc.stdout)
+
+
+def bench_pipeline(quick: bool) -> list[dict]:
+    """``drawlab run`` on the sample data: cold, unchanged re-run, one changed test; against
+    the temporary server, and against the running one PREFECT_API_URL names if set."""
+    import shutil
+
+    sample = Path(__file__).resolve().parents[1] / "sample_data"
+    servers = [("temporary", {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"})]
+    if os.environ.get("PREFECT_API_URL"):
+        servers.append(("warm", dict(os.environ)))
+    rows = []
+    for server, env in servers:
+        with tempfile.TemporaryDirectory(prefix="drawlab-bench-pipeline-") as tmp:
+            work = Path(tmp)
+            shutil.copytree(sample, work / "batch")
+            n_tests = sum(1 for p in (work / "batch").iterdir() if (p / "test.toml").is_file())
+            for method in ("cold", "no-op re-run", "one changed test"):
+                if method == "one changed test":
+                    toml = sorted((work / "batch").glob("*/test.toml"))[0]
+                    toml.write_text(toml.read_text() + "# changed for the benchmark\n")
+                # the no-op three times, its median kept: a lone run mostly measures the load
+                tries = [_drawlab_run(work, env) for _ in range(3 if method == "no-op re-run" else 1)]
+                r = sorted(tries, key=lambda t: t["seconds"])[len(tries) // 2]
+                rows.append(row("pipeline", method, None, n_tests, r.pop("seconds"), None, server=server,
+                                runs_s=[t["seconds"] for t in tries], **r))
+    for server in {r["server"] for r in rows}:
+        mine = {r["method"]: r for r in rows if r["server"] == server}
+        noop, cold = mine["no-op re-run"]["seconds"], mine["cold"]["seconds"]
+        met = noop <= PIPELINE_NOOP_TARGET_S and noop <= cold / 5
+        mine["no-op re-run"]["goal_met"] = met
+        print(f"target {'MET' if met else 'MISSED'}: no-op re-run ({server} server) {noop:.2f} s, at most "
+              f"{PIPELINE_NOOP_TARGET_S:g} s and a fifth of the cold run ({cold:.1f} s / 5 = {cold / 5:.2f} s); "
+              f"load average {os.getloadavg()[0]:.2f}")
+    return rows
+
+
+RUNNERS = {"discharge": bench_discharge, "outline": bench_outline, "fit": bench_fit, "scaling": bench_scaling,
+           "pipeline": bench_pipeline}
 
 
 def main(quick: bool = False, json_path: Path | None = None, out: Path = Path("out/bench"),

@@ -273,7 +273,11 @@ def run(
         raise typer.Exit(1)
     from pipeline.plan import make_plan
 
-    plan = make_plan(url, data.resolve(), out.resolve(), unit=fit_unit, force=force, untouched=show_plan)
+    try:
+        plan = make_plan(url, data.resolve(), out.resolve(), unit=fit_unit, force=force, untouched=show_plan)
+    except KeyboardInterrupt:  # the plan only reads
+        typer.echo("interrupted (Ctrl-C) while planning: nothing changed", err=True)
+        raise typer.Exit(130) from None
     if show_plan:  # the make -n of drawlab: nothing written, not even the output folder
         typer.echo(f"database: {dbmod.display_url(url)}; data: {data}; output: {out}")
         typer.echo(plan.describe())
