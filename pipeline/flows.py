@@ -3,9 +3,11 @@
 Tasks are thin adapters around the pipeline's functions: each opens the database by URL
 (so it can run in another process, e.g. on a Dask worker), does one step for one
 subject and records a ``run_step`` row. Incremental behaviour does not use Prefect's
-cache: every step has a content key of its own (a test's file hash, a scheme's inputs
-hash, a grid's parameter and scene key), checked against the database or the file it
-would write, so an unchanged step is skipped and recorded as such with its reason.
+cache: the flow gets the run's plan (``pipeline.plan``, from content keys) and submits a
+task only for a planned step; the others are recorded skipped with the plan's reasons.
+A task still checks its own exact key (a test's file hash, a scheme's inputs hash, a
+grid's parameter and scene key, the report's content key) and may skip too. An empty plan
+never reaches this module: ``drawlab run`` records that run without Prefect.
 Retries are only on steps that do I/O on files (ingest, grid, report).
 
 Stopping (Ctrl-C, ``stop_on_ctrl_c``): ``pipeline.stopping.stop_tasks`` makes every
