@@ -778,9 +778,10 @@ def bench_pipeline(quick: bool) -> list[dict]:
                     toml.write_text(toml.read_text() + "# changed for the benchmark\n")
                 # the no-op three times, its median kept: a lone run mostly measures the load
                 tries = [_drawlab_run(work, env) for _ in range(3 if method == "no-op re-run" else 1)]
-                r = sorted(tries, key=lambda t: t["seconds"])[len(tries) // 2]
+                runs_s = [t["seconds"] for t in tries]
+                r = dict(sorted(tries, key=lambda t: t["seconds"])[len(tries) // 2])
                 rows.append(row("pipeline", method, None, n_tests, r.pop("seconds"), None, server=server,
-                                runs_s=[t["seconds"] for t in tries], **r))
+                                runs_s=runs_s, **r))
     for server in {r["server"] for r in rows}:
         mine = {r["method"]: r for r in rows if r["server"] == server}
         noop, cold = mine["no-op re-run"]["seconds"], mine["cold"]["seconds"]
