@@ -348,7 +348,7 @@ def _report_run(url: str, result: dict) -> int:
 def _run_without_tasks(url: str, out: Path, plan) -> int:
     """An empty plan: the run and its skipped steps recorded in one transaction, no Prefect."""
     from pipeline import db as dbmod
-    from pipeline.plan import write_last_run
+    from pipeline.plan import at_head_without_alembic, write_last_run
     from pipeline.provenance import code_version
     from pipeline.runlog import StepOutcome, last_run_text, record_run_without_tasks
     from pipeline.tempfiles import remove_leftovers
@@ -357,7 +357,8 @@ def _run_without_tasks(url: str, out: Path, plan) -> int:
     steps = [StepOutcome(s.step, s.subject, "skipped", s.reason, 0.0) for s in plan.skipped]
     engine = dbmod.make_engine(url)
     try:
-        dbmod.upgrade_to_head(engine)
+        if not at_head_without_alembic(engine):
+            dbmod.upgrade_to_head(engine)
         try:
             with dbmod.session_factory(engine).begin() as session:
                 run_id, status, dead = record_run_without_tasks(session, code_version(), steps)

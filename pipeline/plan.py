@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -347,3 +348,29 @@ def scheme_fit_rows(session: Session) -> list[dict]:
     """Rows of the ``scheme_fit`` view, steepest and widest first (``analysis.default_fits``)."""
     result = session.execute(text("SELECT * FROM scheme_fit ORDER BY dip_deg DESC, ore_width_m DESC"))
     return [dict(row._mapping) for row in result]
+
+
+_REVISION = re.compile(r"^(down_revision|revision)\b[^=\n]*=\s*['\"]?([\w]+)?['\"]?", re.MULTILINE)
+
+
+def at_head_without_alembic(engine) -> bool:
+    """True when the database's ``alembic_version`` names the one head among the migration
+    files (read as text: Alembic itself costs a third of a second of imports); False when
+    in doubt, so the caller migrates through Alembic."""
+    import migrations
+
+    revisions, parents = set(), set()
+    for path in (Path(migrations.__file__).parent / "versions").glob("*.py"):
+        found = dict((k, v) for k, v in _REVISION.findall(path.read_text(encoding="utf-8")))
+        if "revision" not in found:
+            return False
+        revisions.add(found["revision"])
+        if found.get("down_revision") and found["down_revision"] != "None":
+            parents.add(found["down_revision"])
+    heads = revisions - parents
+    try:
+        with engine.connect() as connection:
+            stored = connection.execute(text("SELECT version_num FROM alembic_version")).scalars().all()
+    except Exception:  # no such table: a new database
+        return False
+    return len(heads) == 1 and stored == list(heads)

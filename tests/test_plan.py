@@ -21,7 +21,7 @@ from pipeline.plan import make_plan, make_plan_with, read_verified  # noqa: E402
 from pipeline.simulate import simulate_batch, table1_schemes  # noqa: E402
 
 SCHEMES = [table1_schemes()[1], table1_schemes()[4]]  # 55/32 and 50/40
-HEAVY = ("prefect", "matplotlib", "xarray", "netCDF4", "pandas", "scipy")
+HEAVY = ("prefect", "matplotlib", "xarray", "netCDF4", "pandas", "scipy", "alembic")
 
 
 @pytest.fixture(scope="module")
@@ -102,7 +102,7 @@ def test_an_unchanged_run_is_recorded_without_prefect_and_leaves_the_report_alon
     assert proc.returncode == 0, proc.stderr
     assert "prefect: not started (nothing changed)" in proc.stdout
     assert "ingest  4 skipped" in proc.stdout and "skipped x2: inputs and code unchanged" in proc.stdout
-    assert "prefect" not in imported(proc) and "scipy" not in imported(proc)
+    assert imported(proc) == []  # not even Alembic: the schema is at head
     assert (report.read_bytes(), report.stat().st_mtime_ns) == before
     engine = make_engine(url_of(state))
     with engine.connect() as c:
@@ -184,3 +184,19 @@ def test_the_plan_computes_the_keys_as_the_steps_do(state):
             assert plan_label(dip, width) == scheme_label(dip, width)
     engine.dispose()
     assert json.loads((state / "out" / ".drawlab_verified.json").read_text())["report"]
+
+
+def test_the_schema_check_without_alembic_agrees_with_alembic(state, tmp_path):
+    from pipeline.db import downgrade_to, upgrade_to_head
+    from pipeline.plan import at_head_without_alembic
+
+    engine = make_engine(url_of(state))
+    assert at_head_without_alembic(engine)
+    engine.dispose()
+    fresh = make_engine(f"sqlite:///{tmp_path / 'fresh.db'}")
+    assert not at_head_without_alembic(fresh)
+    upgrade_to_head(fresh)
+    assert at_head_without_alembic(fresh)
+    downgrade_to(fresh, "0002")
+    assert not at_head_without_alembic(fresh)
+    fresh.dispose()
