@@ -25,7 +25,7 @@ import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from sqlalchemy import inspect, select, text
+from sqlalchemy import inspect, text
 from sqlalchemy.orm import Session
 
 from pipeline.labformat import TEST_FILE, TEST_FILES, content_sha256, find_test_folders

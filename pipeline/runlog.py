@@ -116,7 +116,8 @@ def last_run_text(run_id: int, status: str, steps: list[StepOutcome]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def record_run_without_tasks(session: Session, code_version: str, steps: list[StepOutcome]) -> tuple[int, str, list[int]]:
+def record_run_without_tasks(session: Session, code_version: str,
+                             steps: list[StepOutcome]) -> tuple[int, str, list[int]]:
     """A whole run whose every step was decided by the plan (nothing to execute): the run,
     its steps and its end, in ``session`` (no commit). Returns (run_id, status, runs found dead)."""
     found_dead = mark_dead_runs(session)

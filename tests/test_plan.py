@@ -79,7 +79,8 @@ def files_under(folder: Path) -> dict[str, tuple[int, int, str]]:
 def test_without_a_database_every_test_and_the_report_are_planned(tmp_path):
     simulate_batch(tmp_path / "batch", SCHEMES, repetitions=2, seed=9)
     plan = make_plan(f"sqlite:///{tmp_path / 'none.db'}", tmp_path / "batch", tmp_path / "out")
-    assert [(s.step, s.reason) for s in plan.todo] == [("ingest", "new test")] * 4 + [("report", "after the steps above")]
+    assert [(s.step, s.reason) for s in plan.todo] == [("ingest", "new test")] * 4 + [
+        ("report", "after the steps above")]
     assert not (tmp_path / "none.db").exists() and not (tmp_path / "out").exists()
 
 

@@ -57,7 +57,8 @@ def report_code_version() -> str:
     from importlib.metadata import version  # not matplotlib itself: a second of imports
 
     digest = hashlib.sha256(version("matplotlib").encode() + jinja2.__version__.encode())
-    sources = [Path(__file__).parent.parent / "figures.py", *sorted(Path(__file__).parent.glob("*.py")), *sorted(TEMPLATES.iterdir())]
+    sources = [Path(__file__).parent.parent / "figures.py", *sorted(Path(__file__).parent.glob("*.py")),
+               *sorted(TEMPLATES.iterdir())]
     for source in sources:
         digest.update(source.name.encode() + source.read_bytes())
     return f"{__version__}+{digest.hexdigest()[:12]}"
