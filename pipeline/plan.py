@@ -162,7 +162,7 @@ def report_verify_key(session: Session, out: Path, database: str) -> str:
     sources = sorted((_PACKAGE / "report").glob("*.py")) + sorted((_PACKAGE / "report" / "templates").iterdir())
     code = _files_digest([_PACKAGE / "figures.py", *sources])
     tables = ["test", "scheme", "fit_result", "iez_boundary_point", "iez_comparison", "suspect_marker_row",
-              "refused_input", "ingest_warning"]
+              "refused_input", "ingest_warning", "law_fit"]  # every table a report section reads
     present = set(inspect(session.connection()).get_table_names())
     parts = [code, _version_of("matplotlib"), _version_of("jinja2"), database]
     for table in tables:
