@@ -572,18 +572,30 @@ def report(
 
 @app.command()
 def bench(
-    quick: Annotated[bool, typer.Option("--quick", help="A short run: 35-40 s on a loaded 2-core machine (a full run about 75 s).")] = False,
+    quick: Annotated[bool, typer.Option("--quick", help="A short run of every case but the pipeline: 35-40 s on a loaded 2-core machine.")] = False,
+    case: Annotated[
+        Optional[list[str]],
+        typer.Option("--case", help="Run only this case (repeatable): discharge, outline, fit, scaling, pipeline."),
+    ] = None,
     json_path: Annotated[Optional[Path], typer.Option("--json", help="Write the rows as JSON here.")] = None,
     out: Annotated[Path, typer.Option("--out", help="Folder for the PNG plots.")] = Path("out/bench"),
 ) -> None:
-    """Benchmark run time against error: discharge, outline, fit, scaling.
+    """Benchmark run time against error: discharge, outline, fit, scaling, and the pipeline's runs.
 
     Tables go to the terminal, the rows to OUT/bench.json (or --json) and one plot per case
-    to OUT/bench_CASE.png; OUT is out/bench unless --out says otherwise.
+    to OUT/bench_CASE.png; OUT is out/bench unless --out says otherwise. The pipeline case
+    (cold, no-op and one changed test, each a whole `drawlab run`) takes a few minutes, so
+    --quick leaves it out unless --case pipeline asks for it.
     """
+    from pipeline.bench import CASES
     from pipeline.bench import main as bench_main
+    from pipeline.errors import UserError
 
-    raise typer.Exit(bench_main(quick=quick, json_path=json_path, out=out))
+    unknown = [c for c in case or () if c not in CASES]
+    if unknown:
+        raise UserError(f"--case {unknown[0]!r} is not one of {', '.join(CASES)}")
+    cases = tuple(case) if case else tuple(c for c in CASES if not (quick and c == "pipeline"))
+    raise typer.Exit(bench_main(quick=quick, json_path=json_path, out=out, cases=cases))
 
 
 @app.command()

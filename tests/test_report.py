@@ -103,7 +103,7 @@ def test_every_image_is_a_png_data_uri(report):
         assert width > 300 and height > 200 and attrs.get("alt")
 
 
-def test_content_table1_residuals_refusals_skips_and_provenance(report, db_path):
+def test_content_table1_residuals_refusals_and_provenance(report, db_path):
     html_text = report[0].read_text(encoding="utf-8")
     md = report[1].read_text(encoding="utf-8")
     engine = make_engine(f"sqlite:///file:{db_path}?mode=ro&uri=true")
@@ -119,7 +119,8 @@ def test_content_table1_residuals_refusals_skips_and_provenance(report, db_path)
             assert f"{fit['alpha']:.3f}" in doc and f"[{fit['alpha_ci_low']:.3f}, {fit['alpha_ci_high']:.3f}]" in doc
         assert f"read in {PAPER_LENGTH_UNIT}" in doc and "gives no unit" in doc
         assert "no such file or folder" in doc and "no_such_folder" in doc  # the refused input
-        assert "inputs and code unchanged" in doc and "analyse" in doc  # the skipped step
+        # a run's skipped steps live in last_run.txt, so an unchanged run leaves the report alone
+        assert "inputs and code unchanged" not in doc and "last_run.txt" in doc
         assert all(h in doc for h in hashes) and all(c in doc for c in codes)
         assert "D55-W40" in doc and "repeatability" in doc.lower()
 
