@@ -195,11 +195,13 @@ def kill_at_line(proc, lines, pattern: re.Pattern) -> list[str]:
     pytest.fail(f"the kill point ({pattern.pattern}) was never reached:\n" + "\n".join(seen[-40:]))
 
 
-def kill_while_writing(proc, folders: list[Path]) -> Path:
+def kill_while_writing(proc, folders: list[Path]) -> Path | None:
     """Kill as soon as a temporary file (a write in progress) appears in one of ``folders``.
 
     The killed process cannot rename it any more: the temporary file still there afterwards
-    proves the kill landed mid-write. Returns it.
+    proves the kill landed mid-write, and is returned. None when the writer renamed it
+    before the kill landed (a small file under load is written in well under a millisecond):
+    the run was still killed in that step, but not provably mid-write.
     """
     watch = FileWatch(*folders)
     try:
@@ -216,8 +218,27 @@ def kill_while_writing(proc, folders: list[Path]) -> Path:
     finally:
         watch.close()
     written = [f / name for f in folders if (f / name).exists()]
-    assert written, f"{name} was renamed into place before the kill: the kill missed the write"
-    return written[0]
+    return written[0] if written else None
+
+
+KILL_ATTEMPTS = 6  # runs tried for a kill that must land mid-write before the test fails
+
+
+def kill_mid_write(cmd, env, folders: list[Path], after_kill, what: str) -> Path:
+    """Runs killed while writing under ``folders`` until one kill provably lands mid-write."""
+    for attempt in range(1, KILL_ATTEMPTS + 1):
+        proc, _ = start_run(cmd, env)
+        tmp = kill_while_writing(proc, folders)
+        if tmp is not None:
+            after_kill(f"while writing {what}: {tmp.name} left behind (attempt {attempt})")
+            return tmp
+        after_kill(f"during {what}, after a file was renamed into place (attempt {attempt}: not mid-write)",
+                   counts=False)
+        for folder in folders:  # whole files (just checked): removed, so that the next run writes them again
+            for done in folder.glob("*"):
+                if done.is_file() and not done.name.endswith(".tmp"):
+                    done.unlink()
+    pytest.fail(f"no kill of {KILL_ATTEMPTS} landed while {what} was being written")
 
 
 class RowCounter:
@@ -351,17 +372,17 @@ def test_sigkill_at_each_phase_leaves_whole_files_and_a_consistent_database_and_
     db, out = db_of(db_url), tmp_path / "kill-out"
     n_tests = len(expected_counts(batch))
     cmd = command(batch, db, out)
-    hit = []
+    hit, missed = [], []
 
-    def after_kill(point: str) -> None:
-        """The kill landed where meant: say so; the database and every file are whole."""
-        hit.append(point)
-        print(f"kill point hit ({db_url.split(':')[0]}): {point}")
+    def after_kill(point: str, counts: bool = True) -> None:
+        """The kill landed where meant (``counts``): say so; the database and every file are whole."""
+        (hit if counts else missed).append(point)
+        print(f"kill point {'hit' if counts else 'missed'} ({db_url.split(':')[0]}): {point}")
         check_consistent(db, batch)
         check_files(out)
         # the killed run is still 'running' (nobody could record it); its start marked the one before
         statuses = [status for _, status in run_status(db)]
-        assert statuses == ["interrupted"] * (len(hit) - 1) + ["running"], statuses
+        assert statuses == ["interrupted"] * (len(hit) + len(missed) - 1) + ["running"], statuses
 
     proc, _ = start_run(cmd, prefect_env)
     stored = kill_during_ingest(proc, db, n_tests)
@@ -372,19 +393,15 @@ def test_sigkill_at_each_phase_leaves_whole_files_and_a_consistent_database_and_
     assert not (out / "grids").exists() or not list((out / "grids").iterdir()), "a grid was begun before the kill"
     after_kill(f"between fit and grid: after '{seen[-1].strip()}'")
 
-    proc, _ = start_run(cmd, prefect_env)
-    grid_tmp = kill_while_writing(proc, [out / "grids"])
-    after_kill(f"while writing a grid: {grid_tmp.name} left behind")
-
-    proc, _ = start_run(cmd, prefect_env)
-    report_tmp = kill_while_writing(proc, [out / "report"])
+    grid_tmp = kill_mid_write(cmd, prefect_env, [out / "grids"], after_kill, "a grid")
+    kill_mid_write(cmd, prefect_env, [out / "report"], after_kill, "the report")
     assert not grid_tmp.exists(), "the run after the grid kill did not remove its temporary file"
-    after_kill(f"while writing the report: {report_tmp.name} left behind")
 
     done = subprocess.run(cmd, env=prefect_env, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
     assert done.returncode == 0, f"kills {hit}\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
-    assert run_status(db) == [(1, "interrupted"), (2, "interrupted"), (3, "interrupted"), (4, "interrupted"),
-                              (5, "completed")], hit
+    killed = len(hit) + len(missed)
+    assert len(hit) == 4 and run_status(db) == [(i, "interrupted") for i in range(1, killed + 1)] + [
+        (killed + 1, "completed")], (hit, missed)
     assert not temporary_files(out), temporary_files(out)
     fit_rows = check_consistent(db, batch)
     assert len(fit_rows) == len(SCHEMES) == scheme_count(db)
