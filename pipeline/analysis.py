@@ -338,7 +338,10 @@ def analyse_one(engine: Engine, scheme_id: int, *, unit: str = "dm", force: bool
     label, dip, width = f"scheme {scheme_id}", float("nan"), float("nan")
     try:
         with session_factory(engine).begin() as session:
-            scheme = session.get(Scheme, scheme_id)
+            # the scheme's row locked for the whole analysis: a second run analysing it at the
+            # same time waits, then finds it done (PostgreSQL; SQLite's BEGIN IMMEDIATE already
+            # serialises writers)
+            scheme = session.get(Scheme, scheme_id, with_for_update=True)
             label, dip, width = scheme_label(scheme.dip_deg, scheme.ore_width_m), scheme.dip_deg, scheme.ore_width_m
             # decided from the tests' hashes alone, before any marker is read
             if not force and stored_inputs_sha256(session, scheme_id) == inputs_sha256(

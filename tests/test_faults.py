@@ -390,8 +390,11 @@ def test_sigkill_at_each_phase_leaves_whole_files_and_a_consistent_database_and_
 
     proc, lines = start_run(cmd, prefect_env)
     seen = kill_at_line(proc, lines, LAST_FIT)
-    assert not (out / "grids").exists() or not list((out / "grids").iterdir()), "a grid was begun before the kill"
-    after_kill(f"between fit and grid: after '{seen[-1].strip()}'")
+    # grids follow each scheme's fit as it finishes, so another scheme's grid may be under way:
+    # the last fitted scheme's grid, at least, cannot be whole yet
+    whole = list((out / "grids").glob("*.nc")) if (out / "grids").exists() else []
+    assert len(whole) < len(SCHEMES), f"every grid was written before the kill: {whole}"
+    after_kill(f"between fit and grid: after '{seen[-1].strip()}' ({len(whole)} of {len(SCHEMES)} grids whole)")
 
     grid_tmp = kill_mid_write(cmd, prefect_env, [out / "grids"], after_kill, "a grid")
     kill_mid_write(cmd, prefect_env, [out / "report"], after_kill, "the report")
