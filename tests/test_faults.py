@@ -224,14 +224,21 @@ def kill_while_writing(proc, folders: list[Path]) -> Path | None:
 KILL_ATTEMPTS = 6  # runs tried for a kill that must land mid-write before the test fails
 
 
-def kill_mid_write(cmd, env, folders: list[Path], after_kill, what: str) -> Path:
-    """Runs killed while writing under ``folders`` until one kill provably lands mid-write."""
+def kill_mid_write(cmd, env, folders: list[Path], after_kill, what: str, last: str | None = None) -> Path | None:
+    """Runs killed while writing under ``folders`` until one kill provably lands mid-write.
+
+    ``last``: the file the step writes last (the report's ``report.html``). A kill that came
+    after one small file was renamed but before ``last`` exists still landed inside the step.
+    """
     for attempt in range(1, KILL_ATTEMPTS + 1):
         proc, _ = start_run(cmd, env)
         tmp = kill_while_writing(proc, folders)
         if tmp is not None:
             after_kill(f"while writing {what}: {tmp.name} left behind (attempt {attempt})")
             return tmp
+        if last is not None and not any((f / last).exists() for f in folders):
+            after_kill(f"while writing {what}: killed after its first file, before {last} (attempt {attempt})")
+            return None
         after_kill(f"during {what}, after a file was renamed into place (attempt {attempt}: not mid-write)",
                    counts=False)
         for folder in folders:  # whole files (just checked): removed, so that the next run writes them again
@@ -397,7 +404,7 @@ def test_sigkill_at_each_phase_leaves_whole_files_and_a_consistent_database_and_
     after_kill(f"between fit and grid: after '{seen[-1].strip()}' ({len(whole)} of {len(SCHEMES)} grids whole)")
 
     grid_tmp = kill_mid_write(cmd, prefect_env, [out / "grids"], after_kill, "a grid")
-    kill_mid_write(cmd, prefect_env, [out / "report"], after_kill, "the report")
+    kill_mid_write(cmd, prefect_env, [out / "report"], after_kill, "the report", last="report.html")
     assert not grid_tmp.exists(), "the run after the grid kill did not remove its temporary file"
 
     done = subprocess.run(cmd, env=prefect_env, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
