@@ -26,6 +26,14 @@ from pathlib import Path
 
 import numpy as np
 import xarray as xr
+
+# xarray imports dask (and distributed, with the dask extra) lazily, at a first netCDF write
+# or chunk check; two grid tasks in threads doing that first import at once saw a half-made
+# module ("module 'dask' has no attribute 'utils'"). Importing them here, under this module's
+# import lock, makes it happen once.
+with contextlib.suppress(ImportError):
+    import dask.base  # noqa: F401
+    import distributed  # noqa: F401
 from sqlalchemy import Engine, func, select
 from sqlalchemy.orm import Session
 
