@@ -297,8 +297,12 @@ def report_task(db_url: str, out: str, run_id: int) -> StepOutcome:
         return _record(db_url, run_id, StepOutcome("report", "all", status, reason, time.perf_counter() - t0))
 
 
-def _outcome_of(future, step: str, subject: str):
-    """A task's result, or a failed outcome carrying its exception (a failure is a result)."""
+def _outcome_of(future, step: str, subject: str, db_url: str, run_id: int):
+    """A task's result, or a failed outcome carrying its exception (a failure is a result).
+
+    A task that raised recorded no ``run_step`` of its own: its failure is recorded here, so
+    that the run's status counts it.
+    """
     if stopping():
         raise KeyboardInterrupt
     try:
@@ -306,7 +310,11 @@ def _outcome_of(future, step: str, subject: str):
     except Exception as exc:  # the task failed after its retries
         if stopping():
             raise KeyboardInterrupt from None
-        return StepOutcome(step, subject, "failed", f"{type(exc).__name__}: {exc}", 0.0)
+        failure = StepOutcome(step, subject, "failed", f"{type(exc).__name__}: {exc}", 0.0)
+        try:
+            return _record(db_url, run_id, failure)
+        except Exception:  # the database itself is what failed: the summary still says so
+            return failure
 
 
 def _recorded_skips(db_url: str, run_id: int, planned_skips) -> list[StepOutcome]:
@@ -348,7 +356,7 @@ def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False,
     planned = the_plan.planned("ingest")
     futures = {ingest_task.submit(db_url, s.folder, replace, s.subject, run_id): s.subject for s in planned}
     for done, fut in enumerate(as_completed(list(futures)), start=1):
-        steps.append(_outcome_of(fut, "ingest", futures[fut]))
+        steps.append(_outcome_of(fut, "ingest", futures[fut], db_url, run_id))
         _progress("ingest", done, len(futures), steps[-1])
     if planned:  # the stored tests changed: plan the schemes (and what follows) again
         the_plan = make_plan(db_url, None, Path(out), **options)
@@ -362,19 +370,19 @@ def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False,
              for sid, label in grids_due.items() if sid not in fits}
     for done, fut in enumerate(as_completed(list(analyses)), start=1):
         sid, label = analyses[fut]
-        result = _outcome_of(fut, "fit", label)
+        result = _outcome_of(fut, "fit", label, db_url, run_id)
         outcomes = result if isinstance(result, list) else [result]
         steps.extend(outcomes)
         _progress("fit", done, len(analyses), outcomes[0])
         if sid in grids_due and outcomes[0].status != "failed":
             later[grid_task.submit(db_url, sid, label, out, run_id)] = label
     for done, fut in enumerate(as_completed(list(later)), start=1):
-        steps.append(_outcome_of(fut, "grid", later[fut]))
+        steps.append(_outcome_of(fut, "grid", later[fut], db_url, run_id))
         _progress("grid", done, len(later), steps[-1])
     if report:
         changed = any(s.status != "skipped" for s in steps)
         if the_plan.planned("report") or changed:
-            steps.append(_outcome_of(report_task.submit(db_url, out, run_id), "report", "all"))
+            steps.append(_outcome_of(report_task.submit(db_url, out, run_id), "report", "all", db_url, run_id))
             _progress("report", 1, 1, steps[-1])
         else:
             steps += _recorded_skips(db_url, run_id, [s for s in the_plan.skipped if s.step == "report"])

@@ -314,3 +314,21 @@ def test_prefect_shows_no_usage_notice_on_a_first_run(tmp_path):
     os.close(controller)
     text = b"".join(chunks).decode(errors="replace")
     assert "imported" in text and "anonymous usage" not in text, text
+
+
+def test_a_task_that_raises_is_a_recorded_failed_step_and_the_run_completed_with_failures(batch, tmp_path,
+                                                                                          monkeypatch):
+    import pipeline.gridstore as gridstore
+
+    def broken(*_args, **_kw):
+        raise RuntimeError("injected: grid writer broke")
+
+    monkeypatch.setattr(gridstore, "write_scheme_grid", broken)
+    result, db_url = run(batch, tmp_path, grids=True)
+    assert counts(result, "grid") == {"ran": 0, "skipped": 0, "failed": 2}
+    assert result["status"] == "completed_with_failures"
+    with make_engine(db_url).connect() as c:
+        assert c.execute(text("SELECT status FROM pipeline_run")).scalar() == "completed_with_failures"
+        rows = c.execute(text("SELECT status, reason FROM run_step WHERE step = 'grid'")).all()
+    assert [r.status for r in rows] == ["failed", "failed"]
+    assert all(r.reason == "RuntimeError: injected: grid writer broke" for r in rows)
