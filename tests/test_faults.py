@@ -195,7 +195,18 @@ def kill_at_line(proc, lines, pattern: re.Pattern) -> list[str]:
     pytest.fail(f"the kill point ({pattern.pattern}) was never reached:\n" + "\n".join(seen[-40:]))
 
 
-def kill_while_writing(proc, folders: list[Path]) -> Path | None:
+def drained(lines: queue.Queue) -> str:
+    """What the run printed so far (its last lines), for a failure message."""
+    out = []
+    while True:
+        try:
+            line = lines.get_nowait()
+        except queue.Empty:
+            return "".join(x for x in out[-60:] if x)
+        out.append(line)
+
+
+def kill_while_writing(proc, lines, folders: list[Path]) -> Path | None:
     """Kill as soon as a temporary file (a write in progress) appears in one of ``folders``.
 
     The killed process cannot rename it any more: the temporary file still there afterwards
@@ -212,7 +223,9 @@ def kill_while_writing(proc, folders: list[Path]) -> Path | None:
                 assert kill(proc), "the run ended before the kill landed"
                 break
             if name is None and proc.poll() is not None:
-                pytest.fail(f"the run ended (exit {proc.returncode}) before writing under {folders}")
+                proc.wait(timeout=60)
+                time.sleep(0.5)  # the reader thread's last lines
+                pytest.fail(f"the run ended (exit {proc.returncode}) before writing under {folders}:\n{drained(lines)}")
         else:
             pytest.fail(f"no file was written under {folders}")
     finally:
@@ -231,8 +244,8 @@ def kill_mid_write(cmd, env, folders: list[Path], after_kill, what: str, last: s
     after one small file was renamed but before ``last`` exists still landed inside the step.
     """
     for attempt in range(1, KILL_ATTEMPTS + 1):
-        proc, _ = start_run(cmd, env)
-        tmp = kill_while_writing(proc, folders)
+        proc, lines = start_run(cmd, env)
+        tmp = kill_while_writing(proc, lines, folders)
         if tmp is not None:
             after_kill(f"while writing {what}: {tmp.name} left behind (attempt {attempt})")
             return tmp
