@@ -17,10 +17,10 @@ import numpy as np
 
 from pipeline.fits.observations import MarkerObservations
 from pipeline.fits.optimise import preconditioned_bfgs
-from pipeline.fits.result import FLOW_PARAMETERS, PLAUSIBLE, FitResult, correlation_r, failed, log_scale_intervals
+from pipeline.fits.result import FLOW_PARAMETERS, PLAUSIBLE, FitResult, failed, log_scale_intervals, zone_correlations
 from pipeline.fits.status import pinned, run_checks, status_of
 from pipeline.stats.censored import censored_normal_loglik
-from pipeline.theory import TwoZoneParams, log_discharge
+from pipeline.theory import TwoZoneParams
 from pipeline.theory.sensitivity import log_discharge_gradient
 
 NAMES = (*FLOW_PARAMETERS, "sigma")
@@ -101,14 +101,11 @@ def fit_censored(obs: MarkerObservations, z_l: float, *, start: dict | None = No
         res.objective, res.n_evaluations, res.seconds = float(sol.fun), n_eval, time.perf_counter() - t0
         return res
     status, message = status_of(checks)
-    p = TwoZoneParams(*(est[k] for k in FLOW_PARAMETERS), z_l=z_l, dip_deg=obs.dip_deg)
-    y = obs.ln_midpoint()
-    fitted = log_discharge(obs.x, obs.z, p)
-    in_a, in_b = obs.drawn & (obs.z <= z_l), obs.drawn & (obs.z > z_l)
+    r_a, r_b = zone_correlations(obs, est, z_l)
     return FitResult(
         "censored", status, message, obs.unit, obs.dip_deg,
         z_l=z_l, z_l_source=z_l_source, estimate=est, se=se, ci_low=lo, ci_high=hi,
-        r_a=correlation_r(y[in_a], fitted[in_a]), r_b=correlation_r(y[in_b], fitted[in_b]),
+        r_a=r_a, r_b=r_b,
         objective=float(sol.fun), n_evaluations=n_eval, seconds=time.perf_counter() - t0, **counts,
         checks_failed=tuple(checks),
     )

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.theory import TwoZoneParams
+from pipeline.theory import TwoZoneParams, log_discharge
 
 FLOW_PARAMETERS = ("alpha", "beta", "alpha1", "beta1", "f")
 # Estimates outside this box are not physical draw (or are unidentified); a fit that ends
@@ -125,3 +125,12 @@ def correlation_r(observed, fitted) -> float:
     if ss_tot <= 0:
         return math.nan
     return math.sqrt(max(0.0, 1.0 - float(np.sum((y - np.asarray(fitted, float)) ** 2)) / ss_tot))
+
+
+def zone_correlations(obs, estimate: dict, z_l: float) -> tuple[float, float]:
+    """``correlation_r`` of the drawn markers' ln(step midpoint) against the fitted ln Q0, in
+    zone A (z <= z_L) and zone B: (r_A, r_B). ``obs`` is a ``MarkerObservations``."""
+    p = TwoZoneParams(*(estimate[k] for k in FLOW_PARAMETERS), z_l=z_l, dip_deg=obs.dip_deg)
+    y, fitted = obs.ln_midpoint(), log_discharge(obs.x, obs.z, p)
+    in_a, in_b = obs.drawn & (obs.z <= z_l), obs.drawn & (obs.z > z_l)
+    return correlation_r(y[in_a], fitted[in_a]), correlation_r(y[in_b], fitted[in_b])

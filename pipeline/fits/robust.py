@@ -27,7 +27,7 @@ from scipy.special import expit
 from pipeline.fits.observations import MarkerObservations
 from pipeline.fits.optimise import preconditioned_bfgs
 from pipeline.fits.result import (CONTAMINATION, FLOW_PARAMETERS, PLAUSIBLE, Z95, FitResult, SuspectMarker,
-                                  correlation_r, failed, log_scale_intervals)
+                                  failed, log_scale_intervals, zone_correlations)
 from pipeline.fits.status import pinned, run_checks, status_of
 
 HALF_CHI2_95 = 1.920729410347062  # chi2(1).ppf(0.95) / 2
@@ -247,14 +247,11 @@ def fit_robust(obs: MarkerObservations, z_l: float, *, start: dict | None = None
         res.objective, res.n_evaluations, res.seconds = float(f_v), n_eval, time.perf_counter() - t0
         return res
     status, message = status_of(checks)
-    p = TwoZoneParams(*(est[k] for k in FLOW_PARAMETERS), z_l=z_l, dip_deg=obs.dip_deg)
-    y = obs.ln_midpoint()
-    fitted = log_discharge(obs.x, obs.z, p)
-    in_a, in_b = obs.drawn & (obs.z <= z_l), obs.drawn & (obs.z > z_l)
+    r_a, r_b = zone_correlations(obs, est, z_l)
     return FitResult(
         METHOD, status, message, obs.unit, obs.dip_deg,
         z_l=z_l, z_l_source=z_l_source, estimate=est, se=se, ci_low=lo, ci_high=hi,
-        r_a=correlation_r(y[in_a], fitted[in_a]), r_b=correlation_r(y[in_b], fitted[in_b]),
+        r_a=r_a, r_b=r_b,
         objective=float(f_v), n_evaluations=n_eval, seconds=time.perf_counter() - t0, **counts,
         checks_failed=tuple(checks), suspects=_suspects(model, v, est["sigma"]) if fixed is None else [],
     )
