@@ -94,6 +94,24 @@ def table1_schemes() -> list[SchemeSpec]:
     ]
 
 
+def ln_kg_per_area(layout: Layout, unit: str) -> float:
+    """ln of the mass [kg] of one ``unit``**2 of area: Q [m**2] * density * the model's thickness [m]."""
+    return float(np.log(LENGTH_UNITS_M[unit] ** 2 * layout.bulk_density_kg_m3 * layout.model_thickness_mm * 1e-3))
+
+
+def draw_steps(final_mass: float, observed_ln_mass, layout: Layout, rng: np.random.Generator):
+    """Step masses [kg] (scattered, to the gram) until ``final_mass`` is drawn, and each
+    marker's step: the first whose cumulative mass reaches its discharge, 0 for never."""
+    n_steps = int(np.ceil(final_mass / layout.step_mass_kg * 1.2)) + 10
+    masses = np.round(layout.step_mass_kg * np.exp(layout.step_mass_cv * rng.standard_normal(n_steps)), 3)
+    cumulative = np.cumsum(masses)
+    n_steps = int(np.searchsorted(cumulative, final_mass) + 1)
+    masses, cumulative = masses[:n_steps], cumulative[:n_steps]
+    step = np.searchsorted(cumulative, np.exp(observed_ln_mass)) + 1
+    step[step > n_steps] = 0
+    return masses, step
+
+
 def simulate_test(spec: SchemeSpec, repetition: int, layout: Layout, rng: np.random.Generator,
                   test_date: date = date(2018, 5, 14)) -> SimulatedTest:
     """Simulate one repetition of a scheme (pure: all randomness comes from ``rng``)."""
@@ -108,22 +126,11 @@ def simulate_test(spec: SchemeSpec, repetition: int, layout: Layout, rng: np.ran
     z0 = np.repeat(levels, k.size)
     ids = [f"L{i + 1:02d}-M{j + 1:02d}" for i in range(levels.size) for j in range(k.size)]
 
-    # Q [unit**2] -> mass [kg] = Q [m**2] * density * thickness [m]
-    ln_to_kg = np.log(LENGTH_UNITS_M[spec.param_unit] ** 2 * layout.bulk_density_kg_m3
-                      * layout.model_thickness_mm * 1e-3)
+    ln_to_kg = ln_kg_per_area(layout, spec.param_unit)
     true_ln_mass = log_discharge(x0 / unit_mm, z0 / unit_mm, p) + ln_to_kg
     observed_ln_mass = true_ln_mass + layout.sigma * rng.standard_normal(x0.size)
-
     final_mass = float(np.exp(log_apex_discharge(layout.final_height_mm / unit_mm, p) + ln_to_kg))
-    n_steps = int(np.ceil(final_mass / layout.step_mass_kg * 1.2)) + 10
-    masses = layout.step_mass_kg * np.exp(layout.step_mass_cv * rng.standard_normal(n_steps))
-    masses = np.round(masses, 3)
-    cumulative = np.cumsum(masses)
-    n_steps = int(np.searchsorted(cumulative, final_mass) + 1)
-    masses, cumulative = masses[:n_steps], cumulative[:n_steps]
-    # drawn in the first step whose cumulative mass reaches the marker's discharge
-    step = np.searchsorted(cumulative, np.exp(observed_ln_mass)) + 1
-    step[step > n_steps] = 0
+    masses, step = draw_steps(final_mass, observed_ln_mass, layout, rng)
 
     z_l_mm = p.z_l * unit_mm
     meta = {
@@ -231,18 +238,23 @@ def discharge_intervals_m2(test: SimulatedTest, layout: Layout) -> tuple[np.ndar
 
 def simulated_observations(spec: SchemeSpec, layout: Layout, seeds, unit: str = "dm"):
     """Pooled MarkerObservations of one repetition per seed (for recovery tests and benchmarks)."""
+    tests = [simulate_test(spec, i + 1, layout, np.random.default_rng(seed)) for i, seed in enumerate(seeds)]
+    return pool_tests(tests, layout, spec.dip_deg, unit)
+
+
+def pool_tests(tests, layout: Layout, dip_deg: float, unit: str = "dm"):
+    """Simulated tests (one per repetition) as the fits take them: pooled MarkerObservations."""
     from pipeline.fits.observations import MarkerObservations
 
     parts, cum = [], []
     per_kg = 1.0 / (layout.bulk_density_kg_m3 * layout.model_thickness_mm * 1e-3)
-    for i, seed in enumerate(seeds):
-        test = simulate_test(spec, i + 1, layout, np.random.default_rng(seed))
+    for i, test in enumerate(tests):
         lo, hi = discharge_intervals_m2(test, layout)
         parts.append((test.x0_mm * 1e-3, test.z0_mm * 1e-3, lo, hi, np.full(lo.size, i), test.step,
                       np.array(test.marker_id, object)))
         cum.append(np.cumsum(test.mass_kg) * per_kg)
     x, z, lo, hi, idx, step, ids = (np.concatenate(v) for v in zip(*parts))
-    return MarkerObservations.from_si(x, z, lo, hi, idx, spec.dip_deg, unit, step=step, cum_m2=cum, marker_id=ids)
+    return MarkerObservations.from_si(x, z, lo, hi, idx, dip_deg, unit, step=step, cum_m2=cum, marker_id=ids)
 
 
 def contaminate_observations(obs, misread: float, lost: float, seed: int):
@@ -250,8 +262,6 @@ def contaminate_observations(obs, misread: float, lost: float, seed: int):
     markers get a step drawn uniformly from their test's steps, then a share ``lost`` of
     the drawn markers are recorded as never drawn. Intervals follow the recorded steps.
     """
-    from dataclasses import replace as _replace
-
     rng = np.random.default_rng(seed)
     step, lo, hi = obs.step.copy(), obs.ln_lo.copy(), obs.ln_hi.copy()
     drawn = np.flatnonzero(obs.drawn)
@@ -265,4 +275,4 @@ def contaminate_observations(obs, misread: float, lost: float, seed: int):
         k = step[i]
         lo[i] = cum[-1] if k == 0 else (cum[k - 2] if k > 1 else -np.inf)
         hi[i] = np.inf if k == 0 else cum[k - 1]
-    return _replace(obs, ln_lo=lo, ln_hi=hi, step=step)
+    return replace(obs, ln_lo=lo, ln_hi=hi, step=step)

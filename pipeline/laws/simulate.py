@@ -14,12 +14,8 @@ import numpy as np
 from pipeline.fits.observations import LENGTH_UNITS_M, MarkerObservations
 from pipeline.laws.base import FlowLaw
 from pipeline.laws.two_zone import TwoZone
-from pipeline.simulate import Layout, SchemeSpec, SimulatedTest, discharge_intervals_m2, simulated_observations
-
-
-def _ln_to_kg(layout: Layout, unit: str) -> float:
-    """ln of the mass [kg] of one unit**2 of area (per the model's thickness)."""
-    return float(np.log(LENGTH_UNITS_M[unit] ** 2 * layout.bulk_density_kg_m3 * layout.model_thickness_mm * 1e-3))
+from pipeline.simulate import (Layout, SchemeSpec, SimulatedTest, draw_steps, ln_kg_per_area, pool_tests,
+                               simulated_observations)
 
 
 def simulate_law_test(law: FlowLaw, theta, layout: Layout, rng: np.random.Generator,
@@ -31,18 +27,12 @@ def simulate_law_test(law: FlowLaw, theta, layout: Layout, rng: np.random.Genera
     x0 = np.tile(layout.row_spacing_mm * k, levels.size).astype(float)
     z0 = np.repeat(levels, k.size)
     ids = [f"L{i + 1:02d}-M{j + 1:02d}" for i in range(levels.size) for j in range(k.size)]
-    ln_to_kg = _ln_to_kg(layout, unit)
+    ln_to_kg = ln_kg_per_area(layout, unit)
     true_ln_mass = law.log_discharge(x0 / unit_mm, z0 / unit_mm, theta) + ln_to_kg
     observed = true_ln_mass + layout.sigma * rng.standard_normal(x0.size)
     h = layout.final_height_mm / unit_mm
     final_mass = float(np.exp(law.log_discharge(*law.apex(h), theta) + ln_to_kg))
-    n_steps = int(np.ceil(final_mass / layout.step_mass_kg * 1.2)) + 10
-    masses = np.round(layout.step_mass_kg * np.exp(layout.step_mass_cv * rng.standard_normal(n_steps)), 3)
-    cumulative = np.cumsum(masses)
-    n_steps = int(np.searchsorted(cumulative, final_mass) + 1)
-    masses, cumulative = masses[:n_steps], cumulative[:n_steps]
-    step = np.searchsorted(cumulative, np.exp(observed)) + 1
-    step[step > n_steps] = 0
+    masses, step = draw_steps(final_mass, observed, layout, rng)
     meta = {"law": law.name, "sigma": layout.sigma, "unit": unit}
     return SimulatedTest(meta, ids, x0, z0, step, masses, true_ln_mass, observed)
 
@@ -53,10 +43,6 @@ def simulate_law_observations(law: FlowLaw, theta, seeds, *, dip_deg: float, lay
     if isinstance(law, TwoZone):
         p = law.params(theta)
         return simulated_observations(SchemeSpec(dip_deg, 400.0, p, unit), layout, seeds, unit)
-    parts = []
-    for i, seed in enumerate(seeds):
-        test = simulate_law_test(law, np.asarray(theta, float), layout, np.random.default_rng(seed), unit)
-        lo, hi = discharge_intervals_m2(test, layout)
-        parts.append((test.x0_mm * 1e-3, test.z0_mm * 1e-3, lo, hi, np.full(lo.size, i)))
-    x, z, lo, hi, idx = (np.concatenate(v) for v in zip(*parts))
-    return MarkerObservations.from_si(x, z, lo, hi, idx, dip_deg, unit)
+    tests = [simulate_law_test(law, np.asarray(theta, float), layout, np.random.default_rng(seed), unit)
+             for seed in seeds]
+    return pool_tests(tests, layout, dip_deg, unit)
