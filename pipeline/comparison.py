@@ -22,16 +22,17 @@ from scipy.special import expit
 from scipy.stats import chi2
 
 from pipeline.fits import DEFAULT_METHOD, FLOW_PARAMETERS, FitResult, MarkerObservations, fit_scheme
-from pipeline.fits.optimise import preconditioned_bfgs
+from pipeline.fits.censored import DEFAULT_START
+from pipeline.fits.demarcation import LIKELIHOOD_METHODS
+from pipeline.fits.optimise import central_hessian, preconditioned_bfgs
+from pipeline.fits.result import CONTAMINATION, PLAUSIBLE
+from pipeline.fits.robust import ETA_BOX, P_MAX, START_P
 from pipeline.laws import LAW_NAMES, NESTED_IN, FlowLaw, make_law
 from pipeline.stats.censored import censored_normal_loglik
+from pipeline.stats.robust import contaminated_loglik
 
-LIKELIHOOD_METHODS = ("censored", "robust")  # fits whose objective is -ln L of this likelihood
-SIGMA_BOX = (1e-3, 10.0)  # the scatter's plausible range, as the two-zone fit's
-START_SIGMA = 0.3  # as the two-zone fit's default start
-START_P = 0.01  # contamination terms' start, as the robust fit's
-P_MAX = 0.5  # p = P_MAX expit(eta), as the robust fit's
-CONTAMINATION = ("p_misread", "p_lost")
+SIGMA_BOX = PLAUSIBLE["sigma"]  # the scatter's plausible range, as the two-zone fit's
+START_SIGMA = DEFAULT_START["sigma"]  # as the two-zone fit's default start
 _GTOL = 1e-3  # |gradient| of -ln L below this at a stop that BFGS calls a precision loss: converged
 
 
@@ -88,9 +89,6 @@ class _Objective:
         self.lower = np.append(lo, math.log(SIGMA_BOX[0]))
         self.upper = np.append(hi, math.log(SIGMA_BOX[1]))
         if contamination:
-            from pipeline.fits.robust import ETA_BOX
-            from pipeline.stats.robust import contaminated_loglik
-
             self.loglik = contaminated_loglik
             self.ln_total, self.n_steps = obs.ln_total(), obs.n_steps()
             self.lower = np.append(self.lower, [ETA_BOX[0]] * 2)
@@ -124,13 +122,7 @@ class _Objective:
         return -ll, -grad
 
     def hessian(self, u, h=1e-5):
-        n = u.size
-        hess = np.empty((n, n))
-        for j in range(n):
-            e = np.zeros(n)
-            e[j] = h
-            hess[:, j] = (self(u + e)[1] - self(u - e)[1]) / (2 * h)
-        return 0.5 * (hess + hess.T)
+        return central_hessian(lambda x: self(x)[1], u, h)
 
 
 def _minimise(objective: _Objective, u0):

@@ -43,7 +43,9 @@ def _robust(obs, z_l, start=None, fixed=None):
     first = fit_paper(obs, z_l)
     res = fit_robust(obs, z_l, start=first.estimate if first.usable else None, fixed=fixed)
     if not res.usable or set(res.checks_failed) - {"bounds", "scatter"}:  # the data's doing, not the start's
-        other = fit_robust(obs, z_l, start=_censored(obs, z_l).estimate, fixed=fixed)
+        # the censored fit as _censored would make it, from the paper fit already made
+        censored = fit_censored(obs, z_l, start=first.estimate if first.ok else None)
+        other = fit_robust(obs, z_l, start=censored.estimate, fixed=fixed)
         if other.usable and (not res.usable or other.objective < res.objective - 1e-6 or
                              (other.ok and other.objective <= res.objective + 1e-6)):
             other.seconds += res.seconds

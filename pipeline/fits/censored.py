@@ -16,8 +16,9 @@ import time
 import numpy as np
 
 from pipeline.fits.observations import MarkerObservations
-from pipeline.fits.optimise import preconditioned_bfgs
-from pipeline.fits.result import FLOW_PARAMETERS, PLAUSIBLE, FitResult, failed, log_scale_intervals, zone_correlations
+from pipeline.fits.optimise import central_hessian, preconditioned_bfgs
+from pipeline.fits.result import (FLOW_PARAMETERS, PLAUSIBLE, FitResult, failed, log_scale_intervals, too_few_markers,
+                                  zone_correlations)
 from pipeline.fits.status import pinned, run_checks, status_of
 from pipeline.stats.censored import censored_normal_loglik
 from pipeline.theory import TwoZoneParams
@@ -46,14 +47,8 @@ def negative_loglik(log_theta, obs: MarkerObservations, z_l: float):
     return -ll, -grad
 
 
-def _hessian(log_theta, obs, z_l, h=1e-5):
-    n = log_theta.size
-    hess = np.empty((n, n))
-    for j in range(n):
-        e = np.zeros(n)
-        e[j] = h
-        hess[:, j] = (negative_loglik(log_theta + e, obs, z_l)[1] - negative_loglik(log_theta - e, obs, z_l)[1]) / (2 * h)
-    return 0.5 * (hess + hess.T)
+def _hessian(log_theta, obs, z_l):
+    return central_hessian(lambda x: negative_loglik(x, obs, z_l)[1], log_theta)
 
 
 _RESTARTS = 4
@@ -64,17 +59,9 @@ def fit_censored(obs: MarkerObservations, z_l: float, *, start: dict | None = No
     """Fit both zones and sigma by censored maximum likelihood; failures are returned."""
     t0 = time.perf_counter()
     counts = dict(n_tests=obs.n_tests, n_markers=obs.x.size, n_drawn=int(obs.drawn.sum()))
-    n_a = int((obs.drawn & (obs.z <= z_l)).sum())
-    n_b = int((obs.drawn & (obs.z > z_l)).sum())
-    if n_a < 3 or n_b < 4:
-        res = failed("censored", f"too few drawn markers: {n_a} in zone A (need 3), {n_b} in zone B "
-                     "(need 4)", obs.unit, obs.dip_deg, **counts)
-        res.z_l, res.z_l_source = z_l, z_l_source
-        return res
-    n_steps_used = np.unique(obs.step[obs.drawn]).size
-    if n_steps_used < 3:
-        res = failed("censored", f"the drawn markers lie in only {n_steps_used} draw step(s): the scatter is not "
-                     "identified", obs.unit, obs.dip_deg, **counts)
+    problem = too_few_markers(obs, z_l)
+    if problem:
+        res = failed("censored", problem, obs.unit, obs.dip_deg, **counts)
         res.z_l, res.z_l_source = z_l, z_l_source
         return res
     values = {**DEFAULT_START, **{k: v for k, v in (start or {}).items() if np.isfinite(v) and v > 0}}

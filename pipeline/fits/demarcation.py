@@ -23,9 +23,8 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from pipeline.fits.observations import MarkerObservations
-from pipeline.fits.result import Z95, FitResult
+from pipeline.fits.result import CONTAMINATION, HALF_CHI2_95, Z95, FitResult
 
-HALF_CHI2_95 = 1.920729410347062  # chi2(1).ppf(0.95) / 2
 
 _NO_FIT = 1e100  # objective of a candidate whose fit failed: finite, so the scalar search can compare
 
@@ -65,7 +64,7 @@ def estimate_z_l(obs: MarkerObservations, fit: Fitter, guess: float | None = Non
         results[float(z_l)] = res
         return res.objective if res.usable else _NO_FIT
 
-    coarse = candidates[::2] if candidates.size > 4 else candidates
+    coarse = _coarse(candidates)
     if guess is not None and np.isfinite(guess) and coarse.size:
         _walk_outwards(coarse, int(np.argmin(np.abs(coarse - guess))), objective)
     else:
@@ -116,7 +115,6 @@ def _walk_outwards(levels: np.ndarray, first: int, objective) -> None:
 
 
 LIKELIHOOD_METHODS = ("censored", "robust")
-_NATURAL_SCALE = ("p_misread", "p_lost")
 
 
 def _profile(results: dict[float, FitResult]) -> tuple[np.ndarray, np.ndarray]:
@@ -163,7 +161,7 @@ def widen_for_z_l(best: FitResult, results: dict[float, FitResult]) -> None:
         value = best.estimate[name]
         if not np.isfinite(value):
             continue
-        natural = name in _NATURAL_SCALE
+        natural = name in CONTAMINATION
         scale = (lambda v: v) if natural else np.log
         values = np.array([f.estimate.get(name, np.nan) for f in fits], float)
         se = np.array([f.se.get(name, np.nan) for f in fits], float)
@@ -187,10 +185,13 @@ def widen_for_z_l(best: FitResult, results: dict[float, FitResult]) -> None:
                 best.ci_high[name] = value * np.exp(Z95 * s)
 
 
+def _coarse(candidates: np.ndarray) -> np.ndarray:
+    """Every other candidate level (all of them when there are few): the profile's first pass."""
+    return candidates[::2] if candidates.size > 4 else candidates
+
+
 def coarse_guess(obs: MarkerObservations, fit: Fitter) -> float | None:
     """The level, one per marker level, where ``fit`` (a cheap method) fits best; None if none fits."""
-    candidates = candidate_levels(obs)
-    coarse = candidates[::2] if candidates.size > 4 else candidates
-    objective = [(fit(obs, float(c), None), float(c)) for c in coarse]
+    objective = [(fit(obs, float(c), None), float(c)) for c in _coarse(candidate_levels(obs))]
     usable = [(r.objective, c) for r, c in objective if r.usable]
     return min(usable)[1] if usable else None

@@ -25,6 +25,17 @@ def inverse_curvature(hess0) -> np.ndarray | None:
     return 0.5 * (inv + inv.T)  # scipy checks exact symmetry
 
 
+def central_hessian(gradient, x, h: float = 1e-5) -> np.ndarray:
+    """The Hessian at ``x`` by central differences of ``gradient(x)``, symmetrised."""
+    x = np.asarray(x, float)
+    hess = np.empty((x.size, x.size))
+    for j in range(x.size):
+        e = np.zeros(x.size)
+        e[j] = h
+        hess[:, j] = (gradient(x + e) - gradient(x - e)) / (2 * h)
+    return 0.5 * (hess + hess.T)
+
+
 def preconditioned_bfgs(fun, x0, hess0, args=(), maxiter: int = 500) -> OptimizeResult:
     """``scipy.optimize.minimize(fun, x0, jac=True, method="BFGS")`` started with ``hess0``'s inverse.
 

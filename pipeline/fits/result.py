@@ -22,6 +22,7 @@ PLAUSIBLE = dict(alpha=(1e-3, 20.0), beta=(1e-6, 1e6), alpha1=(1e-3, 20.0), beta
 STATUSES = ("ok", "suspect", "failed")
 CONTAMINATION = ("p_misread", "p_lost")  # estimated by the robust fit only
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
+HALF_CHI2_95 = 1.920729410347062  # chi2(1).ppf(0.95) / 2: a 95 % profile interval's rise in -ln L
 
 
 @dataclass
@@ -125,6 +126,22 @@ def correlation_r(observed, fitted) -> float:
     if ss_tot <= 0:
         return math.nan
     return math.sqrt(max(0.0, 1.0 - float(np.sum((y - np.asarray(fitted, float)) ** 2)) / ss_tot))
+
+
+def too_few_markers(obs, z_l: float) -> str | None:
+    """Why the markers cannot identify both zones and the scatter at z_L, or None.
+
+    Zone A needs 3 drawn markers and zone B 4; the drawn markers must span 3 draw steps
+    (in fewer, every discharge lies in one or two intervals and sigma is not identified).
+    """
+    n_a = int((obs.drawn & (obs.z <= z_l)).sum())
+    n_b = int((obs.drawn & (obs.z > z_l)).sum())
+    if n_a < 3 or n_b < 4:
+        return f"too few drawn markers: {n_a} in zone A (need 3), {n_b} in zone B (need 4)"
+    n_steps_used = np.unique(obs.step[obs.drawn]).size
+    if n_steps_used < 3:
+        return f"the drawn markers lie in only {n_steps_used} draw step(s): the scatter is not identified"
+    return None
 
 
 def zone_correlations(obs, estimate: dict, z_l: float) -> tuple[float, float]:

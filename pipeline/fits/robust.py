@@ -24,25 +24,23 @@ import time
 import numpy as np
 from scipy.special import expit
 
+from pipeline.fits.censored import DEFAULT_START, NAMES
 from pipeline.fits.observations import MarkerObservations
 from pipeline.fits.optimise import preconditioned_bfgs
-from pipeline.fits.result import (CONTAMINATION, FLOW_PARAMETERS, PLAUSIBLE, Z95, FitResult, SuspectMarker,
-                                  failed, log_scale_intervals, zone_correlations)
+from pipeline.fits.result import (CONTAMINATION, HALF_CHI2_95, PLAUSIBLE, Z95, FitResult, SuspectMarker, failed,
+                                  log_scale_intervals, too_few_markers, zone_correlations)
 from pipeline.fits.status import pinned, run_checks, status_of
-
-HALF_CHI2_95 = 1.920729410347062  # chi2(1).ppf(0.95) / 2
 from pipeline.stats.robust import contaminated_loglik, expected_step_interval, marker_posteriors
 from pipeline.theory import TwoZoneParams, log_discharge
 from pipeline.theory.sensitivity import log_discharge_gradient
 
 METHOD = "robust"
-NAMES = (*FLOW_PARAMETERS, "sigma")
 P_MAX = 0.5
 ETA_BOX = (-30.0, 8.0)  # eta beyond: p below 1e-13 or above 0.49983
 _LOWER = np.concatenate([np.log([PLAUSIBLE[k][0] for k in NAMES]), [ETA_BOX[0]] * 2])
 _UPPER = np.concatenate([np.log([PLAUSIBLE[k][1] for k in NAMES]), [ETA_BOX[1]] * 2])
-DEFAULT_START = dict(alpha=1.0, beta=1.0, alpha1=0.5, beta1=1.0, f=2.0, sigma=0.3)
 START_P = 0.01
+CONTAMINATION_START_MAX = 0.2  # a start's p above this is taken down to it
 SUSPECT_PROBABILITY = 0.5  # a marker's posterior at or above this is reported
 ACTIVE_P = 1e-6  # a p below this with a gradient pushing it down sits on its constraint p >= 0
 
@@ -124,7 +122,7 @@ def _minimise(frame: _Frame, model: _Model):
             if sol.success:
                 return frame.full(sol.x), n_eval
         full = frame.full(sol.x)
-        everything = _Frame(full, np.ones(8, bool) & (frame.free | (np.arange(8) < 6)))
+        everything = _Frame(full, frame.free | (np.arange(8) < 6))
         grad = np.zeros(8)
         grad[everything.free] = _objective(full[everything.free], model, everything)[1]
         walls = pinned(full[:6], grad[:6], _LOWER[:6], _UPPER[:6]) & frame.free[:6]
@@ -132,7 +130,6 @@ def _minimise(frame: _Frame, model: _Model):
             return full, n_eval
         frame = _Frame(full, frame.free & ~np.concatenate([walls, [False, False]]))
         u0 = frame.template[frame.free]
-    return frame.full(u0), n_eval
 
 
 def _hessian_natural(v, model: _Model, h=1e-5):
@@ -189,13 +186,9 @@ def fit_robust(obs: MarkerObservations, z_l: float, *, start: dict | None = None
             d.update(dict.fromkeys(CONTAMINATION, np.nan))
         return res
 
-    n_a = int((obs.drawn & (obs.z <= z_l)).sum())
-    n_b = int((obs.drawn & (obs.z > z_l)).sum())
-    if n_a < 3 or n_b < 4:
-        return failure(f"too few drawn markers: {n_a} in zone A (need 3), {n_b} in zone B (need 4)")
-    n_steps_used = np.unique(obs.step[obs.drawn]).size
-    if n_steps_used < 3:
-        return failure(f"the drawn markers lie in only {n_steps_used} draw step(s): the scatter is not identified")
+    problem = too_few_markers(obs, z_l)
+    if problem:
+        return failure(problem)
     values = {**DEFAULT_START, **{k: v for k, v in (start or {}).items()
                                   if k in DEFAULT_START and np.isfinite(v) and v > 0}}
     u0 = np.log([values[k] for k in NAMES])
@@ -255,6 +248,3 @@ def fit_robust(obs: MarkerObservations, z_l: float, *, start: dict | None = None
         objective=float(f_v), n_evaluations=n_eval, seconds=time.perf_counter() - t0, **counts,
         checks_failed=tuple(checks), suspects=_suspects(model, v, est["sigma"]) if fixed is None else [],
     )
-
-
-CONTAMINATION_START_MAX = 0.2

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.fits.result import outside_plausible
+from pipeline.fits.result import CONTAMINATION, outside_plausible
 
 CHECKS = ("converged", "information", "moved", "bounds", "scatter")
 CONVERGED_DECREMENT = 1e-3  # [ln L]
@@ -67,7 +67,7 @@ def pinned(log_x, grad, lower, upper) -> np.ndarray:
 
 def bounds(estimate: dict) -> str | None:
     names = outside_plausible(estimate, margin=WALL)
-    names += [k for k in ("p_misread", "p_lost") if estimate.get(k, 0.0) > CONTAMINATION_MAX]
+    names += [k for k in CONTAMINATION if estimate.get(k, 0.0) > CONTAMINATION_MAX]
     return f"at a bound: {', '.join(names)}" if names else None
 
 
@@ -83,7 +83,7 @@ def run_checks(*, grad, hess, estimate: dict, start: dict) -> dict[str, str]:
     reasons = dict(converged=converged(grad, hess), information=information(hess),
                    moved=moved(estimate, start), bounds=bounds(estimate),
                    scatter=scatter(estimate.get("sigma", np.nan)))
-    return {k: v for k, v in reasons.items() if v is not None}
+    return {k: reasons[k] for k in CHECKS if reasons[k] is not None}
 
 
 def status_of(failed_checks: dict[str, str]) -> tuple[str, str]:
