@@ -19,7 +19,7 @@ import numpy as np
 from sqlalchemy import Engine, delete, select, update
 from sqlalchemy.orm import Session
 
-from models import MARKER_DISCHARGE, DrawStep, Scheme, Test
+from models import MARKER_DISCHARGE, DrawStep, Scheme, Test, scheme_label
 from models.analysis import FitResult as FitRow
 from models.analysis import IEZBoundaryPoint, IEZComparison, LawFitRow, SuspectMarker
 from pipeline.comparison import LawFit, compare_laws
@@ -27,13 +27,8 @@ from pipeline.contours import agreement, experimental_iez, level_contours
 from pipeline.fits import DEFAULT_METHOD, METHODS, FitResult, MarkerObservations, fit_scheme
 from pipeline.fits.observations import LENGTH_UNITS_M
 from pipeline.fits.result import CONTAMINATION
-from pipeline.provenance import code_version, combined_sha256
+from pipeline.provenance import code_version, scheme_inputs_sha256
 from pipeline.theory import iez_outline, log_apex_discharge
-
-
-def scheme_label(dip_deg: float, ore_width_m: float) -> str:
-    """A scheme's short name, as in the test ids: 'D55-W40' (dip in degrees, width in cm)."""
-    return f"D{dip_deg:g}-W{round(ore_width_m * 100, 6):g}"
 
 
 @dataclass(frozen=True)
@@ -120,6 +115,7 @@ def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS) -> Schem
             out.fits.append((i, rep))
 
     t_laws = time.perf_counter()
+    out.fit_seconds = t_laws - t0
     # the default fit is the two-zone law of the comparison: reused, not refitted
     out.laws = compare_laws(obs, z_l, two_zone_fit=out.pooled(DEFAULT_METHOD))
     out.comparison_seconds = time.perf_counter() - t_laws
@@ -129,9 +125,7 @@ def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS) -> Schem
         reference = next((f for i, f in out.fits if i is None and f.usable), None)
     if reference is None:
         out.notes.append("no usable fit: no contours")
-        out.fit_seconds = time.perf_counter() - t0 - out.comparison_seconds
         return out
-    out.fit_seconds = time.perf_counter() - t0 - out.comparison_seconds
     sigma, z_l_fit = reference.estimate["sigma"], reference.z_l
     for index in [None, *range(len(data.tests))]:
         part = obs if index is None else obs.subset(obs.test_index == index)
@@ -173,7 +167,7 @@ def scheme_tests(session: Session, scheme_id: int) -> tuple[TestInfo, ...]:
 
 def inputs_sha256(tests: tuple[TestInfo, ...], unit: str) -> str:
     """What a scheme's results are made from: its tests' contents, the fit unit, the code."""
-    return combined_sha256(unit, code_version(), *sorted(t.content_sha256 for t in tests))
+    return scheme_inputs_sha256((t.content_sha256 for t in tests), unit)
 
 
 def load_scheme(session: Session, scheme_id: int, unit: str = "dm") -> SchemeData:
@@ -299,13 +293,6 @@ def stored_inputs_sha256(session: Session, scheme_id: int) -> str | None:
     ).scalar_one_or_none()
 
 
-def load_scheme_labels(session: Session, ids: list[int]) -> list[tuple[int, str]]:
-    """(scheme id, label such as 'D55-W40') in the order of ``ids``."""
-    rows = {r.id: r for r in session.execute(select(Scheme.id, Scheme.dip_deg, Scheme.ore_width_m)
-                                             .where(Scheme.id.in_(ids)))}
-    return [(i, scheme_label(rows[i].dip_deg, rows[i].ore_width_m)) for i in ids]
-
-
 def scheme_ids(session: Session) -> list[int]:
     return list(session.execute(select(Scheme.id).order_by(Scheme.dip_deg.desc(), Scheme.ore_width_m.desc())).scalars())
 
@@ -382,12 +369,3 @@ def analyse_database(engine: Engine, *, unit: str = "dm", force: bool = False,
         outcomes.append(analyse_one(engine, scheme_id, unit=unit, force=force))
         echo(f"[{number}/{len(ids)}] {describe(outcomes[-1])}")
     return outcomes
-
-
-def default_fits(engine: Engine) -> list[dict]:
-    """Rows of the ``scheme_fit`` view (one per scheme), steepest and widest first."""
-    from sqlalchemy import text
-
-    with engine.connect() as connection:
-        result = connection.execute(text("SELECT * FROM scheme_fit ORDER BY dip_deg DESC, ore_width_m DESC"))
-        return [dict(row._mapping) for row in result]

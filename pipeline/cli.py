@@ -106,8 +106,6 @@ def _summary_table(rows: list[dict], steps) -> str:
     from rich.table import Table
     from rich.text import Text
 
-    from pipeline.plan import scheme_label
-
     status = {s.subject: s.status for s in steps if s.step == "fit"}
     units = sorted({r["length_unit"] for r in rows}) or ["-"]
     unit = units[0] if len(units) == 1 else "L"
@@ -130,7 +128,7 @@ def _summary_table(rows: list[dict], steps) -> str:
 
     messages = []
     for r in rows:
-        label = scheme_label(r["dip_deg"], r["ore_width_m"])
+        label = r["scheme"]
         source = "est" if r["z_l_source"] == "estimated" else "rec"
         table.add_row(label, status.get(label, "-"), r["status"], f"{num(r['z_l'])} {source}", pm(r, "alpha"),
                       pm(r, "beta"), num(r["r_a"]), pm(r, "alpha1"), pm(r, "beta1"), pm(r, "f"), num(r["r_b"]),

@@ -37,12 +37,12 @@ with contextlib.suppress(ImportError):
 from sqlalchemy import Engine, func, select
 from sqlalchemy.orm import Session
 
-from models import IEZBoundaryPoint, Marker, Scheme, Test
+from models import IEZBoundaryPoint, Marker, Scheme, Test, scheme_label
 from models.analysis import FitResult as FitRow
 from pipeline.fits.observations import LENGTH_UNITS_M
 from pipeline.grids import GridCounters, add_experimental_iez, compute_grid
-from pipeline.provenance import code_version, combined_sha256
-from pipeline.analysis import scheme_label
+from pipeline.plan import default_grid_name
+from pipeline.provenance import GRID_SOURCES, code_version, combined_sha256
 from pipeline.scene import Scene, default_scene
 from pipeline.tempfiles import temporary_name
 from pipeline.theory import TwoZoneParams
@@ -114,7 +114,7 @@ def grid_code_version() -> str:
     """The model code's version (``code_version``) plus a digest of the grid modules."""
     digest = hashlib.sha256()
     here = Path(__file__).resolve().parent
-    for name in ("grids.py", "scene.py", "gridstore.py"):
+    for name in GRID_SOURCES:
         digest.update((here / name).read_bytes())
     return f"{code_version()}+{digest.hexdigest()[:12]}"
 
@@ -127,9 +127,8 @@ def grid_path(out_dir: Path | str, dip_deg: float, width_m: float, scene_name: s
     ``drawlab run`` never replaces it (and exports and the report, which read the default
     grids in ``OUT/grids/``, do not mix it in).
     """
-    width = f"{width_m:.2f}" if round(width_m, 2) == width_m else f"{width_m:g}"
     folder = Path(out_dir) / "grids" / (f"scene-{scene_name}" if scene_name else "")
-    return folder / f"drawlab_grid_dip{dip_deg:g}_width{width}m.nc"
+    return folder / default_grid_name(dip_deg, width_m)
 
 
 @contextlib.contextmanager

@@ -29,7 +29,8 @@ from sqlalchemy import inspect, text
 from sqlalchemy.orm import Session
 
 from pipeline.labformat import TEST_FILE, TEST_FILES, content_sha256, find_test_folders
-from pipeline.provenance import code_version, combined_sha256
+from models.tables import scheme_label
+from pipeline.provenance import GRID_SOURCES, code_version, combined_sha256, report_sources, scheme_inputs_sha256
 
 _PACKAGE = Path(__file__).resolve().parent
 VERIFIED_FILE = ".drawlab_verified.json"  # in OUT: keys of the grid and report files a run checked
@@ -103,18 +104,8 @@ def folder_key(folder: Path) -> tuple[str | None, str | None]:
     return (test_id if isinstance(test_id, str) else None), content_sha256(files)
 
 
-def scheme_inputs_sha256(test_hashes, unit: str) -> str:
-    """Same as ``pipeline.analysis.inputs_sha256``, from the tests' content hashes alone."""
-    return combined_sha256(unit, code_version(), *sorted(test_hashes))
-
-
-def scheme_label(dip_deg: float, ore_width_m: float) -> str:
-    """Same as ``pipeline.analysis.scheme_label`` ('D55-W40'), without its imports."""
-    return f"D{dip_deg:g}-W{round(ore_width_m * 100, 6):g}"
-
-
 def default_grid_name(dip_deg: float, width_m: float) -> str:
-    """The default scene's grid file name, as ``pipeline.gridstore.grid_path`` names it."""
+    """The default scene's grid file name (``pipeline.gridstore.grid_path`` puts it in its folder)."""
     width = f"{width_m:.2f}" if round(width_m, 2) == width_m else f"{width_m:g}"
     return f"drawlab_grid_dip{dip_deg:g}_width{width}m.nc"
 
@@ -152,15 +143,14 @@ def grid_verify_key(session: Session, scheme_id: int, path: Path) -> str:
         "ORDER BY id LIMIT 1"), {"s": scheme_id}).one_or_none()
     tests = session.execute(text("SELECT test_id, content_sha256 FROM test WHERE scheme_id = :s ORDER BY test_id"),
                             {"s": scheme_id}).all()
-    code = _files_digest(_PACKAGE / n for n in ("grids.py", "scene.py", "gridstore.py"))
+    code = _files_digest(_PACKAGE / n for n in GRID_SOURCES)
     return combined_sha256(code_version(), code, str(fit), *(f"{t}:{h}" for t, h in tests), _stat(path))
 
 
 def report_verify_key(session: Session, out: Path, database: str) -> str:
     """What the report is made from, cheaply: its code, the stored rows it reads (by id and
     time), the grid files and the report's own files (size, mtime)."""
-    sources = sorted((_PACKAGE / "report").glob("*.py")) + sorted((_PACKAGE / "report" / "templates").iterdir())
-    code = _files_digest([_PACKAGE / "figures.py", *sources])
+    code = _files_digest(report_sources())
     tables = ["test", "scheme", "fit_result", "iez_boundary_point", "iez_comparison", "suspect_marker_row",
               "refused_input", "ingest_warning", "law_fit"]  # every table a report section reads
     present = set(inspect(session.connection()).get_table_names())
@@ -345,7 +335,7 @@ def write_last_run(out: Path, text_: str) -> None:
 
 
 def scheme_fit_rows(session: Session) -> list[dict]:
-    """Rows of the ``scheme_fit`` view, steepest and widest first (``analysis.default_fits``)."""
+    """Rows of the ``scheme_fit`` view (one per scheme: its default pooled fit), steepest and widest first."""
     result = session.execute(text("SELECT * FROM scheme_fit ORDER BY dip_deg DESC, ore_width_m DESC"))
     return [dict(row._mapping) for row in result]
 

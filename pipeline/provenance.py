@@ -27,6 +27,20 @@ def code_version() -> str:
     return f"{__version__}+{digest.hexdigest()[:12]}"
 
 
+GRID_SOURCES = ("grids.py", "scene.py", "gridstore.py")  # the modules a grid file's code key covers
+
+
+def report_sources() -> list[Path]:
+    """The modules and templates that draw and render the report, in the order its keys hash them."""
+    report = _PACKAGE / "report"
+    return [_PACKAGE / "figures.py", *sorted(report.glob("*.py")), *sorted((report / "templates").iterdir())]
+
+
+def scheme_inputs_sha256(test_hashes, unit: str) -> str:
+    """What a scheme's results are made from: its tests' content hashes, the fit unit, the code."""
+    return combined_sha256(unit, code_version(), *sorted(test_hashes))
+
+
 def combined_sha256(*parts: str) -> str:
     """One hash of several strings, order-sensitive, unambiguous."""
     digest = hashlib.sha256()

@@ -6,10 +6,12 @@ import shutil
 import numpy as np
 import pytest
 from sqlalchemy import text
+from sqlalchemy.orm import Session
 
-from pipeline.analysis import analyse_database, default_fits
+from pipeline.analysis import analyse_database
 from pipeline.fits import DEFAULT_METHOD, METHODS, MarkerObservations, fit_scheme
 from pipeline.ingest import ingest_paths
+from pipeline.plan import scheme_fit_rows
 from pipeline.simulate import (Layout, simulate_batch, simulate_test, simulated_observations, table1_schemes,
                                write_test)
 
@@ -35,7 +37,8 @@ def test_analysis_stores_fits_iez_and_agreement_then_skips_unchanged(engine, bat
     ingest_paths(engine, [batch], echo=quiet, echo_err=quiet)
     first = analyse_database(engine, echo=quiet)
     assert [o.status for o in first] == ["ran", "ran"]
-    fits = default_fits(engine)
+    with Session(engine) as session:
+        fits = scheme_fit_rows(session)
     assert len(fits) == 2
     truth = {(s.dip_deg, s.ore_width_mm / 1000): s.params for s in SCHEMES}
     for row in fits:

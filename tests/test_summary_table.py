@@ -14,9 +14,12 @@ COLUMNS = 12  # scheme, this run, status, z_L, alpha, beta, r_A, alpha1, beta1, 
 @pytest.fixture(scope="module")
 def mm_fits(tmp_path_factory):
     """The default fits of 55°/16 cm analysed with lengths in mm (beta1 in the thousands)."""
-    from pipeline.analysis import analyse_database, default_fits
+    from sqlalchemy.orm import Session
+
+    from pipeline.analysis import analyse_database
     from pipeline.db import make_engine, upgrade_to_head
     from pipeline.ingest import ingest_paths
+    from pipeline.plan import scheme_fit_rows
     from pipeline.simulate import simulate_batch, table1_schemes
 
     root = tmp_path_factory.mktemp("summary")
@@ -25,7 +28,8 @@ def mm_fits(tmp_path_factory):
     upgrade_to_head(engine)
     ingest_paths(engine, [root / "batch"], echo=lambda _: None, echo_err=lambda _: None)
     analyse_database(engine, unit="mm", echo=lambda _: None)
-    rows = default_fits(engine)
+    with Session(engine) as session:
+        rows = scheme_fit_rows(session)
     engine.dispose()
     return rows
 

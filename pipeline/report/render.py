@@ -18,6 +18,7 @@ from pathlib import Path
 import jinja2
 
 from pipeline import __version__
+from pipeline.provenance import report_sources
 from pipeline.report.data import ReportData
 from pipeline.report.document import Document, build_document
 from pipeline.tempfiles import temporary_name
@@ -57,9 +58,7 @@ def report_code_version() -> str:
     from importlib.metadata import version  # not matplotlib itself: a second of imports
 
     digest = hashlib.sha256(version("matplotlib").encode() + jinja2.__version__.encode())
-    sources = [Path(__file__).parent.parent / "figures.py", *sorted(Path(__file__).parent.glob("*.py")),
-               *sorted(TEMPLATES.iterdir())]
-    for source in sources:
+    for source in report_sources():
         digest.update(source.name.encode() + source.read_bytes())
     return f"{__version__}+{digest.hexdigest()[:12]}"
 
