@@ -23,7 +23,7 @@ from sqlalchemy import Engine, Table, bindparam, delete, insert, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from models import DrawStep, Marker, RefusedInput, Scheme, Test, TestWarning
+from models import DrawStep, Marker, RefusedInput, Scheme, Test, TestWarning, scheme_label
 from models.tables import utc_now
 from pipeline.db import session_factory
 from pipeline.labformat import TEST_FILE, RecordError, TestRecord, find_test_folders, read_test_folder
@@ -49,8 +49,10 @@ _SCHEMES = Scheme.__table__
 _SELECT_TEST = select(_TESTS.c.id, _TESTS.c.content_sha256, _TESTS.c.source_path).where(
     _TESTS.c.test_id == bindparam("test_id")
 )
-_SELECT_SCHEME = select(_SCHEMES.c.id).where(
-    _SCHEMES.c.dip_deg == bindparam("dip_deg"), _SCHEMES.c.ore_width_m == bindparam("ore_width_m")
+# by label: the label is unique too, and two dips that differ past its 6 significant
+# digits (45 and 45.0000001) are one scheme, not a unique-key violation
+_SELECT_SCHEME = select(_SCHEMES.c.id, _SCHEMES.c.dip_deg, _SCHEMES.c.ore_width_m).where(
+    _SCHEMES.c.label == bindparam("label")
 )
 
 
@@ -160,7 +162,7 @@ def store_record(
             " use --replace to replace it",
             test_id=record.test_id,
         )
-    scheme_id = _get_or_add_scheme(session, record.dip_deg, record.ore_width_m)
+    scheme_id, joined = _get_or_add_scheme(session, record.dip_deg, record.ore_width_m)
     fields = _test_fields(record, scheme_id, source_path or str(record.path.resolve()))
     if existing is None:
         test_pk = session.execute(insert(_TESTS), fields).inserted_primary_key[0]
@@ -176,7 +178,7 @@ def store_record(
         status = "replaced"
     _insert_markers(session, test_pk, record)
     _insert_draws(session, test_pk, record)
-    warnings = [*check_test(record), *_duplicate_repetition(session, record, scheme_id, test_pk)]
+    warnings = [*check_test(record), *joined, *_duplicate_repetition(session, record, scheme_id, test_pk)]
     if warnings:
         rows = [{"test_pk": test_pk, "kind": w.kind, "file": w.file, "line": w.line, "field": w.field,
                  "message": w.message, "created_at": utc_now()} for w in warnings]
@@ -235,13 +237,25 @@ def mark_stale(session: Session, test_ids: Iterable[str]) -> None:
         session.execute(update(Test.__table__).where(Test.test_id.in_(ids)).values(stale=True))
 
 
-def _get_or_add_scheme(session: Session, dip_deg: float, ore_width_m: float) -> int:
-    """The id of the scheme (dip_deg, ore_width_m), added if new."""
-    scheme = {"dip_deg": dip_deg, "ore_width_m": ore_width_m}
-    scheme_id = session.execute(_SELECT_SCHEME, scheme).scalar_one_or_none()
-    if scheme_id is None:
-        scheme_id = session.execute(insert(_SCHEMES), scheme).inserted_primary_key[0]
-    return scheme_id
+def _get_or_add_scheme(
+    session: Session, dip_deg: float, ore_width_m: float
+) -> tuple[int, list[PlausibilityWarning]]:
+    """The id of the scheme labelled like (dip_deg, ore_width_m), added if new, and a
+    warning when the stored scheme's dip or width differs from these (only past the
+    label's precision)."""
+    label = scheme_label(dip_deg, ore_width_m)
+    row = session.execute(_SELECT_SCHEME, {"label": label}).one_or_none()
+    if row is None:
+        scheme = {"dip_deg": dip_deg, "ore_width_m": ore_width_m, "label": label}
+        return session.execute(insert(_SCHEMES), scheme).inserted_primary_key[0], []
+    if (row.dip_deg, row.ore_width_m) == (dip_deg, ore_width_m):
+        return row.id, []
+    field = "dip_deg" if row.dip_deg != dip_deg else "ore_width_m"
+    reason = (
+        f"dip {dip_deg!r} deg and ore width {ore_width_m!r} m join scheme {label}, stored as dip "
+        f"{row.dip_deg!r} deg and width {row.ore_width_m!r} m (they differ only past the label's precision)"
+    )
+    return row.id, [PlausibilityWarning("scheme_joined", reason, TEST_FILE, None, field)]
 
 
 def _test_fields(record: TestRecord, scheme_id: int, source_path: str) -> dict[str, object]:

@@ -29,7 +29,8 @@ import numpy as np
 
 from pipeline.labformat import DRAWS_FILE, LENGTH_UNITS, MARKERS_FILE, TestRecord
 
-KINDS = ("none_drawn", "all_drawn", "step_mass", "outside_model", "inconsistent_step", "duplicate_repetition")
+KINDS = ("none_drawn", "all_drawn", "step_mass", "outside_model", "inconsistent_step", "duplicate_repetition",
+         "scheme_joined")
 STEP_MASS_FACTOR = 10.0
 RAY_ANGLE_DEG = 2.0
 RAY_NEAR_FRACTION = 0.7

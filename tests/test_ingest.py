@@ -387,3 +387,22 @@ def test_a_refused_test_stores_no_warning(engine, tmp_path):
     folder = write_test_folder(tmp_path, draws=[(1, 2.0), (2, 2000.0), (3, 2.0)], markers_text="marker_id,x0,z0,step\nA,1,-5,\n")
     outcomes, _, _ = ingest(engine, folder)
     assert outcomes[0].status == "refused" and warning_rows(engine) == []
+
+
+def test_dips_equal_to_the_labels_precision_join_one_scheme_with_a_warning(engine, tmp_path):
+    # 45 and 45.0000001 share the label D45-W40: before, the second test's new scheme
+    # collided with the first on the label's unique key and the whole batch aborted
+    first = write_test_folder(tmp_path / "a", test_id="D45-W40-R1", dip_deg=45.0)
+    second = write_test_folder(tmp_path / "b", test_id="D45-W40-R2", dip_deg=45.0000001, repetition=2)
+    other = write_test_folder(tmp_path / "c", test_id="D45.5-W40-R1", dip_deg=45.5)
+    outcomes, out, err = ingest(engine, first, second, other)
+    assert [o.status for o in outcomes] == ["stored", "stored", "stored"] and not err
+    with engine.connect() as connection:
+        schemes = connection.execute(text("SELECT label, dip_deg FROM scheme ORDER BY label")).all()
+        joined = connection.execute(text("SELECT t.test_id, s.label FROM test t JOIN scheme s ON s.id = t.scheme_id "
+                                          "ORDER BY t.test_id")).all()
+    assert [tuple(r) for r in schemes] == [("D45-W40", 45.0), ("D45.5-W40", 45.5)]
+    assert [tuple(r) for r in joined] == [("D45-W40-R1", "D45-W40"), ("D45-W40-R2", "D45-W40"),
+                                          ("D45.5-W40-R1", "D45.5-W40")]
+    assert warning_rows(engine) == [("D45-W40-R2", "scheme_joined", "test.toml", None, "dip_deg")]
+    assert any("join scheme D45-W40, stored as dip 45.0 deg" in line for line in out)
