@@ -54,6 +54,16 @@ _SELECT_TEST = select(_TESTS.c.id, _TESTS.c.content_sha256, _TESTS.c.source_path
 _SELECT_SCHEME = select(_SCHEMES.c.id, _SCHEMES.c.dip_deg, _SCHEMES.c.ore_width_m).where(
     _SCHEMES.c.label == bindparam("label")
 )
+_WARNINGS = TestWarning.__table__
+_SELECT_SAME_REPETITION = (
+    select(_TESTS.c.test_id)
+    .where(
+        _TESTS.c.scheme_id == bindparam("scheme_id"),
+        _TESTS.c.repetition == bindparam("repetition"),
+        _TESTS.c.id < bindparam("test_pk"),
+    )
+    .order_by(_TESTS.c.id)
+)
 
 
 def _print_err(message: str) -> None:
@@ -68,15 +78,12 @@ def ingest_paths(
     echo: Echo = print,
     echo_err: Echo = _print_err,
     source_root: Path | str | None = None,
-    echo_warn: Echo | None = None,
 ) -> list[IngestOutcome]:
     """Ingest every test folder under ``paths``; one line per test, then a summary line.
 
     ``source_root``: store ``test.source_path`` relative to it (else absolute).
-    ``echo_warn`` prints each plausibility warning line (default: ``echo``, after the
-    test's line).
+    Each plausibility warning is one ``echo`` line after its test's line.
     """
-    echo_warn = echo if echo_warn is None else echo_warn
     outcomes: list[IngestOutcome] = []
     seen: set[Path] = set()
     with session_factory(engine)() as session:
@@ -98,7 +105,7 @@ def ingest_paths(
                 outcomes.append(outcome)
                 (echo_err if outcome.status == "refused" else echo)(outcome.message)
                 for line in outcome.warnings:
-                    echo_warn(line)
+                    echo(line)
     counts = {status: sum(o.status == status for o in outcomes) for status in get_args(Status)}
     echo(", ".join(f"{n} {status}" for status, n in counts.items()))
     return outcomes
@@ -181,12 +188,11 @@ def store_record(
     warnings = [*check_test(record), *joined, *_duplicate_repetition(session, record, scheme_id, test_pk)]
     if warnings:
         rows = [{"test_pk": test_pk, "kind": w.kind, "file": w.file, "line": w.line, "field": w.field,
-                 "message": w.message, "created_at": utc_now()} for w in warnings]
+                 "message": w.message} for w in warnings]
         session.execute(insert(_WARNINGS), rows)
-    n_drawn = record.n_markers - record.marker_steps.count(None)
     total = float(record.cumulative_mass_kg[-1])
     message = (
-        f"{status} {record.test_id}: {record.n_markers} markers ({n_drawn} drawn), "
+        f"{status} {record.test_id}: {record.n_markers} markers ({record.n_drawn} drawn), "
         f"{record.n_steps} draw steps, {total:.3f} kg"
     )
     if status == "replaced":
@@ -195,17 +201,6 @@ def store_record(
         message += f"; {len(warnings)} plausibility warning{'s' if len(warnings) > 1 else ''}"
     return status, message, warnings
 
-
-_WARNINGS = TestWarning.__table__
-_SELECT_SAME_REPETITION = (
-    select(_TESTS.c.test_id)
-    .where(
-        _TESTS.c.scheme_id == bindparam("scheme_id"),
-        _TESTS.c.repetition == bindparam("repetition"),
-        _TESTS.c.id < bindparam("test_pk"),
-    )
-    .order_by(_TESTS.c.id)
-)
 
 
 def _duplicate_repetition(

@@ -126,6 +126,10 @@ class TestRecord:
         return len(self.marker_ids)
 
     @property
+    def n_drawn(self) -> int:
+        return self.n_markers - self.marker_steps.count(None)
+
+    @property
     def n_steps(self) -> int:
         return len(self.draw_mass_kg)
 

@@ -73,7 +73,7 @@ def _line(lines: list[int] | None, index: int) -> int | None:
 
 
 def _drawn_counts(record: TestRecord) -> list[PlausibilityWarning]:
-    n_drawn = record.n_markers - record.marker_steps.count(None)
+    n_drawn = record.n_drawn
     if n_drawn == 0:
         reason = f"none of the {record.n_markers} markers was drawn (an empty step column?)"
         return [PlausibilityWarning("none_drawn", reason, MARKERS_FILE, None, "step")]
