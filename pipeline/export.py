@@ -33,12 +33,10 @@ test's recorded step masses, so a CSV shows ``78.806`` where the sum was
 
 from __future__ import annotations
 
-import contextlib
 import datetime as dt
 import hashlib
 import importlib.util
 import json
-import os
 import sys
 from collections import Counter
 from pathlib import Path
@@ -49,12 +47,13 @@ import xarray as xr
 from sqlalchemy import Engine
 
 from pipeline import __version__
-from pipeline.analysis import scheme_label
+from models import scheme_label
 from pipeline.catalog import MASS_DECIMALS_MAX, recorded_decimals
 from pipeline.db import display_url, resolve_url
 from pipeline.fits.observations import LENGTH_UNITS_M
 from pipeline.grids import CONVENTIONS
 from pipeline.gridstore import NETCDF_LOCK
+from pipeline.tempfiles import replacing
 
 FORMATS = {"csv": ".csv", "parquet": ".parquet", "netcdf": ".nc"}
 #: Python modules a format needs, checked before anything is written.
@@ -345,17 +344,6 @@ def check_format(fmt: str) -> None:
                                      f"(pip install {module}); nothing was written")
 
 
-@contextlib.contextmanager
-def _replacing(path: Path):
-    """Yield a temporary path next to ``path`` that replaces it once written (never half a file)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def export_all(url: str, out_dir: Path, fmt: str = "csv", grids_dir: Path | None = None,
                length_unit: str | None = None) -> list[Path]:
     """Write every export table in ``fmt`` (csv|parquet|netcdf), the grids and the manifest.
@@ -378,14 +366,14 @@ def export_all(url: str, out_dir: Path, fmt: str = "csv", grids_dir: Path | None
     written, entries, notes = [], [], [note]
     for name, df in tables.items():
         path = out_dir / f"{name}{FORMATS[fmt]}"
-        with _replacing(path) as tmp:
+        with replacing(path) as tmp:
             write_table(df, tmp, fmt, name)
         written.append(path)
         entries.append(dict(file=path.name, rows=len(df), sha256=_sha256(path),
                             columns=column_units(df)))
     grid_path = out_dir / GRIDS_FILE
     if grid_index_ds is not None:
-        with _replacing(grid_path) as tmp:
+        with replacing(grid_path) as tmp:
             write_grids(grid_index_ds, groups, tmp)
         written.append(grid_path)
         entries.append(dict(file=GRIDS_FILE, rows=None, sha256=_sha256(grid_path), layout=GRIDS_LAYOUT,
@@ -405,7 +393,7 @@ def export_all(url: str, out_dir: Path, fmt: str = "csv", grids_dir: Path | None
         notes=notes,
     )
     manifest_path = out_dir / MANIFEST_FILE
-    with _replacing(manifest_path) as tmp:
+    with replacing(manifest_path) as tmp:
         tmp.write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
     written.append(manifest_path)
     return written

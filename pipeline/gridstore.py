@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
-import os
 import re
 import sys
 import threading
@@ -44,7 +43,7 @@ from pipeline.grids import GridCounters, add_experimental_iez, compute_grid
 from pipeline.plan import default_grid_name
 from pipeline.provenance import GRID_SOURCES, code_version, combined_sha256
 from pipeline.scene import Scene, default_scene
-from pipeline.tempfiles import temporary_name
+from pipeline.tempfiles import replacing
 from pipeline.theory import TwoZoneParams
 
 GRID_FORMAT = "1"  # bump when the file layout changes: every file is rewritten
@@ -217,13 +216,8 @@ def write_grid(ds: xr.Dataset, path: Path | str) -> Path:
     """Write ``ds`` to ``path`` (netCDF4, uncompressed), atomically: a new file replaces the old."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = temporary_name(path)
-    try:
-        with NETCDF_LOCK:
-            ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding_for(ds))
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with replacing(path) as tmp, NETCDF_LOCK:
+        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding_for(ds))
     return path
 
 

@@ -9,6 +9,7 @@ by their pid alone).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import socket
@@ -25,6 +26,29 @@ def _host() -> str:
 def temporary_name(path: Path) -> Path:
     """Where ``path`` is written before it is renamed into place."""
     return path.with_name(f".{path.name}.{_host()}-{os.getpid()}.{threading.get_ident()}.tmp")
+
+
+@contextlib.contextmanager
+def replacing(path: Path):
+    """Yield ``temporary_name(path)`` to write; it replaces ``path`` once the block ends
+    without error, and is removed otherwise (a reader never finds half a file)."""
+    path = Path(path)
+    tmp = temporary_name(path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_atomic(path: Path, data: bytes | str) -> Path:
+    """Write ``data`` (text as UTF-8) to ``path`` through ``replacing``."""
+    with replacing(path) as tmp:
+        if isinstance(data, str):
+            tmp.write_text(data, encoding="utf-8")
+        else:
+            tmp.write_bytes(data)
+    return Path(path)
 
 
 def process_alive(pid: int) -> bool:

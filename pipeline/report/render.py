@@ -11,7 +11,6 @@ from __future__ import annotations
 import base64
 import hashlib
 import json
-import os
 import re
 from pathlib import Path
 
@@ -21,7 +20,7 @@ from pipeline import __version__
 from pipeline.provenance import report_sources
 from pipeline.report.data import ReportData
 from pipeline.report.document import Document, build_document
-from pipeline.tempfiles import temporary_name
+from pipeline.tempfiles import write_atomic
 
 TEMPLATES = Path(__file__).with_name("templates")
 
@@ -92,17 +91,6 @@ def stored_report_key(html_path: Path) -> str | None:
     return match.group(1) if match else None
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename (never half a file)."""
-    tmp = temporary_name(path)  # names its host and process, so a leftover can be removed
-    try:
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def write_report(data: ReportData, out_dir: Path) -> tuple[Path, Path]:
     """Render ``data`` into ``out_dir``: figures first, then report.md, then report.html (with its key)."""
     out_dir = Path(out_dir)
@@ -115,8 +103,8 @@ def write_report(data: ReportData, out_dir: Path) -> tuple[Path, Path]:
         if stale.name not in names:
             stale.unlink()
     for image in images:
-        _write_atomic(figures_dir / image.name, image.png)
+        write_atomic(figures_dir / image.name, image.png)
     html_path, md_path = out_dir / "report.html", out_dir / "report.md"
-    _write_atomic(md_path, to_markdown(doc).encode("utf-8"))
-    _write_atomic(html_path, to_html(doc, key=report_key(data)).encode("utf-8"))
+    write_atomic(md_path, to_markdown(doc).encode("utf-8"))
+    write_atomic(html_path, to_html(doc, key=report_key(data)).encode("utf-8"))
     return html_path, md_path
