@@ -737,6 +737,7 @@ def report_targets(rows: list[dict]) -> bool:
 
 
 PIPELINE_NOOP_TARGET_S = 1.0  # an unchanged re-run (issue 13): at most this, and a fifth of a cold run
+PIPELINE_WARM_OVERHEAD_TARGET_S = 2.0  # one changed test against a warm server: its compute plus this
 
 
 def _drawlab_run(work: Path, env: dict) -> dict:
@@ -763,11 +764,8 @@ def bench_pipeline(quick: bool) -> list[dict]:
     import shutil
 
     sample = Path(__file__).resolve().parents[1] / "sample_data"
-    servers = [("temporary", {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"})]
-    if os.environ.get("PREFECT_API_URL"):
-        servers.append(("warm", dict(os.environ)))
     rows = []
-    for server, env in servers:
+    for server, env in _pipeline_servers():
         with tempfile.TemporaryDirectory(prefix="drawlab-bench-pipeline-") as tmp:
             work = Path(tmp)
             shutil.copytree(sample, work / "batch")
@@ -790,7 +788,37 @@ def bench_pipeline(quick: bool) -> list[dict]:
         print(f"target {'MET' if met else 'MISSED'}: no-op re-run ({server} server) {noop:.2f} s, at most "
               f"{PIPELINE_NOOP_TARGET_S:g} s and a fifth of the cold run ({cold:.1f} s / 5 = {cold / 5:.2f} s); "
               f"load average {os.getloadavg()[0]:.2f}")
+        if server == "warm":
+            changed = mine["one changed test"]
+            changed["goal_met"] = met = changed["overhead_s"] <= PIPELINE_WARM_OVERHEAD_TARGET_S
+            print(f"target {'MET' if met else 'MISSED'}: one changed test (warm server) {changed['seconds']:.1f} s, "
+                  f"its compute {changed['compute_s']:.1f} s plus {changed['overhead_s']:.1f} s, at most "
+                  f"{PIPELINE_WARM_OVERHEAD_TARGET_S:g} s more")
     return rows
+
+
+def _pipeline_servers():
+    """(name, environment) of each server the pipeline case runs against: a temporary one,
+    then a warm one, the server PREFECT_API_URL names or else a `drawlab server` the bench
+    starts (in a home of its own) and stops afterwards."""
+    from pipeline import localserver
+
+    with tempfile.TemporaryDirectory(prefix="drawlab-bench-server-") as home:
+        plain = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
+        yield "temporary", {**plain, localserver.HOME_ENV: str(Path(home) / "none")}
+        if os.environ.get("PREFECT_API_URL"):
+            yield "warm", dict(os.environ)
+            return
+        os.environ[localserver.HOME_ENV], saved = home, os.environ.get(localserver.HOME_ENV)
+        try:
+            localserver.start()
+            yield "warm", {**plain, localserver.HOME_ENV: home}
+        finally:
+            localserver.stop()
+            if saved is None:
+                os.environ.pop(localserver.HOME_ENV)
+            else:
+                os.environ[localserver.HOME_ENV] = saved
 
 
 RUNNERS = {"discharge": bench_discharge, "outline": bench_outline, "fit": bench_fit, "scaling": bench_scaling,

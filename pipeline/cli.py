@@ -293,11 +293,16 @@ def run(
     if not verbose:  # Prefect still logs everything to its API (the UI names each scheme)
         os.environ.setdefault("PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL", "WARNING")
     server = os.environ.get("PREFECT_API_URL")
+    if not server:
+        from pipeline.localserver import running_api_url
+
+        if warm := running_api_url():  # `drawlab server start`: no server start per run
+            server = os.environ["PREFECT_API_URL"] = warm  # the environment: Dask workers inherit it
     if not server and not verbose:
         # the temporary server may log a cancelled event flush as it stops at exit: a
         # shutdown race inside Prefect that loses nothing of ours; --verbose shows it
         os.environ.setdefault("PREFECT_LOGGING_SERVER_LEVEL", "CRITICAL")
-    typer.echo(f"prefect: {'server ' + server if server else 'temporary local server (no PREFECT_API_URL set)'}")
+    typer.echo(f"prefect: {'server ' + server if server else 'temporary local server (none running: see drawlab server)'}")
     from pipeline import flows
 
     flow_fn = flows.drawlab_run
@@ -596,6 +601,60 @@ def bench(
     raise typer.Exit(bench_main(quick=quick, json_path=json_path, out=out, cases=cases))
 
 
+server_app = typer.Typer(
+    help=(
+        "A warm local Prefect server that `drawlab run` uses while it is up (127.0.0.1 only; state "
+        "under ~/.local/share/drawlab/server or $DRAWLAB_SERVER_HOME). Without one each run starts "
+        "a temporary server; worth it on a workstation that runs drawlab many times a day."
+    ),
+    no_args_is_help=True,
+)
+app.add_typer(server_app, name="server")
+
+
+@server_app.command("start")
+def server_start(
+    port: Annotated[Optional[int], typer.Option("--port", help="TCP port (default 4200, or a free one).")] = None,
+) -> None:
+    """Start the server in the background unless it is up; prints where."""
+    from pipeline.localserver import ServerError, start
+
+    try:
+        state, started = start(port)
+    except ServerError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(1) from None
+    typer.echo(("started: " if started else "already running: ") + state.describe())
+
+
+@server_app.command("stop")
+def server_stop() -> None:
+    """Stop the server (no server running is not an error)."""
+    from pipeline.localserver import ServerError, stop
+
+    try:
+        state = stop()
+    except ServerError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(1) from None
+    typer.echo(f"stopped the Prefect server (pid {state.pid})" if state else "no drawlab server was running")
+
+
+@server_app.command("status")
+def server_status() -> None:
+    """Whether the server is up and answering; exit status 0 if so, 3 if not."""
+    from pipeline.localserver import healthy, read_state
+
+    state = read_state()
+    if state is None:
+        typer.echo("not running (drawlab run starts a temporary server; `drawlab server start` keeps one warm)")
+        raise typer.Exit(3)
+    if not healthy(state.api_url):
+        typer.echo(f"not answering: pid {state.pid} at {state.api_url} (starting, or stuck: drawlab server stop)")
+        raise typer.Exit(3)
+    typer.echo(state.describe())
+
+
 @app.command()
 def serve(
     inbox: Annotated[Path, typer.Option("--inbox", help="Folder where new test folders are dropped.")],
@@ -606,17 +665,21 @@ def serve(
 ) -> None:
     """Serve a scheduled deployment that ingests the inbox and runs the pipeline (blocks).
 
-    Prefect schedules fire only with a real server: start one with `prefect server start`
-    and point PREFECT_API_URL at it (e.g. http://127.0.0.1:4200/api). See deploy/ for
+    Prefect schedules fire only with a real server: `drawlab server start`, or one of your
+    own that PREFECT_API_URL names (e.g. http://127.0.0.1:4200/api). See deploy/ for
     example service units.
     """
     import os
 
     from pipeline import db as dbmod
 
+    from pipeline.localserver import running_api_url
+
+    if not os.environ.get("PREFECT_API_URL") and (warm := running_api_url()):
+        os.environ["PREFECT_API_URL"] = warm  # `drawlab server start`
     if not os.environ.get("PREFECT_API_URL"):
-        typer.echo("error: schedules need a running Prefect server; start `prefect server start` and set "
-                   "PREFECT_API_URL=http://127.0.0.1:4200/api (deploy/ has service units for both)", err=True)
+        typer.echo("error: schedules need a running Prefect server: `drawlab server start`, or a server of "
+                   "your own named by PREFECT_API_URL=http://HOST:4200/api (deploy/ has service units)", err=True)
         raise typer.Exit(2)
     inbox.mkdir(parents=True, exist_ok=True)
     url = _absolute_url(dbmod.resolve_url(db))

@@ -12,6 +12,7 @@ tests may skip, and pytest's summary (``-ra``) names every skip and its reason.
 from __future__ import annotations
 
 import os
+import tempfile
 import uuid
 
 import pytest
@@ -21,6 +22,8 @@ from sqlalchemy.engine import make_url
 from pipeline.db import make_engine, upgrade_to_head
 
 PG_URL_ENV = "DRAWLAB_TEST_PG_URL"
+# a warm `drawlab server` of the developer's must not serve the tests' runs
+os.environ["DRAWLAB_SERVER_HOME"] = tempfile.mkdtemp(prefix="drawlab-server-")
 IN_CI = os.environ.get("CI", "").strip().lower() in {"1", "true", "yes"}
 
 

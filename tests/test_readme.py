@@ -81,8 +81,15 @@ def test_every_flag_and_value_in_the_command_table_is_in_the_commands_help():
     rows = command_table()
     assert rows and sum(len(flag_claims(usage)) for _, usage in rows) >= 10  # the parser found the flags
     problems = []
+    import typer.main
+
+    from pipeline.cli import app
+
+    groups = typer.main.get_command(app).commands
     for command, usage in rows:
         text = help_text(command)
+        for sub in getattr(groups[command], "commands", {}):  # a group (drawlab server): its commands' too
+            text += help_text(command, sub)
         for flag, values in flag_claims(usage):
             if not re.search(rf"(?<![\w-]){re.escape(flag)}(?![\w-])", text):
                 problems.append(f"drawlab {command}: no {flag} in its --help")

@@ -100,4 +100,4 @@ def test_serve_without_a_server_refuses_clearly(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
     done = subprocess.run([str(BIN / "drawlab"), "serve", "--inbox", str(tmp_path / "inbox")],
                           env=env, capture_output=True, text=True)
-    assert done.returncode == 2 and "prefect server start" in done.stderr
+    assert done.returncode == 2 and "drawlab server start" in done.stderr
