@@ -25,13 +25,11 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 import migrations
+from pipeline.dbdefaults import DB_URL_ENV, DEFAULT_DB_URL, SQLITE_BUSY_TIMEOUT_S, SQLITE_HEADER, SQLITE_SUFFIXES
 
 if TYPE_CHECKING:  # alembic loads only for the migration (a third of a second of imports)
     from alembic.config import Config
 
-DEFAULT_DB_URL = "sqlite:///drawlab.db"
-DB_URL_ENV = "DRAWLAB_DB"
-SQLITE_BUSY_TIMEOUT_S = 30.0
 CHECKPOINT_BUSY_TIMEOUT_S = 5.0  # another process still writing: it checkpoints when it closes
 MIGRATIONS_DIR = Path(migrations.__file__).parent
 _PG_MIGRATION_LOCK = 0x64726177  # "draw": advisory lock key held while migrating
@@ -52,8 +50,6 @@ def resolve_url(url: str | None = None) -> str:
     return resolved
 
 
-_SQLITE_SUFFIXES = (".db", ".sqlite", ".sqlite3", ".db3")
-_SQLITE_HEADER = b"SQLite format 3\x00"
 
 
 def _as_url(text: str, source: str) -> str:
@@ -62,7 +58,7 @@ def _as_url(text: str, source: str) -> str:
 
     if "://" not in text:
         path = Path(text).expanduser()
-        if path.suffix.lower() in _SQLITE_SUFFIXES or os.sep in text or "/" in text or path.exists():
+        if path.suffix.lower() in SQLITE_SUFFIXES or os.sep in text or "/" in text or path.exists():
             return f"sqlite:///{path.as_posix()}"
         raise UserError(
             f"{source} {text!r} is neither a database URL (sqlite:///drawlab.db, "
@@ -113,10 +109,10 @@ def _check_url(url: str, source: str) -> None:
         return
     try:
         with path.open("rb") as file:
-            header = file.read(len(_SQLITE_HEADER))
+            header = file.read(len(SQLITE_HEADER))
     except OSError as err:
         raise UserError(f"{shown}: cannot be read ({err.strerror or err})") from None
-    if header and header != _SQLITE_HEADER:
+    if header and header != SQLITE_HEADER:
         raise UserError(f"{shown}: {path} is not a SQLite database (its first bytes are not 'SQLite format 3')")
 
 

@@ -30,15 +30,12 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 from urllib.parse import quote, unquote
 
-from sqlalchemy import Engine, event, inspect
-from sqlalchemy.engine import URL, make_url
-from sqlalchemy.exc import DBAPIError, SQLAlchemyError
-from sqlalchemy.types import NullType
-
-from pipeline.db import display_url, make_engine, resolve_url
+if TYPE_CHECKING:  # SQLAlchemy loads only off the direct SQLite route (0.4 s of imports)
+    from sqlalchemy import Engine
+    from sqlalchemy.exc import DBAPIError
 
 FORMATS = ("table", "csv", "json")
 DEFAULT_TIMEOUT_S = 30.0
@@ -189,6 +186,8 @@ def check_read_only(sql: str, dialect: str = "sqlite") -> None:
 
 def sqlite_path(url: str) -> Path | None:
     """The file of a SQLite URL (None for any other database); raises for in-memory ones."""
+    from sqlalchemy.engine import make_url
+
     sa_url = make_url(url)
     if sa_url.get_backend_name() != "sqlite":
         return None
@@ -205,6 +204,11 @@ def read_only_engine(url: str) -> Engine:
 
     Raises FileNotFoundError for a SQLite file that does not exist (and creates nothing).
     """
+    from sqlalchemy import event
+    from sqlalchemy.engine import URL
+
+    from pipeline.db import make_engine
+
     path = sqlite_path(url)
     if path is None:
         return make_engine(url)
@@ -237,6 +241,8 @@ def read_only_rows(engine: Engine, sql: str, timeout_s: float | None = None) -> 
     and raises ``QueryTimeout``: on SQLite through the connection's progress handler, on
     other databases through ``statement_timeout`` set for this transaction only.
     """
+    from sqlalchemy.exc import DBAPIError
+
     limit = timeout_s if timeout_s and timeout_s > 0 else None
     with engine.connect() as connection:
         sqlite = connection.dialect.name == "sqlite"
@@ -320,6 +326,9 @@ def _documented_as(docs: dict[str, dict], view: str) -> str | None:
 def view_listing(engine: Engine, docs_path: Path = DOCS_PATH) -> tuple[list[str], list[tuple]]:
     """One row per view column: (view, column, type, unit, meaning), docs from ``docs_path``."""
     docs = parse_view_docs(docs_path.read_text(encoding="utf-8")) if docs_path.is_file() else {}
+    from sqlalchemy import inspect
+    from sqlalchemy.types import NullType
+
     rows = []
     with engine.connect() as connection:
         inspector = inspect(connection)
@@ -411,6 +420,11 @@ def run_query(url: str, sql: str | None, fmt: str = "table", out: TextIO | None 
     exit code: 0 done, 1 the database reported an error, 2 refused or stopped at
     ``timeout_s`` seconds (None or 0: no limit).
     """
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import DBAPIError, SQLAlchemyError
+
+    from pipeline.db import display_url
+
     out = sys.stdout if out is None else out
     if fmt not in FORMATS:
         return _error(f"unknown format {fmt!r}; known: {', '.join(FORMATS)}", EXIT_REFUSED)
@@ -428,17 +442,101 @@ def run_query(url: str, sql: str | None, fmt: str = "table", out: TextIO | None 
     except QueryTimeout as exc:
         return _error(str(exc), EXIT_REFUSED)
     except DBAPIError as exc:
-        message = str(exc.orig).strip()
-        readonly = "readonly" in message.replace("-", "").replace(" ", "").lower()
-        return _error(f"{'refused: ' if readonly else ''}{message}", EXIT_REFUSED if readonly else EXIT_DB_ERROR)
+        return _database_error(exc.orig)
     except SQLAlchemyError as exc:
         return _error(str(exc), EXIT_DB_ERROR)
     finally:
         engine.dispose()
-    if sql is None and fmt == "table":
+    _write(columns, rows, fmt, out, listing=sql is None)
+    return EXIT_OK
+
+
+def _database_error(orig: Exception) -> int:
+    """The driver's error in one line: a write refused by a read-only connection exits 2."""
+    message = str(orig).strip()
+    readonly = "readonly" in message.replace("-", "").replace(" ", "").lower()
+    return _error(f"{'refused: ' if readonly else ''}{message}", EXIT_REFUSED if readonly else EXIT_DB_ERROR)
+
+
+def _write(columns: list[str], rows: list[tuple], fmt: str, out: TextIO, listing: bool) -> None:
+    if listing and fmt == "table":
         write_listing(rows, out)
     else:
         write_rows(columns, rows, fmt, out)
+
+
+# --- the direct SQLite route ----------------------------------------------------------
+# `drawlab query SQL` on a plain SQLite file, the everyday case, talks to sqlite3 itself:
+# the same checks, connection flags and messages as read_only_engine/read_only_rows, in a
+# third of the start-up time (no SQLAlchemy import).
+
+_PLAIN_SQLITE_URL = re.compile(r"^sqlite:///(?P<path>[^?#]+)$")
+
+
+def direct_sqlite_file(given: str | None) -> Path | None:
+    """The SQLite file ``--db``/``$DRAWLAB_DB``/the default names, when it is a plain file
+    URL or path with a SQLite header; None when the general route must judge it."""
+    import os
+
+    from pipeline.dbdefaults import DB_URL_ENV, DEFAULT_DB_URL, SQLITE_HEADER, SQLITE_SUFFIXES
+
+    text = given or os.environ.get(DB_URL_ENV) or DEFAULT_DB_URL
+    if "://" in text:
+        m = _PLAIN_SQLITE_URL.match(text)
+        if not m or "%" in text:
+            return None
+        path = Path(m["path"])
+    else:
+        path = Path(text).expanduser()
+        if path.suffix.lower() not in SQLITE_SUFFIXES:
+            return None
+    try:
+        with path.open("rb") as file:
+            return path if file.read(len(SQLITE_HEADER)) == SQLITE_HEADER else None
+    except OSError:
+        return None
+
+
+def run_sqlite_query(path: Path, sql: str, fmt: str = "table", out: TextIO | None = None,
+                     timeout_s: float | None = DEFAULT_TIMEOUT_S) -> int:
+    """``run_query`` for a SQLite file through sqlite3 alone (``mode=ro``, ``query_only``)."""
+    import sqlite3
+
+    from pipeline.dbdefaults import SQLITE_BUSY_TIMEOUT_S
+
+    out = sys.stdout if out is None else out
+    if fmt not in FORMATS:
+        return _error(f"unknown format {fmt!r}; known: {', '.join(FORMATS)}", EXIT_REFUSED)
+    try:
+        check_read_only(sql, "sqlite")
+    except RefusedSQL as exc:
+        return _error(str(exc), EXIT_REFUSED)
+    limit = timeout_s if timeout_s and timeout_s > 0 else None
+    uri = "file:" + quote(str(path.resolve())) + "?mode=ro"
+    try:
+        connection = sqlite3.connect(uri, uri=True, timeout=SQLITE_BUSY_TIMEOUT_S, isolation_level=None)
+    except sqlite3.Error as exc:
+        return _error(f"cannot open {path}: {exc}", EXIT_REFUSED)
+    try:
+        connection.execute("PRAGMA query_only = ON")
+        if limit:
+            deadline = time.monotonic() + limit
+            connection.set_progress_handler(lambda: time.monotonic() > deadline, _PROGRESS_INSTRUCTIONS)
+        connection.execute("BEGIN")
+        try:
+            cursor = connection.execute(sql)
+            columns = [d[0] for d in cursor.description] if cursor.description else []
+            rows = [tuple(r) for r in cursor.fetchall()] if cursor.description else []
+        except sqlite3.Error as exc:
+            if limit and "interrupted" in str(exc).lower():
+                return _error(f"query stopped after {limit:g} s (--timeout)", EXIT_REFUSED)
+            return _database_error(exc)
+        finally:
+            if connection.in_transaction:
+                connection.execute("ROLLBACK")
+    finally:
+        connection.close()
+    _write(columns, rows, fmt, out, listing=False)
     return EXIT_OK
 
 
@@ -446,6 +544,10 @@ def query_command(sql: str | None, db: str | None, fmt: str = "table",
                   timeout_s: float | None = DEFAULT_TIMEOUT_S) -> int:
     """CLI entry: ``drawlab query [SQL] [--db URL] [--format table|csv|json] [--timeout S]``;
     returns the exit code."""
+    if sql is not None and (path := direct_sqlite_file(db)) is not None:
+        return run_sqlite_query(path, sql, fmt, timeout_s=timeout_s)
+    from pipeline.db import display_url, resolve_url
+
     url = resolve_url(db)
     if sql is None:
         print(f"views of {display_url(url)}:", file=sys.stderr)

@@ -14,8 +14,9 @@ from sqlalchemy.exc import OperationalError
 
 from pipeline.db import make_engine, upgrade_to_head
 from pipeline.ingest import ingest_paths
-from pipeline.query import (EXIT_DB_ERROR, EXIT_OK, EXIT_REFUSED, RefusedSQL, check_read_only, parse_view_docs,
-                            query_command, read_only_engine, read_only_rows, run_query, split_statements)
+from pipeline.query import (EXIT_DB_ERROR, EXIT_OK, EXIT_REFUSED, FORMATS, RefusedSQL, check_read_only,
+                            direct_sqlite_file, parse_view_docs, query_command, read_only_engine, read_only_rows,
+                            run_query, run_sqlite_query, split_statements)
 from pipeline.simulate import simulate_batch, table1_schemes
 
 
@@ -291,3 +292,54 @@ def test_a_query_that_never_ends_is_stopped_at_its_timeout_on_both_backends(engi
     if engine.dialect.name == "postgresql":
         with engine.connect() as connection:  # a new session: the limit was local to that transaction
             assert connection.exec_driver_sql("SHOW statement_timeout").scalar() == "0"
+
+
+# --- the direct SQLite route (sqlite3 alone, for a quick start) ---------------------
+
+ANSWERED = [
+    "SELECT * FROM scheme",
+    "SELECT * FROM test_summary",
+    "SELECT * FROM marker_discharge ORDER BY marker_id LIMIT 7",
+    "SELECT 'a;b' AS s, 1.5 AS f, NULL AS z, 3 AS i, x'00ff' AS b, 1e308 * 10 AS inf",
+    "SELECT 1 AS one WHERE 0",
+    "SELECT * FROM no_such_view",
+    "SELECT * FROM pragma_table_info('scheme_fit')",
+    "EXPLAIN SELECT 1",
+    "VALUES (1, 'x')",
+]
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_the_direct_sqlite_route_answers_exactly_as_the_general_one(url, db_file, fmt, capsys):
+    for sql in [*ANSWERED, *REFUSED.values()]:
+        general_out, direct_out = io.StringIO(), io.StringIO()
+        general = run_query(url, sql, fmt, out=general_out), general_out.getvalue(), capsys.readouterr().err
+        direct = run_sqlite_query(db_file, sql, fmt, out=direct_out), direct_out.getvalue(), capsys.readouterr().err
+        assert direct == general, sql
+
+
+def test_the_direct_route_stops_at_its_timeout_and_refuses_writes_by_itself(url, db_file, capsys):
+    out = io.StringIO()
+    assert run_sqlite_query(db_file, ENDLESS, out=out, timeout_s=0.5) == EXIT_REFUSED
+    assert capsys.readouterr().err == "error: query stopped after 0.5 s (--timeout)\n" and out.getvalue() == ""
+    with pytest.raises(sqlite3.OperationalError, match="readonly"):  # the connection flags alone, no checker
+        connection = sqlite3.connect(f"file:{quote(str(db_file))}?mode=ro", uri=True)
+        connection.execute("PRAGMA query_only = ON")
+        connection.execute("DELETE FROM marker")
+
+
+def test_which_databases_take_the_direct_route(db_file, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    odd = tmp_path / "a dir#1" / "my lab.sqlite"
+    odd.parent.mkdir()
+    odd.write_bytes(db_file.read_bytes())
+    (tmp_path / "text.db").write_text("not a database")
+    assert direct_sqlite_file(str(db_file)) == db_file and direct_sqlite_file(f"sqlite:///{db_file}") == db_file
+    assert direct_sqlite_file(str(odd)) == odd
+    for general in [f"sqlite:///{db_file}?mode=ro", f"sqlite:///{quote(str(odd))}", "postgresql+psycopg://u@h/d",
+                    str(tmp_path / "missing.db"), "text.db", "sqlite://", str(tmp_path)]:
+        assert direct_sqlite_file(general) is None, general
+    monkeypatch.setenv("DRAWLAB_DB", str(odd))
+    assert direct_sqlite_file(None) == odd
+    monkeypatch.delenv("DRAWLAB_DB")
+    assert direct_sqlite_file(None) is None  # no drawlab.db here: the general route says so

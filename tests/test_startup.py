@@ -32,3 +32,13 @@ def test_query_loads_no_heavy_library(tmp_path):
 
     sqlite3.connect(tmp_path / "q.db").execute("CREATE TABLE t (x)").connection.commit()
     assert imported_by("query", "--db", f"sqlite:///{tmp_path / 'q.db'}", "SELECT 1", cwd=tmp_path) == []
+
+
+def test_query_on_a_sqlite_file_loads_no_sqlalchemy_either(tmp_path):
+    import sqlite3
+
+    sqlite3.connect(tmp_path / "q.db").execute("CREATE TABLE t (x)").connection.commit()
+    probe = PROBE.replace(repr(HEAVY), repr(("sqlalchemy", "numpy")))
+    proc = subprocess.run([sys.executable, "-c", probe, "query", "--db", str(tmp_path / "q.db"), "SELECT 1"],
+                          capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert proc.stdout.splitlines()[-1] == "IMPORTED []", proc.stdout + proc.stderr
