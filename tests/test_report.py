@@ -371,3 +371,31 @@ def test_the_report_reads_sqlite_and_postgresql_alike_and_writes_nothing(db_url,
     assert "| **50° / 40 cm** | drawlab (robust, pooled) |" in md and "1.418" in md
     assert section(md, "Ingest warnings").strip() == "No test raised a warning."
     assert "D50-W40: dip 50°, ore width 40 cm" in md and html_path.read_text(encoding="utf-8").count("<img ") == 4
+
+
+def test_a_changed_scheme_redraws_only_its_own_figures_and_the_overview(db_path, tmp_path):
+    import dataclasses
+
+    from pipeline.report import read_report_data, write_report
+    from pipeline.report.render import FIGURE_CACHE
+
+    out = tmp_path / "report"
+    data = read_report_data(f"sqlite:///{db_path}")
+    write_report(data, out)
+    cache = out / FIGURE_CACHE
+    first = {p.name: p.stat().st_mtime_ns for p in cache.glob("*.png")}
+    figures = {p.name: p.read_bytes() for p in (out / "figures").glob("*.png")}
+    assert len(first) == len(figures) == 7  # overview, and iez, residuals, repeatability per scheme
+
+    write_report(data, out)  # the same content: every figure from the cache, none drawn
+    assert {p.name: p.stat().st_mtime_ns for p in cache.glob("*.png")} == first
+
+    changed = data.schemes[1]
+    fit = {**changed.fit, **{k: changed.fit[k] * 1.02 for k in ("alpha", "alpha_ci_low", "alpha_ci_high")}}
+    data.schemes[1] = dataclasses.replace(changed, fit=fit)
+    write_report(data, out)
+    after = {p.name: p.read_bytes() for p in (out / "figures").glob("*.png")}
+    redrawn = {name for name in after if after[name] != figures[name]}
+    assert redrawn and all(name.endswith(f"_{changed.label}.png") or name == "overview.png" for name in redrawn)
+    assert "overview.png" in redrawn and f"iez_{changed.label}.png" in redrawn, redrawn
+    assert len(list(cache.glob("*.png"))) == 7  # the replaced entries were pruned

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline import __version__
-from pipeline import figures as fg
+from pipeline.report.figurecache import fg  # pipeline.figures, each figure drawn once per content
 from pipeline.fits.observations import LENGTH_UNITS_M
 from pipeline.runlog import LAST_RUN_FILE
 from pipeline.report.data import LIST_LIMIT, PAPER_LENGTH_UNIT, SUSPECT_COLUMNS, WARNING_COLUMNS, ReportData, \

@@ -20,9 +20,11 @@ from pipeline import __version__
 from pipeline.provenance import report_sources
 from pipeline.report.data import ReportData
 from pipeline.report.document import Document, build_document
+from pipeline.report.figurecache import figure_cache
 from pipeline.tempfiles import write_atomic
 
 TEMPLATES = Path(__file__).with_name("templates")
+FIGURE_CACHE = ".figure-cache"  # under the report's folder: PNGs by content key
 
 
 def _md_cell(text) -> str:
@@ -94,7 +96,8 @@ def stored_report_key(html_path: Path) -> str | None:
 def write_report(data: ReportData, out_dir: Path) -> tuple[Path, Path]:
     """Render ``data`` into ``out_dir``: figures first, then report.md, then report.html (with its key)."""
     out_dir = Path(out_dir)
-    doc = build_document(data)
+    with figure_cache(out_dir / FIGURE_CACHE):  # unchanged figures are not drawn again
+        doc = build_document(data)
     figures_dir = out_dir / "figures"
     figures_dir.mkdir(parents=True, exist_ok=True)
     images = doc.images()
