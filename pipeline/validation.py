@@ -26,8 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.comparison import LawFit, fit_law
-from pipeline.fits import DEFAULT_METHOD, FitResult, MarkerObservations, fit_scheme
-from pipeline.fits import FITTERS
+from pipeline.fits import DEFAULT_METHOD, FITTERS, FitResult, MarkerObservations, fit_scheme
 from pipeline.fits.result import CONTAMINATION
 from pipeline.laws import make_law
 from pipeline.stats.pit import log_predictive, pit_summary, randomized_pit, record_cdf_bounds
