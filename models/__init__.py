@@ -2,6 +2,7 @@
 
 from models.analysis import FitResult, IEZBoundaryPoint, IEZComparison, LawFitRow, SuspectMarker
 from models.base import NAMING_CONVENTION, Base
+from models.design import DesignPredictionRow
 from models.tables import (
     ID_MAX_LENGTH,
     RUN_STATUSES,
@@ -25,6 +26,7 @@ __all__ = [
     "IEZBoundaryPoint",
     "IEZComparison",
     "LawFitRow",
+    "DesignPredictionRow",
     "DrawStep",
     "ID_MAX_LENGTH",
     "MARKER_DISCHARGE",

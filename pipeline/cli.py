@@ -677,6 +677,35 @@ def simulate(
     typer.echo(f"wrote {len(folders)} tests of {len(specs)} schemes to {out} (truth in {out / 'TRUTH.csv'})")
 
 
+@app.command()
+def design(
+    scheme: Annotated[str, typer.Option("--scheme", help="The scheme, e.g. D55-W40 (drawlab schemes lists them).")],
+    layout: Annotated[
+        Optional[list[Path]], typer.Option("--layout", help="A layout file (TOML, docs/design.md); repeatable.")
+    ] = None,
+    target: Annotated[
+        Optional[list[str]], typer.Option("--target", help="NAME=REL_SE, e.g. alpha1=0.10 for 10 %; repeatable.")
+    ] = None,
+    budget_markers: Annotated[
+        Optional[int], typer.Option("--budget-markers", help="Markers a test of the greedy design may hold.")
+    ] = None,
+    db: DbOption = None,
+    out: Annotated[Path, typer.Option("--out", help="The figure goes to OUT/design/.")] = Path("out"),
+) -> None:
+    """Predicted standard errors of the default fit for the layout as tested and proposed layouts.
+
+    From the expected information of the default fit's likelihood at the scheme's fitted
+    parameters (or a layout's [parameters]). Also a greedy choice of marker positions
+    (D-optimal, or A-optimal on the --target parameters), the repetitions and the largest
+    step mass that reach the targets. Rows in the view design_prediction; figure
+    OUT/design/design_SCHEME.png. See docs/design.md.
+    """
+    from pipeline.design.command import design_command
+
+    raise typer.Exit(design_command(scheme, list(layout or ()), list(target or ()), budget_markers, db, out,
+                                    echo=typer.echo))
+
+
 def _unreachable(err: Exception):
     """A UserError for a failed connection (no statement ran yet), else None."""
     from sqlalchemy.exc import OperationalError
