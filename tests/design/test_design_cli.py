@@ -1,0 +1,115 @@
+"""``drawlab design`` end to end on an analysed database: the table, the view's rows
+(replaced on a re-run), the figure, the as-tested prediction against the stored fit's
+SEs, and user errors as one line with exit status 2."""
+
+from __future__ import annotations
+
+import sqlite3
+
+import pytest
+from sqlalchemy import inspect, text
+from typer.testing import CliRunner
+
+from pipeline.cli import app
+from pipeline.db import downgrade_to, make_engine, upgrade_to_head
+from pipeline.simulate import table1_schemes
+from tests.labfiles import analysed_database
+
+COLUMNS = ["dip_deg", "ore_width_m", "scheme", "layout", "parameter", "predicted_se", "predicted_rel_se",
+           "n_markers", "repetitions", "step_mass"]
+LAYOUT = """length_unit = "mm"
+first_level = 50
+last_level = 600
+level_spacing = 25
+markers_per_level = 41
+marker_spacing = 15
+step_mass = 1.0
+repetitions = 4
+"""
+
+
+@pytest.fixture(scope="module")
+def db_path(tmp_path_factory):
+    return analysed_database(tmp_path_factory.mktemp("design"), [table1_schemes()[0]], repetitions=2)
+
+
+def run(*args):
+    result = CliRunner().invoke(app, list(args))
+    return result.exit_code, result.stdout, result.stderr
+
+
+def rows(db_path, sql, *params):
+    with sqlite3.connect(f"file:{db_path}?mode=ro", uri=True) as c:
+        c.row_factory = sqlite3.Row
+        return [dict(r) for r in c.execute(sql, params)]
+
+
+def test_design_stores_predictions_for_as_tested_the_layout_and_the_greedy_design(db_path, tmp_path):
+    layout = tmp_path / "fine.toml"
+    layout.write_text(LAYOUT)
+    args = ["design", "--scheme", "D55-W40", "--layout", str(layout), "--target", "alpha1=0.10",
+            "--db", str(db_path), "--out", str(tmp_path / "out")]
+    code, out, err = run(*args)
+    assert code == 0, err
+    assert "as_tested" in out and "fine" in out and "greedy:fine" in out and "repetitions for target" in out
+    assert (tmp_path / "out" / "design" / "design_D55-W40.png").stat().st_size > 10_000
+    got = rows(db_path, "SELECT * FROM design_prediction ORDER BY layout, parameter")
+    assert list(got[0]) == COLUMNS
+    assert {r["layout"] for r in got} == {"as_tested", "fine", "greedy:fine"}
+    fine = {r["parameter"]: r for r in got if r["layout"] == "fine"}
+    assert set(fine) == {"alpha", "beta", "alpha1", "beta1", "f", "sigma"}
+    assert fine["alpha1"]["repetitions"] == 4 and fine["alpha1"]["n_markers"] == 23 * 41
+    assert fine["alpha1"]["step_mass"] == pytest.approx(1.0)
+    tested = {r["parameter"]: r for r in got if r["layout"] == "as_tested"}
+    assert tested["alpha"]["repetitions"] == 2 and tested["alpha"]["step_mass"] == pytest.approx(2.0, rel=0.05)
+    # the as-tested prediction against the stored fit's own (observed-information) SEs
+    fit = rows(db_path, "SELECT * FROM scheme_fit WHERE scheme = 'D55-W40'")[0]
+    for name, r in tested.items():
+        assert r["predicted_se"] == pytest.approx(fit[f"{name}_se"], rel=0.3), name
+        assert r["predicted_rel_se"] == pytest.approx(r["predicted_se"] / fit[name], rel=1e-6)
+    # a re-run replaces the rows of that scheme and layout
+    code, _, err = run(*args)
+    assert code == 0, err
+    assert len(rows(db_path, "SELECT * FROM design_prediction")) == len(got)
+
+
+@pytest.mark.parametrize("body, expected", [
+    ("markers_per_level = 5\nmarker_spacing = 20\n", "bad.toml: levels: missing"),
+    (LAYOUT + "step_mass = 2\n", "bad.toml: toml:"),
+    (LAYOUT.replace("step_mass = 1.0", "step_mass = 500.0"), "bad.toml: step_mass: must not exceed total_mass"),
+])
+def test_a_bad_layout_is_one_line_naming_file_and_key(db_path, tmp_path, body, expected):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(body)
+    result = CliRunner().invoke(app, ["design", "--scheme", "D55-W40", "--layout", str(bad), "--db", str(db_path),
+                                      "--out", str(tmp_path)], standalone_mode=False, catch_exceptions=True)
+    from pipeline.errors import UserError
+
+    assert isinstance(result.exception, UserError)
+    message = str(result.exception)
+    assert message.startswith(str(bad) + ": ") and expected.split(": ", 1)[1] in message
+    assert "\n" not in message
+
+
+def test_entry_point_user_errors_exit_2_with_one_line(db_path, tmp_path):
+    import subprocess
+    import sys
+
+    for args, needle in ((["--scheme", "D99-W1"], "--scheme: no scheme 'D99-W1'"),
+                         (["--scheme", "D55-W40", "--target", "gamma=0.1"], "--target 'gamma=0.1'"),
+                         (["--scheme", "D55-W40", "--layout", str(tmp_path / "none.toml")], "none.toml: cannot read")):
+        proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "design", *args, "--db", str(db_path),
+                               "--out", str(tmp_path)], capture_output=True, text=True)
+        assert proc.returncode == 2, proc.stderr
+        assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("error: ") and needle in proc.stderr
+
+
+def test_the_view_is_made_and_dropped_by_its_migration(engine):
+    assert "design_prediction" in inspect(engine).get_view_names()
+    assert [c["name"] for c in inspect(engine).get_columns("design_prediction")] == COLUMNS
+    downgrade_to(engine, "0004")
+    assert "design_prediction" not in inspect(engine).get_view_names()
+    assert "design_prediction_row" not in inspect(engine).get_table_names()
+    upgrade_to_head(engine)
+    with engine.connect() as c:
+        assert c.execute(text("SELECT COUNT(*) FROM design_prediction")).scalar() == 0
