@@ -28,9 +28,16 @@ class GreedyDesign:
     information: np.ndarray  # of one test with the chosen markers (no ridge), (P, P)
 
 
-def factor(infos: np.ndarray, rank: int = 4) -> np.ndarray:
-    """V with V V^T = I for every candidate's information (n, P, P) -> (n, P, r)."""
+def factor(infos: np.ndarray, rank: int | None = None) -> np.ndarray:
+    """V with V V^T = I for every candidate's information (n, P, P) -> (n, P, r).
+
+    ``rank`` None: the largest numerical rank among the candidates (2 when the
+    contamination is held, since a marker informs only mu and sigma; 4 otherwise).
+    """
     lam, vec = np.linalg.eigh(infos)
+    if rank is None:
+        top = max(float(lam.max()), 1e-300)
+        rank = max(1, int(np.max(np.sum(lam > 1e-12 * top, axis=1))))
     lam, vec = lam[:, -rank:], vec[:, :, -rank:]
     return vec * np.sqrt(np.clip(lam, 0.0, None))[:, None, :]
 
@@ -39,33 +46,40 @@ def greedy_design(infos: np.ndarray, budget: int, weights=None) -> GreedyDesign:
     """Greedy D-optimal (``weights`` None) or A-optimal choice of ``budget`` candidates.
 
     ``infos``: (n, P, P) per-candidate information of one test; ``weights``: (P,) for the
-    A-criterion sum_j w_j [I^-1]_jj.
+    A-criterion sum_j w_j [I^-1]_jj. Candidates without information are never picked
+    before the informative ones run out.
     """
     n, p, _ = infos.shape
     budget = int(min(budget, n))
-    v = factor(infos, min(4, p))
-    ridge = RIDGE * max(float(np.mean(np.trace(infos, axis1=1, axis2=2))) / p, 1e-300)
+    useful = np.flatnonzero(np.trace(infos, axis1=1, axis2=2) > 0)
+    v = factor(infos[useful])
+    ridge = RIDGE * max(float(np.mean(np.trace(infos[useful], axis1=1, axis2=2))) / p if useful.size else 0.0,
+                        1e-300)
     m_inv = np.eye(p) / ridge
-    free = np.ones(n, bool)
+    free = np.ones(useful.size, bool)
     chosen = []
     eye = np.eye(v.shape[2])
+    vt = np.swapaxes(v, 1, 2)  # (n, r, P)
     w = None if weights is None else np.asarray(weights, float)
-    for _ in range(budget):
-        wv = np.einsum("pq,nqr->npr", m_inv, v)  # M^-1 V
-        s = eye + np.einsum("npr,npt->nrt", v, wv)  # I + V^T M^-1 V
+    for _ in range(min(budget, useful.size)):
+        wv = m_inv @ v  # M^-1 V, (n, P, r)
+        s = eye + vt @ wv  # I + V^T M^-1 V
         if w is None:
             gain = np.linalg.slogdet(s)[1]  # Eq. D5
         else:  # the drop of sum_j w_j [M^-1]_jj, Eq. D6
             sol = np.linalg.solve(s, np.swapaxes(wv, 1, 2))  # S^-1 (M^-1 V)^T, (n, r, P)
             gain = np.einsum("npr,nrp,p->n", wv, sol, w)
-        gain = np.where(free, gain, -np.inf)
+        gain[~free] = -np.inf
         best = int(np.argmax(gain))
         chosen.append(best)
         free[best] = False
         wb = wv[best]
         m_inv = m_inv - wb @ np.linalg.solve(s[best], wb.T)
         m_inv = 0.5 * (m_inv + m_inv.T)
-    idx = np.array(chosen, int)
+    idx = useful[np.array(chosen, int)]
+    if budget > idx.size:  # what is left carries no information: take it in order
+        rest = np.setdiff1d(np.arange(n), idx)[: budget - idx.size]
+        idx = np.concatenate([idx, rest])
     return GreedyDesign(idx, infos[idx].sum(axis=0))
 
 
