@@ -76,6 +76,7 @@ class SchemeReport:
     residuals: dict | None = None  # level, observed, fitted arrays
     agreement: list[dict] = field(default_factory=list)
     laws: list[dict] = field(default_factory=list)  # model_comparison rows (none before schema 0004)
+    design: list[dict] = field(default_factory=list)  # design_prediction rows (drawlab design; none before 0007)
 
     @property
     def unit(self) -> str:
@@ -162,6 +163,7 @@ def _scheme_reports(session) -> list[SchemeReport]:
     points = _rows(session, "SELECT * FROM iez_point WHERE test_id IS NULL ORDER BY height_m, z_m")
     agreement = _rows(session, "SELECT * FROM iez_agreement ORDER BY height_m")
     laws = _optional_view(session, "model_comparison", ("*",), "scheme, bic", limit=None) or []
+    design = _optional_view(session, "design_prediction", ("*",), "scheme, layout, parameter", limit=None) or []
     ids = {(r["dip_deg"], r["ore_width_m"]): r["id"] for r in _rows(session, "SELECT * FROM scheme")}
     schemes = []
     for fit in fits:
@@ -175,6 +177,7 @@ def _scheme_reports(session) -> list[SchemeReport]:
                         fit["length_unit"]),
             agreement=[a for a in agreement if _same_scheme(a, fit) and a["method"] == fit["method"]],
             laws=[row for row in laws if row["scheme"] == fit.get("scheme")],
+            design=[row for row in design if row["scheme"] == fit.get("scheme")],
         )
         if scheme.usable and (fit["dip_deg"], fit["ore_width_m"]) in ids:
             scheme.residuals = _residuals(session, ids[(fit["dip_deg"], fit["ore_width_m"])], fit)

@@ -66,6 +66,7 @@ class SchemeSection:
     repeatability: Image | None = None
     flow_law: str = ""  # which law the markers support, in one sentence
     laws: Table | None = None
+    design: Table | None = None  # predicted precision per layout (drawlab design)
 
 
 @dataclass
@@ -222,6 +223,27 @@ def law_table(rows: list[dict]) -> Table:
                  "for one_zone against two_zone, docs/laws.md).")
 
 
+def design_table(rows: list[dict]) -> Table:
+    """Predicted relative SEs per layout (view design_prediction), as tested first."""
+    layouts = sorted({r["layout"] for r in rows}, key=lambda name: (name != "as_tested", name.startswith("greedy:"), name))
+    names = [n for n in ("alpha", "beta", "alpha1", "beta1", "f", "sigma", "p_misread", "p_lost")
+             if any(r["parameter"] == n for r in rows)]
+    cell = {(r["layout"], r["parameter"]): r for r in rows}
+
+    def pct(r):
+        return "–" if r is None or r["predicted_rel_se"] is None else f"{100 * r['predicted_rel_se']:.1f} %"
+
+    body = []
+    for layout in layouts:
+        first = next(r for r in rows if r["layout"] == layout)
+        body.append([Cell(layout), Cell(str(first["n_markers"])), Cell(str(first["repetitions"])),
+                     Cell(fmt(first["step_mass"], 2)), *(Cell(pct(cell.get((layout, n)))) for n in names)])
+    return Table(["layout", "markers a test", "repetitions", "step mass [kg]", *names], body,
+                 "Predicted relative standard errors of the default fit from the expected information of its "
+                 "likelihood at the fitted parameters (drawlab design, docs/design.md); as_tested: the stored "
+                 "tests' own markers, steps and repetitions; greedy: the positions chosen for it.")
+
+
 def scheme_section(s: SchemeReport) -> SchemeSection:
     fit, unit = s.fit, s.unit
     facts = (f"fit {fit['method']} (pooled over {fit['n_tests']} tests, {fit['n_markers']} markers, "
@@ -235,6 +257,8 @@ def scheme_section(s: SchemeReport) -> SchemeSection:
     section = SchemeSection(f"{s.label}: dip {s.dip_deg:g}°, ore width {s.ore_width_m * 100:g} cm", facts, notes)
     if s.laws:
         section.flow_law, section.laws = law_sentence(s.laws), law_table(s.laws)
+    if s.design:
+        section.design = design_table(s.design)
     if not s.usable:
         notes.append("No usable fit: no figures for this scheme.")
         return section

@@ -75,6 +75,8 @@ def report_key(data: ReportData) -> str:
                         for r in data.refused}),
         warnings=data.warnings, suspects=data.suspects, counts=data.counts,
     )
+    if any(s.design for s in data.schemes):  # drawlab design's rows (absent: the key of older reports)
+        content["design"] = [s.design for s in data.schemes]
     return hashlib.sha256(json.dumps(content, default=str, sort_keys=True).encode()).hexdigest()
 
 

@@ -71,6 +71,13 @@ def test_design_stores_predictions_for_as_tested_the_layout_and_the_greedy_desig
     code, _, err = run(*args)
     assert code == 0, err
     assert len(rows(db_path, "SELECT * FROM design_prediction")) == len(got)
+    # the report shows them beside each other
+    from pipeline.report import build_report
+
+    _, md = build_report(f"sqlite:///{db_path}", tmp_path / "report")
+    section = md.read_text().split("### Experiment design: predicted precision per layout", 1)[1].split("\n#", 1)[0]
+    lines = [line for line in section.splitlines() if line.startswith("| as_tested") or line.startswith("| fine")]
+    assert len(lines) == 2 and "| 2 |" in lines[0] and "| 4 |" in lines[1]
 
 
 @pytest.mark.parametrize("body, expected", [
