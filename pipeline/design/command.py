@@ -179,8 +179,8 @@ def design_table(proposals: list[Proposal], stored_se: dict | None, targets: dic
 
     first = proposals[0]
     unit = first.point.unit
-    table = Table(box=box.SIMPLE, title=Text(f"predicted relative standard errors of the default fit "
-                                             f"(lengths in {unit})"), title_justify="left", pad_edge=False)
+    table = Table(box=box.SIMPLE, title=Text(f"predicted relative standard errors of the default fit (value: "
+                                             f"{first.name}, lengths in {unit})"), title_justify="left", pad_edge=False)
     table.add_column("parameter", no_wrap=True)
     table.add_column("value", justify="right")
     if stored_se is not None:
@@ -189,11 +189,14 @@ def design_table(proposals: list[Proposal], stored_se: dict | None, targets: dic
         table.add_column(Text(p.name), justify="right", no_wrap=True)
     if targets:
         table.add_column("target", justify="right")
-    for name in first.prediction.names:
-        cells = [name, f"{first.point.value(name):.4g}"]
+    names = list(dict.fromkeys(n for p in proposals for n in p.prediction.names))  # a layout may free p
+    for name in names:
+        v = first.point.value(name)
+        cells = [name, f"{v:.4g}"]
         if stored_se is not None:
-            v = first.point.value(name)
-            cells.append(_pct(stored_se.get(name, math.nan) / v if v else math.nan))
+            stored = stored_se.get(name)
+            held = name not in first.prediction.names  # a p on its constraint: no relative SE
+            cells.append(_pct(stored / v if stored is not None and v and not held else math.nan))
         cells += [_pct(p.prediction.rel_se.get(name)) for p in proposals]
         if targets:
             cells.append(_pct(targets.get(name)))

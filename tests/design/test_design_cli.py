@@ -13,7 +13,8 @@ from typer.testing import CliRunner
 from pipeline.cli import app
 from pipeline.db import downgrade_to, make_engine, upgrade_to_head
 from pipeline.simulate import table1_schemes
-from tests.labfiles import analysed_database
+from pipeline.ingest import ingest_paths
+from tests.labfiles import analysed_database, write_test_folder
 
 COLUMNS = ["dip_deg", "ore_width_m", "scheme", "layout", "parameter", "predicted_se", "predicted_rel_se",
            "n_markers", "repetitions", "step_mass"]
@@ -30,7 +31,14 @@ repetitions = 4
 
 @pytest.fixture(scope="module")
 def db_path(tmp_path_factory):
-    return analysed_database(tmp_path_factory.mktemp("design"), [table1_schemes()[0]], repetitions=2)
+    """55/40 x 2 repetitions, analysed; and a 40/30 test without a fit."""
+    folder = tmp_path_factory.mktemp("design")
+    path = analysed_database(folder, [table1_schemes()[0]], repetitions=2)
+    write_test_folder(folder / "more", test_id="D40-W30-R1", dip_deg=40.0, ore_width=300.0)
+    engine = make_engine(f"sqlite:///{path}")
+    ingest_paths(engine, [folder / "more" / "D40-W30-R1"], echo=lambda _: None, echo_err=lambda _: None)
+    engine.dispose()
+    return path
 
 
 def run(*args):
@@ -120,3 +128,28 @@ def test_the_view_is_made_and_dropped_by_its_migration(engine):
     upgrade_to_head(engine)
     with engine.connect() as c:
         assert c.execute(text("SELECT COUNT(*) FROM design_prediction")).scalar() == 0
+
+
+PARAMETERS = """
+[parameters]
+alpha = 1.4
+beta = 0.66
+alpha1 = 0.42
+beta1 = 1.0
+f = 3.4
+sigma = 0.12
+z_l = 2.5
+"""
+
+
+def test_a_scheme_without_a_fit_needs_parameters_from_the_layout(db_path, tmp_path):
+    code, _, err = run("design", "--scheme", "D40-W30", "--db", str(db_path), "--out", str(tmp_path))
+    assert code != 0  # (the CliRunner shows the UserError; the entry point makes it exit 2)
+    layout = tmp_path / "own.toml"
+    layout.write_text(LAYOUT + "total_mass = 140.0\n" + PARAMETERS)  # the stored test draws only 12 kg
+    code, out, err = run("design", "--scheme", "D40-W30", "--layout", str(layout), "--db", str(db_path),
+                         "--out", str(tmp_path))
+    assert code == 0, err
+    got = rows(db_path, "SELECT layout, parameter, predicted_rel_se FROM design_prediction WHERE scheme = 'D40-W30'")
+    assert {r["layout"] for r in got} == {"own", "greedy:own"}  # nothing as tested without a fit
+    assert all(0 < r["predicted_rel_se"] < 1 for r in got)
