@@ -153,3 +153,36 @@ def test_a_scheme_without_a_fit_needs_parameters_from_the_layout(db_path, tmp_pa
     got = rows(db_path, "SELECT layout, parameter, predicted_rel_se FROM design_prediction WHERE scheme = 'D40-W30'")
     assert {r["layout"] for r in got} == {"own", "greedy:own"}  # nothing as tested without a fit
     assert all(0 < r["predicted_rel_se"] < 1 for r in got)
+
+
+def test_stored_predictions_round_trip_on_both_backends(db_url):
+    """store_prediction replaces the rows of one scheme and layout, and the view reads them (SQLite, PostgreSQL)."""
+    import numpy as np
+    from sqlalchemy.orm import Session
+
+    from models import Scheme
+    from pipeline.design.information import Precision
+    from pipeline.design.store import store_prediction
+
+    engine = make_engine(db_url)
+    upgrade_to_head(engine)
+    names = ("alpha", "sigma")
+    first = Precision(names, {"alpha": 1.4, "sigma": 0.12}, {"alpha": 0.01, "sigma": float("nan")},
+                      {"alpha": 0.01 / 1.4, "sigma": float("nan")}, np.eye(2), True)
+    with Session(engine) as session:
+        scheme = Scheme(dip_deg=55.0, ore_width_m=0.4)
+        session.add(scheme)
+        session.flush()
+        for layout in ("as_tested", "fine"):
+            store_prediction(session, scheme.id, layout, first, n_markers=732, repetitions=3, step_mass_kg=2.0, unit="dm")
+        second = Precision(("alpha",), {"alpha": 1.4}, {"alpha": 0.02}, {"alpha": 0.02 / 1.4}, np.eye(1), True)
+        store_prediction(session, scheme.id, "fine", second, n_markers=900, repetitions=4, step_mass_kg=1.0, unit="dm")
+        session.commit()
+    with engine.connect() as c:
+        got = [dict(r._mapping) for r in c.execute(text("SELECT * FROM design_prediction ORDER BY layout, parameter"))]
+    engine.dispose()
+    assert [(r["layout"], r["parameter"]) for r in got] == [("as_tested", "alpha"), ("as_tested", "sigma"),
+                                                             ("fine", "alpha")]
+    assert got[1]["predicted_se"] is None  # NaN is stored as NULL
+    assert got[2]["scheme"] == "D55-W40" and got[2]["predicted_se"] == pytest.approx(0.02)
+    assert got[2]["n_markers"] == 900 and got[2]["repetitions"] == 4 and got[2]["step_mass"] == pytest.approx(1.0)
