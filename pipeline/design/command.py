@@ -217,6 +217,15 @@ def design_table(proposals: list[Proposal], stored_se: dict | None, targets: dic
     return "\n".join(line.rstrip() for line in buffer.getvalue().rstrip().splitlines())
 
 
+def strongest_correlation(pred: Precision) -> str:
+    """The predicted correlation of largest magnitude, e.g. 'alpha1 and beta1 correlated -0.99'."""
+    corr = np.triu(np.nan_to_num(pred.correlation), 1)
+    i, j = np.unravel_index(int(np.argmax(np.abs(corr))), corr.shape)
+    if not pred.identified:
+        return "the information is singular: some parameter is not identified on this layout"
+    return f"strongest predicted correlation {pred.names[i]} and {pred.names[j]}: {corr[i, j]:+.2f}"
+
+
 def design_command(label: str, layout_paths: list[Path], raw_targets: list[str], budget: int | None,
                    db: str | None, out: Path, echo=print) -> int:
     """The body of ``drawlab design`` (exit status)."""
@@ -254,11 +263,10 @@ def design_command(label: str, layout_paths: list[Path], raw_targets: list[str],
         dbmod.checkpoint(engine)
         engine.dispose()
     echo(design_table(proposals, fit.se if fit else None, targets))
+    for p in proposals:
+        echo(f"{p.name}: {strongest_correlation(p.prediction)}")
     figure = write_figure(proposals, tested, out)
     echo(f"rows in view design_prediction (scheme {label}); figure: {figure}")
-    unidentified = [p.name for p in proposals if not p.prediction.identified]
-    for name in unidentified:
-        echo(f"{name}: the information is singular: some parameter is not identified on this layout")
     return 0
 
 

@@ -42,7 +42,7 @@ def _draw_panel(ax, proposal, heights, ore_width: float | None) -> None:
     ax.set_title(f"{proposal.name}: {proposal.repetitions} × {len(x)} markers, steps {proposal.step_mass_kg:.3g} kg")
     ax.set_xlabel(f"x [{unit}]")
     ax.set_ylabel(f"z [{unit}]")
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncols=2, fontsize=7)  # below: hides no marker
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.17), ncols=2, fontsize=7)  # below: hides no marker
 
 
 def design_figure(proposals, label: str, ore_width: float | None = None) -> bytes:
