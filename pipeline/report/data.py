@@ -78,6 +78,7 @@ class SchemeReport:
     laws: list[dict] = field(default_factory=list)  # model_comparison rows (none before schema 0004)
     validation: list[dict] = field(default_factory=list)  # scheme_validation rows (none before schema 0005)
     preferred_law: dict | None = None  # the preferred law when not two_zone: model, estimate {name: value}, unit
+    design: list[dict] = field(default_factory=list)  # design_prediction rows (drawlab design; none before 0007)
 
     @property
     def unit(self) -> str:
@@ -192,6 +193,7 @@ def _scheme_reports(session) -> list[SchemeReport]:
     laws = _optional_view(session, "model_comparison", ("*",), "scheme, bic", limit=None) or []
     checks = _optional_view(session, "scheme_validation", ("*",), "scheme, model", limit=None) or []
     preferred = {r["scheme"]: r for r in _preferred_laws(session)}
+    design = _optional_view(session, "design_prediction", ("*",), "scheme, layout, parameter", limit=None) or []
     ids = {(r["dip_deg"], r["ore_width_m"]): r["id"] for r in _rows(session, "SELECT * FROM scheme")}
     schemes = []
     for fit in fits:
@@ -207,6 +209,7 @@ def _scheme_reports(session) -> list[SchemeReport]:
             laws=[row for row in laws if row["scheme"] == fit.get("scheme")],
             validation=[row for row in checks if row["scheme"] == fit.get("scheme")],
             preferred_law=preferred.get(fit.get("scheme")),
+            design=[row for row in design if row["scheme"] == fit.get("scheme")],
         )
         if scheme.usable:
             scheme.residuals = _quantile_residuals(session, fit["scheme"], fit["length_unit"])
