@@ -4,7 +4,7 @@ The default fit's predicted standard errors per scheme, layout and parameter
 (``drawlab design``, docs/design.md).
 
 Revision ID: 0007
-Revises: 0004
+Revises: 0005
 Create Date: 2026-12-16 08:30:00
 """
 
@@ -19,7 +19,7 @@ from models.design import DESIGN_VIEWS_V1
 from models.views import drop_view_sql
 
 revision: str = '0007'
-down_revision: str | Sequence[str] | None = '0004'
+down_revision: str | Sequence[str] | None = '0005'
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 

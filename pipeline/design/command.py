@@ -273,13 +273,10 @@ def design_command(label: str, layout_paths: list[Path], raw_targets: list[str],
 def write_figure(proposals: list[Proposal], tested: AsTested, out: Path) -> Path:
     """out/design/design_SCHEME.png: each layout's markers over the fitted IEZ."""
     from pipeline.design.figure import design_figure
-    from pipeline.tempfiles import temporary_name
+    from pipeline.tempfiles import write_atomic
 
     folder = out / "design"
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"design_{tested.label}.png"
     data = design_figure(proposals, tested.label, tested.ore_width_m / LENGTH_UNITS_M[proposals[0].point.unit])
-    tmp = temporary_name(path)
-    tmp.write_bytes(data)
-    tmp.replace(path)
-    return path
+    return write_atomic(path, data)
