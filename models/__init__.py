@@ -2,6 +2,7 @@
 
 from models.analysis import FitResult, IEZBoundaryPoint, IEZComparison, LawFitRow, SuspectMarker
 from models.base import NAMING_CONVENTION, Base
+from models.forecast import ForecastPoint, ForecastResult
 from models.tables import (
     ID_MAX_LENGTH,
     RUN_STATUSES,
@@ -22,6 +23,8 @@ from models.views import MARKER_DISCHARGE, TEST_SUMMARY
 __all__ = [
     "Base",
     "FitResult",
+    "ForecastPoint",
+    "ForecastResult",
     "IEZBoundaryPoint",
     "IEZComparison",
     "LawFitRow",
