@@ -677,6 +677,25 @@ def simulate(
     typer.echo(f"wrote {len(folders)} tests of {len(specs)} schemes to {out} (truth in {out / 'TRUTH.csv'})")
 
 
+@app.command()
+def forecast(
+    scheme: Annotated[str, typer.Option("--scheme", help="Scheme label such as D55-W40.")],
+    geometry: Annotated[
+        Optional[Path], typer.Option("--geometry", help="Ore geometry TOML (docs/forecast.md); default: the scheme's band.")
+    ] = None,
+    db: DbOption = None,
+    out: Annotated[Path, typer.Option("--out", help="The netCDF goes to OUT/forecast/.")] = Path("out"),
+    draws: Annotated[int, typer.Option("--draws", help="Points of the curves.")] = 400,
+    samples: Annotated[int, typer.Option("--samples", help="Parameter samples for the 5/50/95 % bands (0: none).")] = 200,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the parameter samples.")] = 0,
+) -> None:
+    """Ore recovery and dilution against the drawn quantity, from the scheme's default fit (docs/forecast.md)."""
+    from pipeline.forecast_store import forecast_command
+
+    raise typer.Exit(forecast_command(scheme, geometry, db, out, draws=draws, samples=samples, seed=seed,
+                                      echo=typer.echo))
+
+
 def _unreachable(err: Exception):
     """A UserError for a failed connection (no statement ran yet), else None."""
     from sqlalchemy.exc import OperationalError

@@ -30,6 +30,7 @@ from pipeline.theory.iez import log_apex_discharge
 from pipeline.theory.params import TwoZoneParams
 
 FLOW = ("alpha", "beta", "alpha1", "beta1", "f")
+DRAW_TOP = 1.5  # the curves run until the IEZ reaches 1.5 times the ore's top
 SAMPLE_NODES = 6  # Gauss-Legendre nodes per piece for the sampled curves (bands)
 _EDGE_SAMPLES = 1025
 _GOLDEN_STEPS = 60
@@ -88,8 +89,8 @@ def dilution_entry(vertices: np.ndarray, params: TwoZoneParams) -> DilutionEntry
 
 
 def draw_grid(vertices: np.ndarray, params: TwoZoneParams, draws: int) -> np.ndarray:
-    """``draws`` equally spaced drawn quantities [L**2], up to the apex reaching the ore's top."""
-    q_max = float(np.exp(log_apex_discharge(float(np.max(vertices[:, 1])), params)))
+    """``draws`` equally spaced drawn quantities [L**2], up to the IEZ's top at DRAW_TOP x the ore's top."""
+    q_max = float(np.exp(log_apex_discharge(DRAW_TOP * float(np.max(vertices[:, 1])), params)))
     return q_max * np.arange(1, draws + 1) / draws
 
 

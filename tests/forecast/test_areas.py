@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from pipeline.forecast.areas import iez_area_of_height, iez_areas, log_draw_height
-from pipeline.forecast.curve import forecast
+from pipeline.forecast.curve import DRAW_TOP, forecast
 from pipeline.forecast.defaults import default_geometry
 from pipeline.theory import TwoZoneParams, iez_outline, log_apex_discharge, log_discharge
 from tests.forecast.cellcount import CellCount
@@ -34,7 +34,7 @@ CASES = {
 @pytest.fixture(scope="module", params=sorted(CASES))
 def case(request):
     vertices, params = CASES[request.param]
-    top = float(vertices[:, 1].max())
+    top = DRAW_TOP * float(vertices[:, 1].max())  # the curves' last IEZ reaches this high
     levels = np.linspace(1e-3, top, 400)
     left, right = iez_outline(top, levels, params)
     x_lo = min(np.nanmin(left), vertices[:, 0].min()) - 0.1
