@@ -56,7 +56,7 @@ from pipeline.theory import (TwoZoneParams, iez_outline, level_coefficients, log
                              log_discharge_reference)
 from pipeline.theory.discharge import combine
 
-CASES = ("discharge", "outline", "fit", "scaling", "pipeline")
+CASES = ("discharge", "outline", "fit", "scaling", "pipeline", "forecast")
 TARGET_SPEEDUP = 1000.0
 TARGET_REL_ERROR = 1e-10
 TARGET_GRID_POINTS_PER_S = 50e6
@@ -632,6 +632,8 @@ COLUMNS = {
     "fit": ["method", "sigma", "row_spacing_mm", "n_points", "seeds", "seconds", "max_rel_error",
             "max_rel_error_alpha1", "max_rel_error_beta1", "statuses"],
     "pipeline": ["method", "server", "n_points", "seconds", "overhead_s", "compute_s", "steps_ran", "exit_code"],
+    "forecast": ["method", "tolerance", "n_points", "samples", "seconds", "max_rel_error", "error_recovery",
+                 "error_dilution", "reference"],
     "scaling": ["method", "n_points", "seconds", "seconds_per_point", "loglog_exponent", "analyse_s",
                 "points_per_s", "points_per_s_plain", "max_rel_error"],
 }
@@ -639,15 +641,19 @@ COLUMNS = {
 ACCURACY_LIMITS = {key: TARGET_REL_ERROR for key in (("discharge", "closed_form"), ("discharge", "closed_form_float64"),
                                                      ("outline", "direct"), ("scaling", "grid_cells"),
                                                      ("scaling", "grid_throughput"))}
+# forecast (issue 14): |dR|, |dD| <= 0.005 against a 0.5 mm cell count; dilution entry within 0.5 %
+ACCURACY_LIMITS.update({("forecast", "fitted curve"): 0.005, ("forecast", "sampled curves' quadrature"): 0.005,
+                        ("forecast", "dilution entry"): 0.005})
 # the reference of cases whose rows do not name one themselves
 DEFAULT_REFERENCE = {"fit": REF_TRUTH}
 
 
-Y_OF = {"discharge": "seconds_per_point", "outline": "seconds", "fit": "seconds"}
+Y_OF = {"discharge": "seconds_per_point", "outline": "seconds", "fit": "seconds", "forecast": "seconds"}
 X_LABEL = {"discharge": "max |d ln Q0| (relative error of Q0) against the legend's reference",
            "outline": "max horizontal error / IEZ half-width, against the legend's reference",
            "fit": "max relative error of alpha, beta, f", "scaling": "size (tests, markers, grid cells)",
-           "pipeline": "(no error figure: wall time, overhead and compute per row in the table)"}
+           "pipeline": "(no error figure: wall time, overhead and compute per row in the table)",
+           "forecast": "max |dR|, |dD| (absolute) or relative dilution-entry error, against the legend's reference"}
 
 
 def plot_case(case: str, rows: list[dict], out: Path) -> Path:
@@ -709,6 +715,9 @@ def report_targets(rows: list[dict]) -> bool:
             print(f"target {verdict}: {r['method']} fit {r['target']}: median {1000 * r['seconds']:.0f} ms "
                   f"(CPU {1000 * r['cpu_seconds']:.0f} ms, max {1000 * r['seconds_max']:.0f} ms), "
                   f"load average {r['load_average'][0]:.2f}")
+        elif r["case"] == "forecast":
+            from pipeline.bench_forecast import print_target
+            print_target(r)
         elif r["case"] == "discharge":
             print(f"target {verdict}: closed form {r['target']}: min speedup {r['speedup_min']:.0f}x; max |d ln Q0| "
                   f"{r['max_rel_error']:.2e} against the {r['reference']} ({r['n_error_points']} points), "
@@ -795,6 +804,15 @@ def bench_pipeline(quick: bool) -> list[dict]:
 
 RUNNERS = {"discharge": bench_discharge, "outline": bench_outline, "fit": bench_fit, "scaling": bench_scaling,
            "pipeline": bench_pipeline}
+
+
+def _bench_forecast(quick: bool) -> list[dict]:
+    from pipeline.bench_forecast import bench_forecast
+
+    return bench_forecast(quick)
+
+
+RUNNERS["forecast"] = _bench_forecast
 
 
 def main(quick: bool = False, json_path: Path | None = None, out: Path = Path("out/bench"),

@@ -573,7 +573,7 @@ def bench(
     quick: Annotated[bool, typer.Option("--quick", help="A short run of every case but the pipeline: 35-40 s on a loaded 2-core machine.")] = False,
     case: Annotated[
         Optional[list[str]],
-        typer.Option("--case", help="Run only this case (repeatable): discharge, outline, fit, scaling, pipeline."),
+        typer.Option("--case", help="Run only this case (repeatable): discharge, outline, fit, scaling, pipeline, forecast."),
     ] = None,
     json_path: Annotated[Optional[Path], typer.Option("--json", help="Write the rows as JSON here.")] = None,
     out: Annotated[Path, typer.Option("--out", help="Folder for the PNG plots.")] = Path("out/bench"),
