@@ -285,3 +285,39 @@ def overview_figure(schemes: list[str], ours: list[dict], paper: list[dict | Non
         fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncols=2)
         fig.suptitle("Fitted parameters of every scheme beside the paper's Table 1", fontweight="bold")
         return png_bytes(fig)
+
+
+def forecast_figure(title: str, series: list[tuple[str, dict, float | None]]) -> bytes:
+    """Recovery and dilution forecasts of several schemes on one geometry (issue 14).
+
+    ``series``: (scheme label, curve arrays as in ``report.data.FORECAST_CURVE_COLUMNS``,
+    drawn mass at the dilution entry [kg] or None). Panels: recovery and dilution against
+    the drawn mass with their 5-95 % bands, the recovery-dilution curve, and the model's
+    mass balance area(IEZ)/Q.
+    """
+    colours = matplotlib.colormaps["tab10"]
+    with matplotlib.rc_context(STYLE):
+        fig = _new_figure(10.0, 6.4)
+        (ax_r, ax_d), (ax_rd, ax_mb) = fig.subplots(2, 2)
+        for i, (label, c, entry_kg) in enumerate(series):
+            colour = colours(i % 10)
+            m = c["drawn_mass_kg"]
+            for ax, name in ((ax_r, "recovery"), (ax_d, "dilution")):
+                ax.plot(m, c[name], color=colour, lw=1.5, label=label)
+                lo, hi = c[f"{name}_p05"], c[f"{name}_p95"]
+                if np.isfinite(lo).any():
+                    ax.fill_between(m, lo, hi, color=colour, alpha=0.18, lw=0)
+            if entry_kg is not None and entry_kg > 0:
+                ax_r.axvline(entry_kg, color=colour, lw=0.8, ls=":")
+            ax_rd.plot(c["dilution"], c["recovery"], color=colour, lw=1.5, label=label)
+            ax_mb.plot(m, c["iez_area"] / c["drawn"], color=colour, lw=1.5, label=label)
+        ax_r.set(title="Recovery R (band: 5–95 % of parameter samples)", xlabel="drawn mass [kg]", ylabel="R")
+        ax_d.set(title="Dilution D", xlabel="drawn mass [kg]", ylabel="D")
+        ax_rd.set(title="Recovery against dilution", xlabel="dilution D", ylabel="recovery R")
+        ax_mb.set(title="Mass balance: area(IEZ) / drawn Q (1 in zone A)", xlabel="drawn mass [kg]",
+                  ylabel="area / Q")
+        for ax in (ax_r, ax_d, ax_rd):
+            ax.set_ylim(bottom=0)
+        ax_r.legend(loc="lower right")
+        fig.suptitle(title, fontweight="bold")
+        return png_bytes(fig)

@@ -103,6 +103,7 @@ class ReportData:
     warnings: list[dict] | None = None  # None: the database has no test_warning view
     suspects: list[dict] | None = None  # None: no suspect_marker view
     counts: dict[str, int] = field(default_factory=dict)  # all rows of a listed view, not just those shown
+    forecasts: list[dict] | None = None  # forecast_summary rows, each with its "curve"; None: no such view
 
 
 def _rows(session, sql: str) -> list[dict]:
@@ -202,7 +203,27 @@ def load_report_data(session, database: str, grids_dir: Path | None = None) -> R
         suspects=_optional_view(session, "suspect_marker", SUSPECT_COLUMNS, "scheme, test_id, marker_id",
                                 "is_default = TRUE", counts),  # the default fit's suspects, as in Table 1
         counts=counts,
+        forecasts=_forecasts(session),
     )
+
+
+FORECAST_CURVE_COLUMNS = ("drawn", "drawn_mass_kg", "recovery", "dilution", "waste_fraction", "iez_area",
+                          "recovery_p05", "recovery_p95", "dilution_p05", "dilution_p95")
+
+
+def _forecasts(session) -> list[dict] | None:
+    """Every stored forecast (view forecast_summary) with its curve as arrays (NULL bands: NaN)."""
+    rows = _optional_view(session, "forecast_summary", ("*",), "geometry, dip_deg DESC, ore_width_m DESC",
+                          limit=None)
+    if rows is None:
+        return None
+    points = _rows(session, f"SELECT scheme, geometry, {', '.join(FORECAST_CURVE_COLUMNS)} FROM forecast_curve "
+                            "ORDER BY scheme, geometry, drawn")
+    for row in rows:
+        mine = [p for p in points if p["scheme"] == row["scheme"] and p["geometry"] == row["geometry"]]
+        row["curve"] = {c: np.array([np.nan if p[c] is None else p[c] for p in mine], dtype=float)
+                        for c in FORECAST_CURVE_COLUMNS}
+    return rows
 
 
 def read_report_data(url: str, grids_dir: Path | None = None) -> ReportData:

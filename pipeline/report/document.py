@@ -80,9 +80,11 @@ class Document:
     lists: list[Section]
     provenance: list[Table]
     grid_files: list[str] = field(default_factory=list)
+    forecasts: list["ForecastSection"] = field(default_factory=list)
 
     def images(self) -> list[Image]:
         found = [self.overview] + [i for s in self.schemes for i in (s.iez, s.residuals, s.repeatability)]
+        found += [f.image for f in self.forecasts]
         return [i for i in found if i is not None]
 
 
@@ -349,5 +351,61 @@ def build_document(data: ReportData) -> Document:
         facts=f"database {data.database} · generated {data.generated_at} · drawlab {__version__}",
         cards=cards, overview=overview, table1=table, table1_note=note,
         schemes=[scheme_section(s) for s in schemes], lists=_list_sections(data), provenance=_provenance(data),
-        grid_files=[p.name for p in data.grid_files],
+        grid_files=[p.name for p in data.grid_files], forecasts=forecast_sections(data.forecasts or []),
     )
+
+
+# --- recovery and dilution forecasts (issue 14, docs/forecast.md) -------------------------
+
+
+@dataclass
+class ForecastSection:
+    """The schemes' forecasts on one geometry name: a figure, a table and what they say."""
+
+    title: str
+    note: str
+    image: Image
+    table: Table
+
+
+def recovery_at(curve: dict, drawn: float) -> float:
+    """R at a drawn quantity, linear between the curve's points (0 before the first)."""
+    q, r = curve["drawn"], curve["recovery"]
+    return float(np.interp(drawn, np.concatenate([[0.0], q]), np.concatenate([[0.0], r])))
+
+
+def forecast_sections(rows: list[dict]) -> list[ForecastSection]:
+    sections = []
+    for geometry in sorted({r["geometry"] for r in rows}):
+        mine = [r for r in rows if r["geometry"] == geometry and r["curve"]["drawn"].size]
+        if not mine:
+            continue
+        kg = [float(np.interp(r["dilution_entry_drawn"], r["curve"]["drawn"], r["curve"]["drawn_mass_kg"],
+                              left=0.0)) for r in mine]
+        before = [recovery_at(r["curve"], r["dilution_entry_drawn"]) for r in mine]
+        body = [[Cell(r["scheme"]), Cell(r["status"], css="status"), Cell(fmt(r["dilution_entry_drawn"])),
+                 Cell(fmt(k)), Cell(fmt(b)), Cell(fmt(r["stop_drawn"])), Cell(fmt(r["recovery_at_stop"])),
+                 Cell(fmt(r["dilution_at_stop"])), Cell(r["length_unit"]), Cell(r["message"], css="wrap")]
+                for r, k, b in zip(mine, kg, before)]
+        table = Table(["scheme", "status", "dilution entry Q", "entry [kg]", "R at entry", "stop Q", "R at stop",
+                       "D at stop", "unit", "message"], body,
+                      "View forecast_summary; Q in the fit unit squared per unit thickness; R at entry: the ore "
+                      "drawn before the first waste arrives; stop: the waste fraction at the drawpoint reaches the "
+                      "cutoff.")
+        same = len({r["geometry_sha256"] for r in mine}) == 1
+        where = ("one ore body for all schemes shown" if same else
+                 "not one ore body: each scheme's own " + ("default band (its dip and width, docs/forecast.md)"
+                                                           if geometry == "default" else "file of that name"))
+        i_min = int(np.argmin(before))
+        note = (f"Geometry {geometry}: {where}. Before dilution entry, {mine[i_min]['scheme']} recovers the least "
+                f"ore (R = {fmt(before[i_min])})" + (
+                    f" and {mine[int(np.argmax(before))]['scheme']} the most (R = {fmt(max(before))})."
+                    if len(mine) > 1 else ".")
+                + " The model's IEZ holds less than the drawn quantity once it reaches zone B (lower right); "
+                  "R and D are areas of starting positions (docs/forecast.md).")
+        image = Image(f"forecast_{_slug(geometry)}.png", f"Recovery and dilution forecasts on geometry {geometry}: "
+                      "every scheme's default fit, bands from parameter samples.",
+                      fg.forecast_figure(f"Recovery and dilution on geometry {geometry}",
+                                         [(r["scheme"], r["curve"], k) for r, k in zip(mine, kg)]))
+        sections.append(ForecastSection(f"Recovery and dilution forecast: geometry {geometry}", note, image, table))
+    return sections

@@ -16,6 +16,7 @@ import re
 from pathlib import Path
 
 import jinja2
+import numpy as np
 
 from pipeline import __version__
 from pipeline.provenance import report_sources
@@ -74,6 +75,9 @@ def report_key(data: ReportData) -> str:
         refused=sorted({json.dumps([r[k] for k in ("test_id", "path", "file", "line", "field", "reason")], default=str)
                         for r in data.refused}),
         warnings=data.warnings, suspects=data.suspects, counts=data.counts,
+        forecasts=[{**{k: v for k, v in r.items() if k != "curve"},
+                    "curve": hashlib.sha256(np.concatenate(list(r["curve"].values())).tobytes()).hexdigest()}
+                   for r in data.forecasts or []],
     )
     return hashlib.sha256(json.dumps(content, default=str, sort_keys=True).encode()).hexdigest()
 
