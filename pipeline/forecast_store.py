@@ -9,9 +9,13 @@ the CF-1.8 netCDF under ``OUT/forecast/`` (written under a temporary name and re
 The fit's covariance is not stored: ``fit_result`` keeps each parameter's standard error
 and its 95 % interval exp(ln estimate -+ 1.96 SE_ln) (``pipeline.fits.result``), not the
 correlations (``r_a``, ``r_b`` are the regressions' correlation coefficients, not
-correlations between estimates). The sampling covariance is therefore diagonal on the log
-scale, SE_ln = ln(ci_high / ci_low) / (2 x 1.96), which ignores the trade-off between
-alpha1 and beta1; each result says so in its message.
+correlations between estimates). The sampling covariance is built from what is stored plus
+what can be recomputed: the log-scale standard errors SE_ln = ln(ci_high / ci_low) /
+(2 x 1.96) (which include z_L's uncertainty when z_L was estimated), and, for a robust
+default fit, the correlations of the observed information at the stored estimates,
+recomputed from the scheme's markers exactly as the fit computed it (``fit_correlation``).
+Without them (another method, or an information matrix that is not positive definite) the
+covariance is diagonal; each result says which in its message.
 """
 
 from __future__ import annotations
@@ -41,6 +45,8 @@ from pipeline.theory import TwoZoneParams
 FORECAST_FORMAT = "1"
 COVARIANCE_NOTE = ("diagonal on the log scale from the stored 95 % intervals (the fit's correlations are not "
                    "stored; the alpha1-beta1 trade-off is left out)")
+CORRELATED_NOTE = ("log-scale standard errors from the stored 95 % intervals, correlations of the observed "
+                   "information at the stored estimates (recomputed from the markers)")
 _LABEL = re.compile(r"^D(\d+(?:\.\d+)?)-W(\d+(?:\.\d+)?)$", re.IGNORECASE)
 
 
@@ -59,6 +65,7 @@ class ForecastInputs:
     params: TwoZoneParams
     log_cov: np.ndarray | None  # 5 x 5 on ln(alpha, beta, alpha1, beta1, f); None: no usable SEs
     kg_per_drawn: float  # kg per length_unit**2 drawn: the tests' mean density x thickness
+    covariance_note: str = COVARIANCE_NOTE
 
 
 def log_covariance(fit: FitRow) -> np.ndarray | None:
@@ -75,6 +82,45 @@ def log_covariance(fit: FitRow) -> np.ndarray | None:
             return None
         variances.append(s * s)
     return np.diag(variances)
+
+
+def fit_correlation(session: Session, scheme_id: int, fit: FitRow) -> np.ndarray | None:
+    """Correlations of ln(alpha, beta, alpha1, beta1, f) of a robust default fit, or None."""
+    cov = observed_log_covariance(session, scheme_id, fit)
+    if cov is None:
+        return None
+    sd = np.sqrt(np.diag(cov))
+    return cov / np.outer(sd, sd)
+
+
+def observed_log_covariance(session: Session, scheme_id: int, fit: FitRow) -> np.ndarray | None:
+    """Inverse observed information on ln(alpha, beta, alpha1, beta1, f) of a robust fit, or None.
+
+    The observed information of the robust likelihood at the stored estimates, from the
+    scheme's markers, as ``pipeline.fits.robust.fit_robust`` forms it (a contamination
+    probability on its lower end 0 held, the rest conditional on it).
+    """
+    from pipeline.analysis import load_scheme
+    from pipeline.fits import robust
+
+    needed = (*FLOW, "sigma", "p_misread", "p_lost", "z_l")
+    if fit.method != robust.METHOD or any(getattr(fit, k) is None for k in needed):
+        return None
+    obs = load_scheme(session, scheme_id, fit.length_unit).observations
+    model = robust._Model(obs, fit.z_l)
+    v = np.concatenate([np.log([getattr(fit, k) for k in (*FLOW, "sigma")]), [fit.p_misread, fit.p_lost]])
+    gradient = model.natural(v)[1]
+    if not np.isfinite(gradient).all():
+        return None
+    hess = robust._hessian_natural(v, model)
+    inner = [j for j in range(8) if not (j >= 6 and v[j] < robust.ACTIVE_P and gradient[j] > 0)]
+    sub = hess[np.ix_(inner, inner)]
+    try:
+        if not np.isfinite(sub).all() or np.linalg.eigvalsh(sub).min() <= 0:
+            return None
+        return np.linalg.inv(sub)[:5, :5]
+    except np.linalg.LinAlgError:
+        return None
 
 
 def parse_label(scheme: str) -> str:
@@ -100,9 +146,13 @@ def read_forecast_inputs(session: Session, label: str) -> ForecastInputs:
             Test.scheme_id == scheme.id)).one()
     unit_m = LENGTH_UNITS_M[fit.length_unit]
     params = TwoZoneParams(*(getattr(fit, k) for k in FLOW), z_l=fit.z_l, dip_deg=scheme.dip_deg)
+    cov, note = log_covariance(fit), COVARIANCE_NOTE
+    corr = fit_correlation(session, scheme.id, fit) if cov is not None else None
+    if corr is not None:
+        sd = np.sqrt(np.diag(cov))
+        cov, note = corr * np.outer(sd, sd), CORRELATED_NOTE
     return ForecastInputs(scheme.id, label, scheme.dip_deg, scheme.ore_width_m, fit.id, fit.method, fit.status,
-                          fit.length_unit, params, log_covariance(fit),
-                          float(density) * float(thickness) * unit_m * unit_m)
+                          fit.length_unit, params, cov, float(density) * float(thickness) * unit_m * unit_m, note)
 
 
 def compute(inputs: ForecastInputs, geometry: OreGeometry, *, draws: int, samples: int, seed: int) -> Forecast:
@@ -121,7 +171,7 @@ def status_of(inputs: ForecastInputs, fc: Forecast, samples: int) -> tuple[str, 
         status = "suspect"
         notes.append("no bands: the fit has no usable standard errors")
     elif fc.n_samples:
-        notes.append(f"bands from {fc.n_samples} samples, covariance {COVARIANCE_NOTE}")
+        notes.append(f"bands from {fc.n_samples} samples, covariance: {inputs.covariance_note}")
     if not math.isfinite(fc.stop_drawn):
         notes.append(f"the waste fraction stays below the cutoff {fc.cutoff:g} on the whole curve")
     return status, "; ".join(notes)
@@ -150,7 +200,7 @@ def store_forecast(session: Session, inputs: ForecastInputs, geometry: OreGeomet
         scheme_id=inputs.scheme_id, fit_id=inputs.fit_id, geometry_name=geometry.name,
         geometry_sha256=geometry.sha256, length_unit=inputs.length_unit, status=status, message=message,
         ore_area=fc.ore_area, kg_per_drawn=inputs.kg_per_drawn, draws=int(fc.drawn.size), samples=fc.n_samples,
-        seed=seed, covariance=COVARIANCE_NOTE if fc.n_samples else "none", cutoff=fc.cutoff,
+        seed=seed, covariance=inputs.covariance_note if fc.n_samples else "none", cutoff=fc.cutoff,
         ore_grade=geometry.ore_grade, waste_grade=geometry.waste_grade,
         dilution_entry_drawn=fc.dilution_entry.drawn, dilution_entry_x=fc.dilution_entry.x,
         dilution_entry_z=fc.dilution_entry.z, stop_drawn=_num(fc.stop_drawn),
@@ -216,7 +266,7 @@ def forecast_dataset(inputs: ForecastInputs, geometry: OreGeometry, fc: Forecast
         dilution_entry_drawn=float(e.drawn), dilution_entry_x=float(e.x), dilution_entry_z=float(e.z),
         stop_drawn=float(fc.stop_drawn), recovery_at_stop=float(fc.recovery_at_stop),
         dilution_at_stop=float(fc.dilution_at_stop), forecast_format=FORECAST_FORMAT,
-        covariance=COVARIANCE_NOTE if fc.n_samples else "none",
+        covariance=inputs.covariance_note if fc.n_samples else "none",
         **{k: float(getattr(inputs.params, k)) for k in (*FLOW, "z_l")},
     )
     return xr.Dataset(data, coords=coords, attrs=attrs)

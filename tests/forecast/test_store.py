@@ -168,3 +168,30 @@ def test_unknown_scheme_and_a_scheme_without_fit_are_refused(sqlite_engine, tmp_
     assert code == 2 and "has no default fit" in stderr and stderr.count("\n") == 1
     code, _, stderr = run_exe("forecast", "--scheme", "55/40", "--db", url)
     assert code == 2 and "not a label" in stderr
+
+
+def test_the_recomputed_information_reproduces_the_fits_own_standard_errors(tmp_path):
+    """A robust fit with z_L given: the observed information recomputed from the markers at the
+    stored estimates gives back the standard errors the fit stored (its intervals)."""
+    from pipeline.db import make_engine
+    from pipeline.forecast_store import fit_correlation, observed_log_covariance
+    from pipeline.simulate import table1_schemes
+    from tests.labfiles import analysed_database
+
+    path = analysed_database(tmp_path, [table1_schemes()[0]])
+    engine = make_engine(f"sqlite:///{path}")
+    try:
+        with Session(engine) as session:
+            fit = session.execute(select(FitRow).where(FitRow.is_default.is_(True), FitRow.test_pk.is_(None))).scalar_one()
+            assert fit.method == "robust" and fit.z_l_source == "given"
+            cov = observed_log_covariance(session, fit.scheme_id, fit)
+            corr = fit_correlation(session, fit.scheme_id, fit)
+            inputs = read_forecast_inputs(session, "D55-W40")
+    finally:
+        engine.dispose()
+    stored = np.sqrt(np.diag(log_covariance(fit)))
+    np.testing.assert_allclose(np.sqrt(np.diag(cov)), stored, rtol=1e-6)
+    np.testing.assert_allclose(np.diag(corr), 1.0)
+    assert corr[2, 3] < -0.5  # alpha1 and beta1 trade off: the reason for the correlations
+    np.testing.assert_allclose(inputs.log_cov, cov, rtol=1e-6, atol=1e-12)
+    assert "correlations of the observed information" in inputs.covariance_note
