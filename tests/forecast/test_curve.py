@@ -92,3 +92,14 @@ def test_grades():
     expected = (fc.recovery * fc.ore_area * 2.0 + (fc.iez_area - fc.recovery * fc.ore_area) * 0.5) / (fc.ore_area * 2)
     np.testing.assert_allclose(metal, expected, rtol=1e-9)
     assert forecast(v, PAPER, draws=5).drawn_grade(fc.dilution) is None
+
+
+def test_the_forecast_modules_are_pure():
+    import subprocess
+    import sys
+
+    code = ("import sys, pipeline.forecast.curve, pipeline.forecast.defaults; "
+            "bad = [m for m in ('sqlalchemy', 'prefect', 'xarray', 'matplotlib') if m in sys.modules]; "
+            "print(','.join(bad))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == ""
