@@ -3,6 +3,7 @@
 from models.analysis import FitResult, IEZBoundaryPoint, IEZComparison, LawFitRow, SuspectMarker
 from models.base import NAMING_CONVENTION, Base
 from models.design import DesignPredictionRow
+from models.forecast import ForecastPoint, ForecastResult
 from models.tables import (
     ID_MAX_LENGTH,
     RUN_STATUSES,
@@ -25,6 +26,8 @@ __all__ = [
     "Base",
     "FitResult",
     "HeldoutCheck",
+    "ForecastPoint",
+    "ForecastResult",
     "IEZBoundaryPoint",
     "IEZComparison",
     "LawFitRow",

@@ -590,7 +590,7 @@ def bench(
     quick: Annotated[bool, typer.Option("--quick", help="A short run of every case but the pipeline: 35-40 s on a loaded 2-core machine.")] = False,
     case: Annotated[
         Optional[list[str]],
-        typer.Option("--case", help="Run only this case (repeatable): discharge, outline, fit, scaling, pipeline, design."),
+        typer.Option("--case", help="Run only this case (repeatable): discharge, outline, fit, scaling, pipeline, forecast, design."),
     ] = None,
     json_path: Annotated[Optional[Path], typer.Option("--json", help="Write the rows as JSON here.")] = None,
     out: Annotated[Path, typer.Option("--out", help="Folder for the PNG plots.")] = Path("out/bench"),
@@ -779,6 +779,25 @@ def design(
 
     raise typer.Exit(design_command(scheme, list(layout or ()), list(target or ()), budget_markers, db, out,
                                     echo=typer.echo))
+
+
+@app.command()
+def forecast(
+    scheme: Annotated[str, typer.Option("--scheme", help="Scheme label such as D55-W40.")],
+    geometry: Annotated[
+        Optional[Path], typer.Option("--geometry", help="Ore geometry TOML (docs/forecast.md); default: the scheme's band.")
+    ] = None,
+    db: DbOption = None,
+    out: Annotated[Path, typer.Option("--out", help="The netCDF goes to OUT/forecast/.")] = Path("out"),
+    draws: Annotated[int, typer.Option("--draws", help="Points of the curves.")] = 400,
+    samples: Annotated[int, typer.Option("--samples", help="Parameter samples for the 5/50/95 % bands (0: none).")] = 200,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the parameter samples.")] = 0,
+) -> None:
+    """Ore recovery and dilution against the drawn quantity, from the scheme's default fit (docs/forecast.md)."""
+    from pipeline.forecast_store import forecast_command
+
+    raise typer.Exit(forecast_command(scheme, geometry, db, out, draws=draws, samples=samples, seed=seed,
+                                      echo=typer.echo))
 
 
 def _unreachable(err: Exception):

@@ -15,6 +15,7 @@ import re
 from pathlib import Path
 
 import jinja2
+import numpy as np
 
 from pipeline import __version__
 from pipeline.provenance import report_sources
@@ -75,6 +76,9 @@ def report_key(data: ReportData) -> str:
         refused=sorted({json.dumps([r[k] for k in ("test_id", "path", "file", "line", "field", "reason")], default=str)
                         for r in data.refused}),
         warnings=data.warnings, suspects=data.suspects, counts=data.counts,
+        forecasts=[{**{k: v for k, v in r.items() if k != "curve"},
+                    "curve": hashlib.sha256(np.concatenate(list(r["curve"].values())).tobytes()).hexdigest()}
+                   for r in data.forecasts or []],
     )
     if any(s.design for s in data.schemes):  # drawlab design's rows (absent: the key of older reports)
         content["design"] = [s.design for s in data.schemes]
