@@ -325,7 +325,7 @@ def scheme_section(s: SchemeReport) -> SchemeSection:
             "against N(0, 1), with the held-out ones (each marker predicted by the fit that left its repetition "
             "out). When the model is right they are a sample of N(0, 1).",
             fg.residual_figure(s.label, unit, r["level"], r["residual"], r["drawn"], r["heldout"]))
-    elif s.residuals is not None and s.residuals["observed"].size:  # a database before schema 0005
+    elif s.residuals is not None and s.residuals["observed"].size and fit.get("sigma"):  # before schema 0005
         r = s.residuals
         section.residuals = Image(
             f"residuals_{_slug(s.label)}.png",
