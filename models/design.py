@@ -50,7 +50,8 @@ SELECT
     d.predicted_rel_se AS predicted_rel_se,
     d.n_markers AS n_markers,
     d.repetitions AS repetitions,
-    d.step_mass_kg AS step_mass
+    d.step_mass_kg AS step_mass,
+    d.length_unit AS length_unit
 FROM design_prediction_row d
 JOIN scheme s ON s.id = d.scheme_id
 """

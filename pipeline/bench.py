@@ -882,7 +882,7 @@ def bench_design(quick: bool) -> list[dict]:
     rows = [row("design", "prediction", None, obs.x.size, float(np.median(times)), None,
                 target=f"<= {DESIGN_PREDICTION_TARGET_S} s", target_met=bool(np.median(times) <= DESIGN_PREDICTION_TARGET_S))]
     p = spec.params
-    for criterion, weights in (("greedy_D", None), ("greedy_A_alpha1", target_weights({"alpha1": 0.1}, point.names))):
+    for criterion, weights in (("greedy_D", None), ("greedy_A_alpha1", target_weights({"alpha1": 0.1}, point))):
         t0 = time.perf_counter()
         cx, cz = candidate_grid(0.5, 6.0, 4.5, 25, 80, p.z_l, p.cot_dip)
         infos = candidate_information(cx, cz, plans[0].ln_cum, point)

@@ -21,6 +21,7 @@ covariance is diagonal; each result says which in its message.
 from __future__ import annotations
 
 import math
+import sys
 import os
 import re
 from dataclasses import dataclass
@@ -177,6 +178,14 @@ def status_of(inputs: ForecastInputs, fc: Forecast, samples: int) -> tuple[str, 
     return status, "; ".join(notes)
 
 
+def not_finite(fc: Forecast) -> str:
+    """Which curves of ``fc`` hold a NaN or an infinity, and at how many points ('' if none)."""
+    curves = dict(recovery=fc.recovery, dilution=fc.dilution, waste_fraction=fc.waste_fraction,
+                  iez_area=fc.iez_area)
+    bad = {name: int(np.count_nonzero(~np.isfinite(v))) for name, v in curves.items()}
+    return ", ".join(f"{name} not finite at {n} of {fc.drawn.size} points" for name, n in bad.items() if n)
+
+
 def _num(v) -> float | None:
     return None if v is None or not math.isfinite(float(v)) else float(v)
 
@@ -310,6 +319,8 @@ def forecast_command(scheme: str, geometry: Path | None, db: str | None, out: Pa
         raise UserError(f"--draws must be at least 2, got {draws}")
     if samples < 0:
         raise UserError(f"--samples must be 0 or more, got {samples}")
+    if not 0 <= seed < 2**31:
+        raise UserError(f"--seed must be between 0 and {2**31 - 1}, got {seed}")
     label = parse_label(scheme)
     engine = dbmod.make_engine(dbmod.resolve_url(db))
     try:
@@ -318,6 +329,9 @@ def forecast_command(scheme: str, geometry: Path | None, db: str | None, out: Pa
             inputs = read_forecast_inputs(session, label)
             geom = load_geometry_option(geometry, inputs)
             fc = compute(inputs, geom, draws=draws, samples=samples, seed=seed)
+            if bad := not_finite(fc):  # the model overflowed somewhere: say so, store nothing
+                print(f"error: {label} on geometry {geom.name}: {bad}; nothing stored", file=sys.stderr)
+                return 1
             store_forecast(session, inputs, geom, fc, samples=samples, seed=seed)
             session.commit()
             status, message = status_of(inputs, fc, samples)

@@ -152,7 +152,8 @@ def report_verify_key(session: Session, out: Path, database: str) -> str:
     time), the grid files and the report's own files (size, mtime)."""
     code = _files_digest(report_sources())
     tables = ["test", "scheme", "fit_result", "iez_boundary_point", "iez_comparison", "suspect_marker_row",
-              "refused_input", "ingest_warning", "law_fit", "forecast_result"]  # every table a report section reads
+              "refused_input", "ingest_warning", "law_fit", "heldout_check", "marker_residual_row",
+              "forecast_result", "forecast_point", "design_prediction_row"]  # every table a report section reads
     present = set(inspect(session.connection()).get_table_names())
     parts = [code, _version_of("matplotlib"), _version_of("jinja2"), database]
     for table in tables:

@@ -83,9 +83,13 @@ def greedy_design(infos: np.ndarray, budget: int, weights=None) -> GreedyDesign:
     return GreedyDesign(idx, infos[idx].sum(axis=0))
 
 
-def target_weights(targets: dict, names) -> np.ndarray:
-    """A-criterion weights 1 / target**2 on the targets' coordinates (others 0)."""
-    return np.array([1.0 / targets[k] ** 2 if k in targets else 0.0 for k in names])
+def target_weights(targets: dict, point: ModelPoint) -> np.ndarray:
+    """A-criterion weights on the targets' coordinates (others 0) so that each weighted
+    variance is a squared relative SE: 1 / target**2 on a log coordinate (SE of ln θ is
+    θ's relative SE), 1 / (target * p)**2 on p_misread, p_lost (fitted as themselves)."""
+    def weight(k):
+        return 1.0 / (targets[k] * (1.0 if k in LOG_PARAMETERS else point.value(k))) ** 2
+    return np.array([weight(k) if k in targets else 0.0 for k in point.names])
 
 
 def repetitions_needed(per_repetition_rel_se: dict, targets: dict) -> int | None:

@@ -128,7 +128,7 @@ def _greedy(base: Proposal, plan: TestPlan, ln_unit: float, total_mass_kg: float
     cx, cz = candidate_grid(float(z0.min()), float(z0.max()), half, CANDIDATE_LEVELS, CANDIDATE_ROWS,
                             pt.params.z_l, pt.params.cot_dip)
     infos = candidate_information(cx, cz, plan.ln_cum, pt)
-    weights = target_weights(targets, pt.names) if targets else None
+    weights = target_weights(targets, pt) if targets else None
     chosen = greedy_design(infos, budget or x0.size, weights)
     pred = precision(plan.repetitions * chosen.information, pt)
     out = Proposal(f"greedy:{base.name}", pred, pt, int(chosen.chosen.size), plan.repetitions, step_kg,
@@ -142,6 +142,10 @@ def design(tested: AsTested, fitted: ModelPoint | None, layouts: list[tuple[Path
     """Every proposal: as tested (when the scheme has a fit), each layout, and the greedy design."""
     out = []
     base = None
+    held = sorted(k for k in targets if fitted is not None and k not in fitted.names)
+    if held:  # a p on its constraint (0) has no standard error to aim at
+        raise UserError(f"--target {held[0]}: the fit holds {held[0]} at its constraint ({fitted.value(held[0]):g}), "
+                        "so it has no standard error; aim at a free parameter")
     if fitted is not None:
         pred = predict(tested.plans, fitted)
         p = Proposal("as_tested", pred, fitted, tested.n_markers, tested.repetitions, tested.mean_step_mass_kg,

@@ -188,8 +188,9 @@ def parse_layout(text: str, name: str) -> Layout:
     metre = LENGTH_UNITS_M[_unit(table, "length_unit", LENGTH_UNITS_M, "mm")]
     kg = MASS_UNITS_KG[_unit(table, "mass_unit", MASS_UNITS_KG, "kg")]
     name = table.get("name", name)
-    if not isinstance(name, str) or not name.strip() or name == "as_tested" or len(name) > 100:
-        raise LayoutError("name", f"must be a short text other than 'as_tested', got {name!r}")
+    if not isinstance(name, str) or not name.strip() or name == "as_tested" or len(name) > 93:
+        # 93: stored as "greedy:NAME" in a column of 100 characters too
+        raise LayoutError("name", f"must be a text of at most 93 characters other than 'as_tested', got {name!r}")
     out: dict = dict(name=name.strip())
     per_level = [k for k in ("levels", "first_level", "last_level", "level_spacing", "markers_per_level",
                              "marker_spacing", "centre") if k in table]

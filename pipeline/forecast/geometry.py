@@ -177,8 +177,11 @@ def parse_geometry(text: str, name: str, sha256: str | None = None) -> OreGeomet
     if (ore_grade is None) != (waste_grade is None):
         missing = "waste_grade" if waste_grade is None else "ore_grade"
         raise GeometryError(missing, "give both ore_grade and waste_grade, or neither")
+    shown = str(data.get("name", name)).strip()
+    if len(shown) > 100:  # the stored name's column
+        raise GeometryError("name", f"at most 100 characters, got {len(shown)} (give a shorter name key)")
     return OreGeometry(
-        name=str(data.get("name", name)).strip(), length_unit=unit, vertices=vertices,
+        name=shown, length_unit=unit, vertices=vertices,
         ore_grade=ore_grade, waste_grade=waste_grade,
         cutoff=DEFAULT_CUTOFF if cutoff is None else cutoff,
         sha256=sha256 or hashlib.sha256(text.encode()).hexdigest())

@@ -450,8 +450,8 @@ def forecast_sections(rows: list[dict]) -> list[ForecastSection]:
         mine = [r for r in rows if r["geometry"] == geometry and r["curve"]["drawn"].size]
         if not mine:
             continue
-        kg = [float(np.interp(r["dilution_entry_drawn"], r["curve"]["drawn"], r["curve"]["drawn_mass_kg"],
-                              left=0.0)) for r in mine]
+        # mass is proportional to Q (the tests' density and thickness): exact before the first point too
+        kg = [r["dilution_entry_drawn"] * r["curve"]["drawn_mass_kg"][-1] / r["curve"]["drawn"][-1] for r in mine]
         before = [recovery_at(r["curve"], r["dilution_entry_drawn"]) for r in mine]
         body = [[Cell(r["scheme"]), Cell(r["status"], css="status"), Cell(fmt(r["dilution_entry_drawn"])),
                  Cell(fmt(k)), Cell(fmt(b)), Cell(fmt(r["stop_drawn"])), Cell(fmt(r["recovery_at_stop"])),

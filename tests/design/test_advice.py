@@ -36,7 +36,7 @@ def test_each_greedy_pick_is_the_brute_force_best(candidates):
     """The rank updates against ln det (D) and trace of the inverse (A) recomputed from scratch."""
     infos = candidates[2]
     ridge = 1e-6 * np.mean(np.trace(infos, axis1=1, axis2=2)) / infos.shape[1]
-    w = target_weights({"alpha1": 0.1, "beta1": 0.1}, PT.names)
+    w = target_weights({"alpha1": 0.1, "beta1": 0.1}, PT)
     for weights in (None, w):
         design = greedy_design(infos, 12, weights)
         m = ridge * np.eye(infos.shape[1])
@@ -55,7 +55,7 @@ def test_each_greedy_pick_is_the_brute_force_best(candidates):
 
 def test_a_optimal_on_a_target_beats_d_optimal_on_it(candidates):
     infos = candidates[2]
-    w = target_weights({"alpha1": 0.1}, PT.names)
+    w = target_weights({"alpha1": 0.1}, PT)
     d, a = greedy_design(infos, 150), greedy_design(infos, 150, w)
     rel_d, rel_a = precision(d.information, PT).rel_se, precision(a.information, PT).rel_se
     assert rel_a["alpha1"] <= rel_d["alpha1"]

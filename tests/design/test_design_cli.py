@@ -17,7 +17,7 @@ from pipeline.ingest import ingest_paths
 from tests.labfiles import analysed_database, write_test_folder
 
 COLUMNS = ["dip_deg", "ore_width_m", "scheme", "layout", "parameter", "predicted_se", "predicted_rel_se",
-           "n_markers", "repetitions", "step_mass"]
+           "n_markers", "repetitions", "step_mass", "length_unit"]
 LAYOUT = """length_unit = "mm"
 first_level = 50
 last_level = 600
@@ -112,7 +112,8 @@ def test_entry_point_user_errors_exit_2_with_one_line(db_path, tmp_path):
 
     for args, needle in ((["--scheme", "D99-W1"], "--scheme: no scheme 'D99-W1'"),
                          (["--scheme", "D55-W40", "--target", "gamma=0.1"], "--target 'gamma=0.1'"),
-                         (["--scheme", "D55-W40", "--layout", str(tmp_path / "none.toml")], "none.toml: cannot read")):
+                         (["--scheme", "D55-W40", "--layout", str(tmp_path / "none.toml")], "none.toml: cannot read"),
+                         (["--scheme", "D55-W40", "--target", "p_lost=0.5"], "--target p_lost: the fit holds p_lost")):
         proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "design", *args, "--db", str(db_path),
                                "--out", str(tmp_path)], capture_output=True, text=True)
         assert proc.returncode == 2, proc.stderr
@@ -186,3 +187,24 @@ def test_stored_predictions_round_trip_on_both_backends(db_url):
     assert got[1]["predicted_se"] is None  # NaN is stored as NULL
     assert got[2]["scheme"] == "D55-W40" and got[2]["predicted_se"] == pytest.approx(0.02)
     assert got[2]["n_markers"] == 900 and got[2]["repetitions"] == 4 and got[2]["step_mass"] == pytest.approx(1.0)
+
+
+def test_stored_predictions_make_the_next_run_rewrite_the_report(db_path, tmp_path):
+    from pathlib import Path
+
+    from sqlalchemy.orm import Session
+
+    from pipeline.plan import report_verify_key
+
+    url = f"sqlite:///{db_path}"
+    engine = make_engine(url)
+    try:
+        def key():
+            with Session(engine) as session:
+                return report_verify_key(session, Path(tmp_path / "out"), url)
+
+        before = key()
+        assert run("design", "--scheme", "D55-W40", "--db", str(db_path), "--out", str(tmp_path / "out"))[0] == 0
+        assert key() != before  # the plan does not skip a report that lacks the new rows
+    finally:
+        engine.dispose()

@@ -67,6 +67,7 @@ REFUSED = [
     (BASE + "levels = [50]\nrepetitions = true\n", "repetitions"),
     (BASE + "levels = [50]\nmarker_count = 3\n", "marker_count"),
     (BASE + 'levels = [50]\nname = "as_tested"\n', "name"),
+    (BASE + 'levels = [50]\nname = "' + "n" * 94 + '"\n', "name"),  # greedy:NAME must fit 100 characters
     (BASE + "levels = [50]\n[parameters]\nalpha = 1\n", "parameters.beta"),
     (BASE + "levels = [50]\n[parameters]\nalpha = 1\nbeta = 1\nalpha1 = 1\nbeta1 = 1\nf = 1\nsigma = 0.1\n"
      "z_l = 2\ngamma = 3\n", "parameters.gamma"),

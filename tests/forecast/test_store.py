@@ -146,6 +146,8 @@ def test_covariance_from_the_stored_intervals(sqlite_engine, tmp_path):
     ('length_unit = "cm"\nore = [[0, 0], [10, 0], [10, 10]]\n', "ore: polygon is open"),
     ('length_unit = "ft"\nore = [[0, 0], [10, 0], [10, 10], [0, 0]]\n', "length_unit: unknown unit 'ft'"),
     ('length_unit = "cm"\nore = [[0, 0], [10, 0], [10, 10], [0, 0]]\ncolor = 1\n', "color: unknown key"),
+    ('name = "' + "x" * 101 + '"\nlength_unit = "cm"\nore = [[0, 0], [10, 0], [10, 10], [0, 0]]\n',
+     "name: at most 100 characters"),  # the stored name's column: PostgreSQL would refuse it after the work
 ])
 def test_a_bad_geometry_is_one_line_naming_file_and_key(sqlite_engine, tmp_path, geometry_text, expected):
     add_fitted_scheme(sqlite_engine, tmp_path)
@@ -168,6 +170,9 @@ def test_unknown_scheme_and_a_scheme_without_fit_are_refused(sqlite_engine, tmp_
     assert code == 2 and "has no default fit" in stderr and stderr.count("\n") == 1
     code, _, stderr = run_exe("forecast", "--scheme", "55/40", "--db", url)
     assert code == 2 and "not a label" in stderr
+    for seed in (-1, 2**31):  # numpy refuses the first, PostgreSQL's integer column the second
+        code, _, stderr = run_exe("forecast", "--scheme", "D50-W40", "--db", url, "--seed", seed)
+        assert code == 2 and "--seed must be between 0 and" in stderr and stderr.count("\n") == 1, stderr
 
 
 def test_the_recomputed_information_reproduces_the_fits_own_standard_errors(tmp_path):
