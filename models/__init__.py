@@ -17,11 +17,13 @@ from models.tables import (
     TestWarning,
     scheme_label,
 )
+from models.validation import HeldoutCheck, MarkerResidual
 from models.views import MARKER_DISCHARGE, TEST_SUMMARY
 
 __all__ = [
     "Base",
     "FitResult",
+    "HeldoutCheck",
     "IEZBoundaryPoint",
     "IEZComparison",
     "LawFitRow",
@@ -29,6 +31,7 @@ __all__ = [
     "ID_MAX_LENGTH",
     "MARKER_DISCHARGE",
     "Marker",
+    "MarkerResidual",
     "NAMING_CONVENTION",
     "PipelineRun",
     "RUN_STATUSES",

@@ -1,7 +1,8 @@
 """Analysis of a scheme: fits, experimental and theoretical IEZ, their agreement.
 
 ``analyse_scheme`` is pure (observations in, results out); it also compares the flow
-laws (``pipeline.comparison``). ``load_scheme`` and
+laws (``pipeline.comparison``) and checks two_zone and the preferred law on held-out
+repetitions (``pipeline.validation``). ``load_scheme`` and
 ``store_analysis`` move data between it and the database; they take a session and
 never commit. ``analyse_database`` runs every scheme whose inputs changed, one
 transaction each. Positions are stored in m; parameters in the fit's length unit.
@@ -22,13 +23,16 @@ from sqlalchemy.orm import Session
 from models import MARKER_DISCHARGE, DrawStep, Scheme, Test, scheme_label
 from models.analysis import FitResult as FitRow
 from models.analysis import IEZBoundaryPoint, IEZComparison, LawFitRow, SuspectMarker
+from models.validation import HeldoutCheck, MarkerResidual
 from pipeline.comparison import LawFit, compare_laws
 from pipeline.contours import agreement, experimental_iez, level_contours
 from pipeline.fits import DEFAULT_METHOD, METHODS, FitResult, MarkerObservations, fit_scheme
 from pipeline.fits.observations import LENGTH_UNITS_M
 from pipeline.fits.result import CONTAMINATION
-from pipeline.provenance import code_version, scheme_inputs_sha256
+from pipeline.law_names import LAW_NAMES
+from pipeline.provenance import code_version, combined_sha256, scheme_inputs_sha256
 from pipeline.theory import iez_outline, log_apex_discharge
+from pipeline.validation import SchemeValidation, validate_scheme
 
 
 @dataclass(frozen=True)
@@ -54,8 +58,20 @@ class SchemeData:
     def label(self) -> str:
         return scheme_label(self.dip_deg, self.ore_width_m)
 
-    def inputs_sha256(self, unit: str) -> str:
-        return inputs_sha256(self.tests, unit)
+    def inputs_sha256(self, unit: str, laws: tuple[str, ...] | None = None) -> str:
+        return inputs_sha256(self.tests, unit, laws)
+
+    def seed_key(self) -> str:
+        """What seeds the held-out PITs' draws: the tests' contents alone, so reruns are identical."""
+        return combined_sha256("pit", *sorted(t.content_sha256 for t in self.tests))
+
+    def fold_z_l(self, unit: str, pooled_z_l: float) -> Callable[[int], float]:
+        """z_L [unit] of the fold leaving test index i out: the mean recorded z_demarcation of
+        the other tests, or ``pooled_z_l`` when none of them records one."""
+        def z_l(i: int) -> float:
+            given = [t.z_demarcation_m for j, t in enumerate(self.tests) if j != i and t.z_demarcation_m is not None]
+            return round(float(np.mean(given)) / LENGTH_UNITS_M[unit], 9) if given else float(pooled_z_l)
+        return z_l
 
     def z_l_given(self, unit: str) -> float | None:
         """Mean of the tests' recorded z_demarcation [unit], None when no test records one."""
@@ -85,16 +101,20 @@ class SchemeAnalysis:
     agreement: list[tuple[str, object]] = field(default_factory=list)  # (method, contours.Agreement)
     notes: list[str] = field(default_factory=list)
     laws: list[LawFit] = field(default_factory=list)  # every flow law, ranked (pooled markers)
+    validation: SchemeValidation | None = None  # held-out checks and the pooled fit's residuals
     fit_seconds: float = 0.0
     comparison_seconds: float = 0.0  # the flow laws other than the default fit
+    validation_seconds: float = 0.0  # the held-out folds and residuals
     contour_seconds: float = 0.0  # contours, theoretical IEZ and agreement
 
     def pooled(self, method: str) -> FitResult | None:
         return next((f for i, f in self.fits if i is None and f.method == method), None)
 
 
-def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS) -> SchemeAnalysis:
-    """Fit every method pooled and per repetition; contours; theoretical IEZ; agreement."""
+def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS, laws: tuple[str, ...] | None = None
+                   ) -> SchemeAnalysis:
+    """Fit every method pooled and per repetition; the flow laws (``laws``, None: all; two_zone
+    always) and their held-out checks; contours; theoretical IEZ; agreement."""
     t0 = time.perf_counter()
     obs = data.observations
     out = SchemeAnalysis()
@@ -117,8 +137,12 @@ def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS) -> Schem
     t_laws = time.perf_counter()
     out.fit_seconds = t_laws - t0
     # the default fit is the two-zone law of the comparison: reused, not refitted
-    out.laws = compare_laws(obs, z_l, two_zone_fit=out.pooled(DEFAULT_METHOD))
+    out.laws = compare_laws(obs, z_l, LAW_NAMES if laws is None else laws, two_zone_fit=out.pooled(DEFAULT_METHOD))
     out.comparison_seconds = time.perf_counter() - t_laws
+    default = out.pooled(DEFAULT_METHOD)
+    if default is not None:
+        out.validation = validate_scheme(obs, default, out.laws, data.fold_z_l(unit, default.z_l), data.seed_key())
+        out.validation_seconds = out.validation.seconds
 
     reference = out.pooled(DEFAULT_METHOD) if DEFAULT_METHOD in methods else out.pooled(methods[0])
     if reference is None or not reference.usable:
@@ -152,7 +176,8 @@ def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS) -> Schem
             zs = exp.z[sel_e]
             t_left, t_right = iez_outline(h, zs, p)
             out.agreement.append((method, agreement(h, zs, exp.x_left[sel_e], exp.x_right[sel_e], t_left, t_right)))
-    out.contour_seconds = time.perf_counter() - t0 - out.fit_seconds - out.comparison_seconds
+    out.contour_seconds = (time.perf_counter() - t0 - out.fit_seconds - out.comparison_seconds
+                           - out.validation_seconds)
     return out
 
 
@@ -165,9 +190,9 @@ def scheme_tests(session: Session, scheme_id: int) -> tuple[TestInfo, ...]:
     return tuple(TestInfo(*row) for row in tests)
 
 
-def inputs_sha256(tests: tuple[TestInfo, ...], unit: str) -> str:
-    """What a scheme's results are made from: its tests' contents, the fit unit, the code."""
-    return scheme_inputs_sha256((t.content_sha256 for t in tests), unit)
+def inputs_sha256(tests: tuple[TestInfo, ...], unit: str, laws: tuple[str, ...] | None = None) -> str:
+    """What a scheme's results are made from: its tests' contents, the fit unit, the laws compared, the code."""
+    return scheme_inputs_sha256((t.content_sha256 for t in tests), unit, laws)
 
 
 def load_scheme(session: Session, scheme_id: int, unit: str = "dm") -> SchemeData:
@@ -241,18 +266,44 @@ def _law_row(data: SchemeData, lf: LawFit, unit: str, inputs: str) -> dict:
     )
 
 
-def store_analysis(session: Session, data: SchemeData, result: SchemeAnalysis, unit: str) -> None:
-    """Replace the scheme's derived rows with ``result`` (no commit).
+def _validation_rows(data: SchemeData, v: SchemeValidation, inputs: str) -> tuple[list[dict], list[dict]]:
+    checks = [dict(scheme_id=data.scheme_id, model=c.model, n_folds=c.n_folds, n_markers=c.n_markers,
+                   heldout_coverage_90=_none_if_nan(c.coverage_90), heldout_log_score=_none_if_nan(c.log_score),
+                   ks_statistic=_none_if_nan(c.ks_statistic), ks_p_value=_none_if_nan(c.ks_p_value),
+                   status=c.status, message=c.message, seconds=c.seconds, inputs_sha256=inputs) for c in v.checks]
+    markers = []
+    if v.pit is not None:
+        obs = data.observations
+        nan = np.full(obs.x.size, np.nan)
+        held_pit = v.heldout_pit if v.heldout_pit is not None else nan
+        held_res = v.heldout_residual if v.heldout_residual is not None else nan
+        pks = [t.pk for t in data.tests]
+        markers = [dict(scheme_id=data.scheme_id, test_pk=pks[int(t)], marker_id=str(m), pit=_none_if_nan(p),
+                        residual=_none_if_nan(r), heldout_pit=_none_if_nan(hp), heldout_residual=_none_if_nan(hr))
+                   for t, m, p, r, hp, hr in zip(obs.test_index, obs.marker_id, v.pit, v.residual, held_pit, held_res)]
+    return checks, markers
+
+
+def store_analysis(session: Session, data: SchemeData, result: SchemeAnalysis, unit: str,
+                   laws: tuple[str, ...] | None = None) -> None:
+    """Replace the scheme's derived rows with ``result`` (no commit); ``laws`` as analysed
+    (None: all), for the inputs key.
 
     The suspect markers of every pooled fit that has them (``robust``) go to ``suspect_marker_row``.
     """
     session.execute(delete(SuspectMarker).where(SuspectMarker.fit_id.in_(
         select(FitRow.id).where(FitRow.scheme_id == data.scheme_id))))
-    for table in (FitRow, IEZBoundaryPoint, IEZComparison, LawFitRow):
+    for table in (FitRow, IEZBoundaryPoint, IEZComparison, LawFitRow, HeldoutCheck, MarkerResidual):
         session.execute(delete(table).where(table.scheme_id == data.scheme_id))
-    inputs = data.inputs_sha256(unit)
+    inputs = data.inputs_sha256(unit, laws)
     if result.laws:
         session.execute(LawFitRow.__table__.insert(), [_law_row(data, lf, unit, inputs) for lf in result.laws])
+    if result.validation is not None:
+        checks, markers = _validation_rows(data, result.validation, inputs)
+        if checks:
+            session.execute(HeldoutCheck.__table__.insert(), checks)
+        if markers:
+            session.execute(MarkerResidual.__table__.insert(), markers)
     suspects = []
     for i, f in result.fits:
         row = _fit_row(data, i, f, unit, inputs)
@@ -311,13 +362,16 @@ class SchemeOutcome:
     default_fit: FitResult | None = None
     fit_seconds: float = 0.0
     contour_seconds: float = 0.0
+    validation_seconds: float = 0.0
 
 
-def analyse_one(engine: Engine, scheme_id: int, *, unit: str = "dm", force: bool = False) -> SchemeOutcome:
+def analyse_one(engine: Engine, scheme_id: int, *, unit: str = "dm", force: bool = False,
+                laws: tuple[str, ...] | None = None) -> SchemeOutcome:
     """Analyse one scheme in its own transaction, unless its inputs are unchanged.
 
-    A scheme whose stored results were made from the same test contents, unit and code is
-    skipped (unless ``force``). An exception is reported as a failed outcome, not raised.
+    A scheme whose stored results were made from the same test contents, unit, laws
+    (None: all) and code is skipped (unless ``force``). An exception is reported as a
+    failed outcome, not raised.
     """
     from pipeline.db import session_factory
 
@@ -332,18 +386,19 @@ def analyse_one(engine: Engine, scheme_id: int, *, unit: str = "dm", force: bool
             label, dip, width = scheme_label(scheme.dip_deg, scheme.ore_width_m), scheme.dip_deg, scheme.ore_width_m
             # decided from the tests' hashes alone, before any marker is read
             if not force and stored_inputs_sha256(session, scheme_id) == inputs_sha256(
-                    scheme_tests(session, scheme_id), unit):
+                    scheme_tests(session, scheme_id), unit, laws):
                 return SchemeOutcome(scheme_id, label, dip, width, "skipped", "inputs and code unchanged",
                                      time.perf_counter() - t0)
             data = load_scheme(session, scheme_id, unit)
-            result = analyse_scheme(data, unit)
-            store_analysis(session, data, result, unit)
+            result = analyse_scheme(data, unit, laws=laws)
+            store_analysis(session, data, result, unit, laws)
     except Exception as exc:  # one scheme's failure must not stop the others
         return SchemeOutcome(scheme_id, label, dip, width, "failed", f"{type(exc).__name__}: {exc}",
                              time.perf_counter() - t0)
     return SchemeOutcome(scheme_id, label, dip, width, "ran",
                          "; ".join(result.notes) or f"{len(data.tests)} tests", time.perf_counter() - t0,
-                         result.pooled(DEFAULT_METHOD), result.fit_seconds, result.contour_seconds)
+                         result.pooled(DEFAULT_METHOD), result.fit_seconds, result.contour_seconds,
+                         result.validation_seconds)
 
 
 def describe(outcome: SchemeOutcome) -> str:
@@ -357,7 +412,7 @@ def describe(outcome: SchemeOutcome) -> str:
     return f"{outcome.label}: FAILED: {outcome.reason}"
 
 
-def analyse_database(engine: Engine, *, unit: str = "dm", force: bool = False,
+def analyse_database(engine: Engine, *, unit: str = "dm", force: bool = False, laws: tuple[str, ...] | None = None,
                      echo: Callable[[str], object] = print) -> list[SchemeOutcome]:
     """``analyse_one`` for every scheme, in order, echoing progress."""
     from pipeline.db import session_factory
@@ -366,6 +421,6 @@ def analyse_database(engine: Engine, *, unit: str = "dm", force: bool = False,
         ids = scheme_ids(session)
     outcomes = []
     for number, scheme_id in enumerate(ids, start=1):
-        outcomes.append(analyse_one(engine, scheme_id, unit=unit, force=force))
+        outcomes.append(analyse_one(engine, scheme_id, unit=unit, force=force, laws=laws))
         echo(f"[{number}/{len(ids)}] {describe(outcomes[-1])}")
     return outcomes

@@ -244,6 +244,8 @@ def run(
     show_plan: Annotated[
         bool, typer.Option("--plan", help="Print what would run and why, and change nothing (no file, no row).")
     ] = False,
+    models: Annotated[Optional[str], typer.Option(
+        "--models", help="Flow laws to compare, comma-separated (default: all); two_zone is always fitted.")] = None,
 ) -> None:
     """The main job, as a Prefect flow: ingest DATA, fit every changed scheme, write grids and the report.
 
@@ -258,6 +260,13 @@ def run(
 
     if fit_unit not in LENGTH_UNITS:
         raise typer.BadParameter(f"{fit_unit!r} is not one of {', '.join(LENGTH_UNITS)}", param_hint="--fit-unit")
+    from pipeline.law_names import chosen_laws
+
+    try:
+        laws = chosen_laws(models)
+    except ValueError as exc:
+        typer.echo(f"error: --models: {exc}", err=True)
+        raise typer.Exit(2) from None
     if dask:
         from prefect_dask import DaskTaskRunner  # a missing extra is said before anything starts
     url = _absolute_url(dbmod.resolve_url(db))
@@ -272,7 +281,8 @@ def run(
     from pipeline.plan import make_plan
 
     try:
-        plan = make_plan(url, data.resolve(), out.resolve(), unit=fit_unit, force=force, untouched=show_plan)
+        plan = make_plan(url, data.resolve(), out.resolve(), unit=fit_unit, force=force, untouched=show_plan,
+                         laws=laws)
     except KeyboardInterrupt:  # the plan only reads
         typer.echo("interrupted (Ctrl-C) while planning: nothing changed", err=True)
         raise typer.Exit(130) from None
@@ -316,7 +326,8 @@ def run(
         flows.PROGRESS_HOOKS.append(progress)
         try:
             result = flow_fn(data=str(data.resolve()), db_url=url, out=str(out.resolve()), replace=replace,
-                             unit=fit_unit, force=force, plan=plan.to_dict())
+                             unit=fit_unit, force=force, plan=plan.to_dict(),
+                             laws=None if laws is None else list(laws))
         finally:
             flows.PROGRESS_HOOKS.remove(progress)
     flows.close_engines()  # the database file alone now holds everything

@@ -138,9 +138,14 @@ def uses_contamination() -> bool:
     return DEFAULT_METHOD == "robust"
 
 
-def fit_law(law: FlowLaw, obs: MarkerObservations, contamination: bool | None = None) -> LawFit:
+def fit_law(law: FlowLaw, obs: MarkerObservations, contamination: bool | None = None, *,
+            start: dict | None = None) -> LawFit:
     """Maximum likelihood fit of ``law``, sigma (and the contamination terms, by default
-    when the default fit has them) to pooled markers; failures are returned."""
+    when the default fit has them) to pooled markers; failures are returned.
+
+    ``start``: estimates of an earlier fit ({name: value}, as ``LawFit.estimate``) to start
+    from alone (the held-out folds start from the pooled fit); the law's own starts are
+    tried only when that run does not converge."""
     t0 = time.perf_counter()
     contamination = uses_contamination() if contamination is None else contamination
     extra = CONTAMINATION if contamination else ()
@@ -152,14 +157,22 @@ def fit_law(law: FlowLaw, obs: MarkerObservations, contamination: bool | None = 
     objective = _Objective(law, obs, contamination)
     best = None
     eta0 = [math.log(START_P / (P_MAX - START_P))] * len(extra)
-    for theta0 in law.starts():
-        u0 = np.clip(np.concatenate([law.to_free(theta0), [math.log(START_SIGMA)], eta0]),
+    starts = [(theta0, START_SIGMA, eta0) for theta0 in law.starts()]
+    carried = bool(start) and all(math.isfinite(start.get(n, math.nan)) for n in (*law.names, "sigma"))
+    if carried:
+        p0 = [float(np.clip(np.nan_to_num(start.get(n, START_P), nan=START_P), 1e-12, 0.999 * P_MAX)) for n in extra]
+        starts.insert(0, ([start[n] for n in law.names], start["sigma"],
+                          [math.log(p / (P_MAX - p)) for p in p0]))
+    for n_run, (theta0, sigma0, eta) in enumerate(starts):
+        u0 = np.clip(np.concatenate([law.to_free(theta0), [math.log(sigma0)], eta]),
                      objective.lower + 1e-3, objective.upper - 1e-3)
         sol = _minimise(objective, u0)
         if not _converged(sol):  # a restart re-measures the curvature where the last run stopped
             sol = _minimise(objective, sol.x)
         if sol.fun < 1e299 and (best is None or sol.fun < best.fun):
             best = sol
+        if carried and n_run == 0 and _converged(sol):  # the earlier fit's optimum carried over
+            break
     if best is None or not _converged(best):
         message = "did not converge" + (f": {best.message}" if best is not None else ": no start was representable")
         return LawFit(status="failed", message=message, seconds=time.perf_counter() - t0, **base)

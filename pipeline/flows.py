@@ -250,13 +250,14 @@ def fit_step(label: str, outcome) -> StepOutcome:
 
 
 @task(name="analyse", task_run_name="analyse-{label}")
-def analyse_task(db_url: str, scheme_id: int, label: str, unit: str, force: bool, run_id: int) -> list[StepOutcome]:
+def analyse_task(db_url: str, scheme_id: int, label: str, unit: str, force: bool, run_id: int,
+                 laws: tuple[str, ...] | None = None) -> list[StepOutcome]:
     """Fit (both methods, pooled and per repetition), then contours and agreement."""
     from pipeline.analysis import analyse_one, describe
 
     with stoppable():
         logger = get_run_logger()
-        o = analyse_one(_engine(db_url), scheme_id, unit=unit, force=force)
+        o = analyse_one(_engine(db_url), scheme_id, unit=unit, force=force, laws=laws)
         logger.info(describe(o))
         if o.status == "ran":
             fit = fit_step(label, o)
@@ -324,7 +325,8 @@ def _recorded_skips(db_url: str, run_id: int, planned_skips) -> list[StepOutcome
 
 @flow(name="drawlab-run")
 def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False, unit: str = "dm",
-                force: bool = False, grids: bool = True, report: bool = True, plan: dict | None = None) -> dict:
+                force: bool = False, grids: bool = True, report: bool = True, plan: dict | None = None,
+                laws: list[str] | None = None) -> dict:
     """Ingest every changed test under ``data``, analyse every changed scheme, write grids and the report.
 
     Only the steps of the plan (``pipeline.plan``; given as ``Plan.to_dict()``, or made here)
@@ -340,7 +342,8 @@ def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False,
     from pipeline.runlog import finish_run, last_run_text, mark_dead_runs, start_run
     from pipeline.tempfiles import remove_leftovers
 
-    options = dict(unit=unit, force=force, grids=grids, report=report)
+    laws = None if laws is None else tuple(laws)  # the flow laws to compare (None: all; law_names.chosen_laws)
+    options = dict(unit=unit, force=force, grids=grids, report=report, laws=laws)
     the_plan = Plan.from_dict(plan) if plan is not None else make_plan(db_url, Path(data), Path(out), **options)
     logger = get_run_logger()
     engine = _engine(db_url)
@@ -364,7 +367,7 @@ def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False,
     steps += _recorded_skips(db_url, run_id, [s for s in the_plan.skipped if s.step in ("fit", "contour", "grid")])
     fits = {s.scheme_id: s.subject for s in the_plan.planned("fit")}
     grids_due = {s.scheme_id: s.subject for s in the_plan.planned("grid")}
-    analyses = {analyse_task.submit(db_url, sid, label, unit, force, run_id): (sid, label)
+    analyses = {analyse_task.submit(db_url, sid, label, unit, force, run_id, laws): (sid, label)
                 for sid, label in fits.items()}
     later = {grid_task.submit(db_url, sid, label, out, run_id): label  # fit unchanged, file to be checked
              for sid, label in grids_due.items() if sid not in fits}

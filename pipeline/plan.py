@@ -185,8 +185,10 @@ def _stored(session: Session | None, sql: str, params: dict | None = None) -> li
 
 
 def make_plan_with(session: Session | None, data: Path | None, out: Path, database: str, *, unit: str = "dm",
-                   force: bool = False, grids: bool = True, report: bool = True) -> Plan:
+                   force: bool = False, grids: bool = True, report: bool = True,
+                   laws: tuple[str, ...] | None = None) -> Plan:
     """The plan through ``session`` (None: no database yet, so everything runs); reads only.
+    ``laws``: the flow laws to compare (None: all), part of a scheme's inputs key.
 
     ``data`` None: the stored tests only (no ingest steps), as after an ingest."""
     out = Path(out)
@@ -215,8 +217,8 @@ def make_plan_with(session: Session | None, data: Path | None, out: Path, databa
     for sid, dip, width in schemes:
         label = scheme_label(dip, width)
         stored = fitted.get(sid)
-        if force or stored != scheme_inputs_sha256(hashes.get(sid, []), unit):
-            why = "--force" if force else ("not analysed yet" if stored is None else "tests, fit unit or code changed")
+        if force or stored != scheme_inputs_sha256(hashes.get(sid, []), unit, laws):
+            why = "--force" if force else ("not analysed yet" if stored is None else "tests, fit unit, laws or code changed")
             todo.append(PlannedStep("fit", label, why, scheme_id=sid))
             if grids:
                 todo.append(PlannedStep("grid", label, "after its fit", scheme_id=sid))

@@ -13,16 +13,17 @@ _PACKAGE = Path(__file__).resolve().parent
 
 @lru_cache(maxsize=1)
 def code_version() -> str:
-    """drawlab's version plus a digest of the computing code (theory, stats, fits, contours).
+    """drawlab's version plus a digest of the computing code (theory, stats, fits, laws,
+    contours, the analysis, the comparison of laws and the held-out check).
 
     Any edit to that code changes the digest, so incremental runs recompute what it made.
     """
     digest = hashlib.sha256()
-    for folder in ("theory", "stats", "fits"):
+    for folder in ("theory", "stats", "fits", "laws"):
         for path in sorted((_PACKAGE / folder).glob("*.py")):
             digest.update(path.name.encode())
             digest.update(path.read_bytes())
-    for name in ("contours.py", "analysis.py"):
+    for name in ("contours.py", "analysis.py", "comparison.py", "validation.py"):
         digest.update((_PACKAGE / name).read_bytes())
     return f"{__version__}+{digest.hexdigest()[:12]}"
 
@@ -36,9 +37,12 @@ def report_sources() -> list[Path]:
     return [_PACKAGE / "figures.py", *sorted(report.glob("*.py")), *sorted((report / "templates").iterdir())]
 
 
-def scheme_inputs_sha256(test_hashes, unit: str) -> str:
-    """What a scheme's results are made from: its tests' content hashes, the fit unit, the code."""
-    return combined_sha256(unit, code_version(), *sorted(test_hashes))
+def scheme_inputs_sha256(test_hashes, unit: str, laws: tuple[str, ...] | None = None) -> str:
+    """What a scheme's results are made from: its tests' content hashes, the fit unit, the
+    flow laws compared (None: all, ``law_names.chosen_laws``), the code."""
+    from pipeline.law_names import laws_key
+
+    return combined_sha256(unit, laws_key(laws), code_version(), *sorted(test_hashes))
 
 
 def combined_sha256(*parts: str) -> str:

@@ -44,6 +44,14 @@ def test_db_in_a_missing_folder(tmp_path, command):
     assert not (tmp_path / "nowhere").exists()
 
 
+def test_an_unknown_law_in_models_is_refused(tmp_path):
+    done = run_cli("run", "--data", str(REPO / "sample_data"), "--db", str(tmp_path / "x.db"), "--models",
+                   "two_zone,x", cwd=tmp_path)
+    line = assert_one_line_error(done, "--models: unknown law 'x' (known: two_zone, one_zone, kinematic, ellipse)")
+    assert line == "error: --models: unknown law 'x' (known: two_zone, one_zone, kinematic, ellipse)"
+    assert not (tmp_path / "x.db").exists()
+
+
 def test_a_file_that_is_not_a_database_is_left_alone(tmp_path):
     notes = tmp_path / "notes.db"
     notes.write_text("my notes, not a database\n")

@@ -86,10 +86,10 @@ def test_a_failing_scheme_does_not_stop_the_others(batch, tmp_path, monkeypatch)
 
     real = analysis.analyse_scheme
 
-    def broken_for_50_degrees(data, unit="dm", methods=analysis.METHODS):
+    def broken_for_50_degrees(data, unit="dm", methods=analysis.METHODS, **options):
         if data.dip_deg == 50.0:
             raise FloatingPointError("injected fault")
-        return real(data, unit, methods)
+        return real(data, unit, methods, **options)
 
     monkeypatch.setattr(analysis, "analyse_scheme", broken_for_50_degrees)
     result, db_url = run(batch, tmp_path)

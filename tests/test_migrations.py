@@ -29,9 +29,10 @@ from pipeline.ingest import ingest_paths
 from tests.labfiles import write_batch
 
 TABLES = {"scheme", "test", "marker", "draw_step", "refused_input", "pipeline_run", "run_step",
-          "fit_result", "iez_boundary_point", "iez_comparison", "ingest_warning", "suspect_marker_row"}
+          "fit_result", "iez_boundary_point", "iez_comparison", "ingest_warning", "suspect_marker_row",
+          "law_fit", "heldout_check", "marker_residual_row"}
 VIEWS = {"test_summary", "marker_discharge", "test_warning", "scheme_fit", "scheme_fit_all", "iez_point",
-         "iez_agreement", "suspect_marker"}
+         "iez_agreement", "suspect_marker", "model_comparison", "scheme_validation", "marker_residual"}
 REPO = Path(__file__).resolve().parents[1]
 
 

@@ -150,6 +150,16 @@ def test_force_plans_every_scheme(state):
     assert [(s.step, s.reason) for s in plan.planned("fit")] == [("fit", "--force")] * 2
 
 
+def test_the_laws_compared_are_part_of_a_schemes_inputs(state):
+    plan = make_plan(url_of(state), state / "batch", state / "out", laws=("two_zone", "one_zone"))
+    assert [(s.step, s.reason) for s in plan.planned("fit")] == [("fit", "tests, fit unit, laws or code changed")] * 2
+    proc = drawlab(state, "--models", "one_zone,two_zone", "--plan", probe=True)
+    assert proc.returncode == 0 and proc.stdout.count("run   fit") == 2, proc.stdout + proc.stderr
+    assert "scipy" not in imported(proc)  # the law names come without the laws
+    proc = drawlab(state, "--models", "kinematic,ellipse,one_zone,two_zone", "--plan")  # every law: the default
+    assert "nothing changed" in proc.stdout, proc.stdout
+
+
 def test_the_flow_runs_only_the_planned_steps(state):
     """A removed grid: one grid task; the other steps recorded skipped with the plan's reasons."""
     from prefect.testing.utilities import prefect_test_harness

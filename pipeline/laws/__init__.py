@@ -8,13 +8,13 @@ docs/laws.md derives and cites them.
 
 from __future__ import annotations
 
+from pipeline.law_names import LAW_NAMES
 from pipeline.laws.base import FlowLaw, Parameter
 from pipeline.laws.ellipse import Ellipse
 from pipeline.laws.kinematic import Kinematic
 from pipeline.laws.one_zone import OneZone
 from pipeline.laws.two_zone import TwoZone
 
-LAW_NAMES = ("two_zone", "one_zone", "kinematic", "ellipse")
 NESTED_IN = {"kinematic": "one_zone", "one_zone": "two_zone"}  # smaller law -> the law it is nested in
 
 
