@@ -362,7 +362,29 @@ def bench_fit(quick: bool) -> list[dict]:
                                 max_rel_error_alpha1=worst[1], max_rel_error_beta1=worst[2],
                                 statuses={s: statuses.count(s) for s in sorted(set(statuses))}))
     rows += bench_default_fit_time(spec, n_seeds)
+    rows += bench_heldout_time(spec, n_seeds)
     return rows
+
+
+def bench_heldout_time(spec, n_seeds: int) -> list[dict]:
+    """Median wall time of one scheme's held-out check (three folds from the pooled default
+    fit, z_L given), beside the pooled fit it starts from; coverage_90 of the PITs."""
+    from pipeline.fits import DEFAULT_METHOD, fit_scheme
+    from pipeline.simulate import Layout, simulated_observations
+    from pipeline.validation import validate_scheme
+
+    folds, fits, coverage = [], [], []
+    for s in range(n_seeds):
+        obs = simulated_observations(spec, Layout(), [200 + 3 * s + k for k in range(3)])
+        t0 = time.perf_counter()
+        pooled = fit_scheme(obs, DEFAULT_METHOD, spec.params.z_l)
+        fits.append(time.perf_counter() - t0)
+        check = validate_scheme(obs, pooled, [], lambda _: spec.params.z_l, f"bench-{s}")
+        folds.append(check.seconds)
+        coverage.append(check.checks[0].coverage_90)
+    return [row("fit", "held-out folds (two_zone, z_L given)", None, obs.x.size, float(np.median(folds)), None,
+                seconds_max=float(np.max(folds)), pooled_fit_seconds=float(np.median(fits)), seeds=n_seeds,
+                coverage_90=[round(c, 4) for c in coverage], load_average=list(os.getloadavg()))]
 
 
 TARGET_FIT_GIVEN_S = 0.150  # one scheme's default fit, median, z_L given

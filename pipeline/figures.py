@@ -95,11 +95,12 @@ def ore_body_walls(z: np.ndarray, dip_deg: float, z_l: float, ore_width: float) 
 
 
 def _iez_extent(z_l: float, cot: float, experimental: dict, theoretical: dict,
-                ore_width: float | None) -> tuple[float, float, float]:
+                ore_width: float | None, alternative=None) -> tuple[float, float, float]:
     """Top and x range of the IEZ figure: every outline, point and wall fits in, the drawpoint centred
     as far as the content allows."""
     top = 1.1 * max([*experimental, *theoretical, z_l])
-    xs = [np.concatenate([d["x_left"], d["x_right"]]) for d in [*experimental.values(), *theoretical.values()]]
+    more = list(alternative[1].values()) if alternative else []
+    xs = [np.concatenate([d["x_left"], d["x_right"]]) for d in [*experimental.values(), *theoretical.values(), *more]]
     xs = np.concatenate([*xs, [-0.5 * z_l, 0.5 * z_l]])
     if ore_width:
         xs = np.concatenate([xs, [-0.5 * ore_width, (top - z_l) * cot + 0.5 * ore_width]])
@@ -112,25 +113,31 @@ WALL = "#7a7a7a"
 
 
 def draw_iez(ax, title: str, dip_deg: float, z_l: float, unit: str, experimental: dict[float, dict],
-             theoretical: dict[float, dict], ore_width: float | None = None) -> None:
+             theoretical: dict[float, dict], ore_width: float | None = None,
+             alternative: tuple[str, dict[float, dict]] | None = None) -> None:
     """Fig. 4 of the paper, our way, on ``ax``: experimental IEZ points, theoretical outlines, axes, walls.
 
     ``experimental``/``theoretical``: {draw height: {"z", "x_left", "x_right": arrays}}, all
     lengths in ``unit`` (theoretical ones dense enough to draw as a line). z_L is a
     horizontal line; the lower flow axis is x = 0 below it and the upper flow axis
     u(z) = (z − z_L) cot(dip) above it. ``ore_width`` [unit]: when given, the hanging wall
-    and the footwall of the ore body are drawn above z_L (``ore_body_walls``). Equal aspect.
+    and the footwall of the ore body are drawn above z_L (``ore_body_walls``). ``alternative``
+    = (law name, outlines like ``theoretical``): the preferred flow law's IEZ when it is not
+    two_zone, dashed in the same colours (vertical axis: apex at x = 0). Equal aspect.
     """
     heights = sorted(set(experimental) | set(theoretical))
     colours = height_colours(heights) if heights else {}
     cot = 0.0 if dip_deg >= 90 else 1.0 / math.tan(math.radians(dip_deg))
-    top, x_lo, x_hi = _iez_extent(z_l, cot, experimental, theoretical, ore_width)
+    top, x_lo, x_hi = _iez_extent(z_l, cot, experimental, theoretical, ore_width, alternative)
     for h in heights:
         colour = colours[h]
         apex_x = (h - z_l) * cot if h > z_l else 0.0
         if h in theoretical and len(theoretical[h]["z"]):
             xs, zs = _outline(theoretical[h], (apex_x, h))
             ax.plot(xs, zs, color=colour, lw=2.0, label=f"H = {h:g} {unit}", zorder=2)
+        if alternative and h in alternative[1] and len(alternative[1][h]["z"]):
+            xs, zs = _outline(alternative[1][h], (0.0, h))
+            ax.plot(xs, zs, color=colour, lw=1.4, ls=(0, (4, 2)), zorder=2)
         if h in experimental and len(experimental[h]["z"]):
             pts = experimental[h]
             ax.scatter(np.concatenate([pts["x_left"], pts["x_right"]]), np.concatenate([pts["z"], pts["z"]]),
@@ -164,7 +171,10 @@ def draw_iez(ax, title: str, dip_deg: float, z_l: float, unit: str, experimental
     handles, labels = ax.get_legend_handles_labels()
     dot = matplotlib.lines.Line2D([], [], ls="", marker="o", color="0.35", markeredgecolor="white")
     line = matplotlib.lines.Line2D([], [], color="0.35", lw=2.0)
-    extra = [(dot, "experimental (pooled)"), (line, "theoretical (fit)"),
+    if alternative:
+        dashed = matplotlib.lines.Line2D([], [], color="0.35", lw=1.4, ls=(0, (4, 2)))
+        extra.insert(0, (dashed, f"preferred law: {alternative[0]} (fit, same heights)"))
+    extra = [(dot, "experimental (pooled)"), (line, "theoretical (two-zone fit)"),
              (zl_line, f"demarcation level z_L = {z_l:.3g} {unit}"), (low_axis, "lower flow axis x = 0"),
              (up_axis, f"upper flow axis u(z) = (z − z_L)·cot {dip_deg:g}°"), *extra]
     ax.legend([*handles, *(h for h, _ in extra)], [*labels, *(t for _, t in extra)],
@@ -172,52 +182,61 @@ def draw_iez(ax, title: str, dip_deg: float, z_l: float, unit: str, experimental
 
 
 def iez_figure(title: str, dip_deg: float, z_l: float, unit: str, experimental: dict[float, dict],
-               theoretical: dict[float, dict], ore_width: float | None = None) -> bytes:
+               theoretical: dict[float, dict], ore_width: float | None = None,
+               alternative: tuple[str, dict[float, dict]] | None = None) -> bytes:
     """``draw_iez`` on a new figure, as PNG bytes."""
     cot = 0.0 if dip_deg >= 90 else 1.0 / math.tan(math.radians(dip_deg))
-    top, x_lo, x_hi = _iez_extent(z_l, cot, experimental, theoretical, ore_width)
+    top, x_lo, x_hi = _iez_extent(z_l, cot, experimental, theoretical, ore_width, alternative)
     with matplotlib.rc_context(STYLE):
         fig = _new_figure(float(np.clip(5.6 * (x_hi - x_lo) / top + 1.0, 5.6, 9.5)), 7.6)
-        draw_iez(fig.add_subplot(), title, dip_deg, z_l, unit, experimental, theoretical, ore_width)
+        draw_iez(fig.add_subplot(), title, dip_deg, z_l, unit, experimental, theoretical, ore_width, alternative)
         return png_bytes(fig)
 
 
-def residual_figure(title: str, unit: str, level: np.ndarray, observed: np.ndarray, fitted: np.ndarray,
-                    sigma: float | None) -> bytes:
-    """Observed ln discharge (midpoint of the drawn step) against the fitted ln Q0, by level.
+def residual_figure(title: str, unit: str, level: np.ndarray, residual: np.ndarray, drawn: np.ndarray,
+                    heldout: np.ndarray | None = None) -> bytes:
+    """Randomized quantile residuals of the pooled fit (view marker_residual), every marker.
 
-    Left: observed vs fitted, coloured by the marker's level z [unit]. Right: residual
-    (observed − fitted) per level with the ±2σ band of the fit. Q0 in unit**2.
+    Left: residual Φ⁻¹(PIT) per marker level z [unit], drawn and undrawn markers alike,
+    with the mean per level and the band ±2 of N(0, 1), the residuals' distribution when
+    the model is right. Right: their normal quantile plot against N(0, 1) (and the
+    held-out residuals' when given).
     """
-    residual = observed - fitted
+    from scipy.special import ndtri
+
+    ok = np.isfinite(residual)
+    level, residual, drawn = level[ok], residual[ok], drawn[ok]
     levels = np.unique(np.round(level, 9))
     with matplotlib.rc_context(STYLE):
         fig = _new_figure(9.6, 4.0)
-        left, right = fig.subplots(1, 2, width_ratios=[1, 1.25])
-        norm = Normalize(vmin=levels.min() if levels.size else 0, vmax=levels.max() if levels.size else 1)
-        points = left.scatter(fitted, observed, c=level, cmap=HEIGHT_CMAP, norm=norm, s=9, alpha=0.75, linewidths=0)
-        if fitted.size:
-            lo, hi = np.nanmin([fitted, observed]), np.nanmax([fitted, observed])
-            left.plot([lo, hi], [lo, hi], color="black", lw=1, label="1 : 1")
-            left.legend(loc="upper left")
-        left.set_xlabel(f"fitted ln Q0  (Q0 in {unit}²)")
-        left.set_ylabel(f"observed ln Q  (step midpoint, {unit}²)")
-        left.set_title("observed against fitted")
-        fig.colorbar(points, ax=left, label=f"marker level z [{unit}]", shrink=0.85)
-        if sigma and math.isfinite(sigma):
-            right.axhspan(-2 * sigma, 2 * sigma, color=OURS, alpha=0.08, label=f"±2σ (σ = {sigma:.3f})")
-        right.axhline(0, color="black", lw=1)
+        left, right = fig.subplots(1, 2, width_ratios=[1.25, 1])
+        left.axhspan(-2, 2, color=OURS, alpha=0.08, label="±2 (N(0, 1))")
+        left.axhline(0, color="black", lw=1)
         rng = np.random.default_rng(0)
         width = 0.18 * (np.min(np.diff(levels)) if levels.size > 1 else 1.0)
-        right.scatter(level + rng.uniform(-width, width, level.size), residual, c=level, cmap=HEIGHT_CMAP,
-                      norm=norm, s=7, alpha=0.5, linewidths=0)
+        jitter = level + rng.uniform(-width, width, level.size)
+        left.scatter(jitter[drawn], residual[drawn], color=OURS, s=6, alpha=0.45, linewidths=0, label="drawn")
+        left.scatter(jitter[~drawn], residual[~drawn], color=PAPER, s=6, alpha=0.45, linewidths=0, label="undrawn")
         means = [np.mean(residual[np.isclose(level, z)]) for z in levels]
-        right.plot(levels, means, color=OURS, marker="o", ms=4, lw=1.4, label="mean per level")
-        right.set_xlabel(f"marker level z [{unit}]")
-        right.set_ylabel("residual ln Q − ln Q0")
-        right.set_title("residuals by level")
-        right.legend(loc="upper right")
-        fig.suptitle(f"{title}: fit residuals ({observed.size} drawn markers)", fontweight="bold")
+        left.plot(levels, means, color=AXIS, marker="o", ms=4, lw=1.4, label="mean per level")
+        left.set_xlabel(f"marker level z [{unit}]")
+        left.set_ylabel("randomized quantile residual Φ⁻¹(PIT)")
+        left.set_title("residuals by level")
+        left.legend(loc="upper right", ncols=2)
+        for values, colour, label in ((residual, OURS, "pooled fit"), (heldout, AXIS, "held out")):
+            if values is None:
+                continue
+            v = np.sort(values[np.isfinite(values)])
+            if v.size:
+                q = ndtri((np.arange(1, v.size + 1) - 0.5) / v.size)
+                right.plot(q, v, color=colour, lw=1.6, label=label)
+        right.plot([-4, 4], [-4, 4], color="black", lw=1, ls="--", label="N(0, 1)")
+        right.set_xlim(-4, 4)
+        right.set_xlabel("N(0, 1) quantile")
+        right.set_ylabel("residual quantile")
+        right.set_title("normal quantile plot")
+        right.legend(loc="upper left")
+        fig.suptitle(f"{title}: randomized quantile residuals ({residual.size} markers)", fontweight="bold")
         return png_bytes(fig)
 
 

@@ -76,6 +76,8 @@ class SchemeReport:
     residuals: dict | None = None  # level, observed, fitted arrays
     agreement: list[dict] = field(default_factory=list)
     laws: list[dict] = field(default_factory=list)  # model_comparison rows (none before schema 0004)
+    validation: list[dict] = field(default_factory=list)  # scheme_validation rows (none before schema 0005)
+    preferred_law: dict | None = None  # the preferred law when not two_zone: model, estimate {name: value}, unit
 
     @property
     def unit(self) -> str:
@@ -121,8 +123,21 @@ def _boundaries(points: list[dict], unit: str) -> dict[float, dict]:
     return {h: {k: np.asarray(v) for k, v in e.items()} for h, e in out.items()}
 
 
+def _quantile_residuals(session, label: str, unit: str) -> dict | None:
+    """The pooled fit's randomized quantile residuals of every marker (view marker_residual), levels in ``unit``."""
+    got = _optional_view(session, "marker_residual", ("z0_m", "step", "residual", "heldout_residual"),
+                         "test_id, marker_id", "scheme = '" + label.replace("'", "''") + "'", limit=None)
+    if not got:
+        return None
+    col = {k: [r[k] for r in got] for k in ("z0_m", "step", "residual", "heldout_residual")}
+    as_float = lambda v: np.array([np.nan if x is None else x for x in v], float)  # noqa: E731
+    return dict(level=as_float(col["z0_m"]) / LENGTH_UNITS_M[unit], residual=as_float(col["residual"]),
+                drawn=np.array([s is not None for s in col["step"]]), heldout=as_float(col["heldout_residual"]))
+
+
 def _residuals(session, scheme_id: int, fit: dict) -> dict:
-    """Observed ln(step midpoint) of drawn markers and the fitted ln Q0, in the fit's unit."""
+    """Observed ln(step midpoint) of drawn markers and the fitted ln Q0, in the fit's unit
+    (databases before schema 0005, which have no quantile residuals)."""
     from pipeline.analysis import load_scheme
     from pipeline.theory import TwoZoneParams, log_discharge
 
@@ -133,6 +148,19 @@ def _residuals(session, scheme_id: int, fit: dict) -> dict:
     drawn = obs.drawn
     return dict(level=obs.z[drawn], observed=obs.ln_midpoint()[drawn],
                 fitted=log_discharge(obs.x[drawn], obs.z[drawn], params))
+
+
+def _preferred_laws(session) -> list[dict]:
+    """Per scheme whose preferred law is not two_zone: that law's estimates (table law_fit)."""
+    import json
+
+    if "law_fit" not in inspect(session.connection()).get_table_names():
+        return []
+    got = _rows(session, "SELECT s.label AS scheme, lf.model AS model, lf.parameters AS parameters, "
+                         "lf.length_unit AS length_unit FROM law_fit lf JOIN scheme s ON s.id = lf.scheme_id "
+                         "WHERE lf.preferred = TRUE AND lf.model <> 'two_zone'")
+    return [dict(scheme=r["scheme"], model=r["model"], unit=r["length_unit"],
+                 estimate={k: v["estimate"] for k, v in json.loads(r["parameters"]).items()}) for r in got]
 
 
 def _same_scheme(row: dict, fit: dict) -> bool:
@@ -162,6 +190,8 @@ def _scheme_reports(session) -> list[SchemeReport]:
     points = _rows(session, "SELECT * FROM iez_point WHERE test_id IS NULL ORDER BY height_m, z_m")
     agreement = _rows(session, "SELECT * FROM iez_agreement ORDER BY height_m")
     laws = _optional_view(session, "model_comparison", ("*",), "scheme, bic", limit=None) or []
+    checks = _optional_view(session, "scheme_validation", ("*",), "scheme, model", limit=None) or []
+    preferred = {r["scheme"]: r for r in _preferred_laws(session)}
     ids = {(r["dip_deg"], r["ore_width_m"]): r["id"] for r in _rows(session, "SELECT * FROM scheme")}
     schemes = []
     for fit in fits:
@@ -175,8 +205,12 @@ def _scheme_reports(session) -> list[SchemeReport]:
                         fit["length_unit"]),
             agreement=[a for a in agreement if _same_scheme(a, fit) and a["method"] == fit["method"]],
             laws=[row for row in laws if row["scheme"] == fit.get("scheme")],
+            validation=[row for row in checks if row["scheme"] == fit.get("scheme")],
+            preferred_law=preferred.get(fit.get("scheme")),
         )
-        if scheme.usable and (fit["dip_deg"], fit["ore_width_m"]) in ids:
+        if scheme.usable:
+            scheme.residuals = _quantile_residuals(session, fit["scheme"], fit["length_unit"])
+        if scheme.usable and scheme.residuals is None and (fit["dip_deg"], fit["ore_width_m"]) in ids:
             scheme.residuals = _residuals(session, ids[(fit["dip_deg"], fit["ore_width_m"])], fit)
         schemes.append(scheme)
     return schemes

@@ -209,6 +209,37 @@ def law_sentence(rows: list[dict]) -> str:
     return "Flow law: " + preference_sentence(fits) + "."
 
 
+def validation_sentence(rows: list[dict]) -> str:
+    """The held-out check (view scheme_validation) in one sentence per model."""
+    parts = []
+    for r in rows:
+        if r["status"] == "failed" or r["heldout_coverage_90"] is None:
+            parts.append(f"{r['model']}: no held-out check ({r['message']})")
+            continue
+        parts.append(f"{r['model']}: the 90 % predictive interval covers {100 * r['heldout_coverage_90']:.1f} % of "
+                     f"the {r['n_markers']} markers of left-out repetitions ({r['n_folds']} folds), log score "
+                     f"{fmt(r['heldout_log_score'], 3)} per marker, KS p = {fmt(r['ks_p_value'], 3)}"
+                     + (f" ({r['status']}: {r['message']})" if r["status"] != "ok" else ""))
+    return "Held-out check (leave one repetition out): " + "; ".join(parts) + "."
+
+
+def preferred_outlines(law: dict, heights, unit: str, n: int = 160) -> dict[float, dict] | None:
+    """The preferred law's IEZ outline [unit] for each draw height (None when its estimates are missing)."""
+    from pipeline.laws import make_law
+
+    flow = make_law(law["model"])
+    if law.get("unit") != unit or any(law["estimate"].get(k) is None for k in flow.names):
+        return None
+    theta = np.array([law["estimate"][k] for k in flow.names], float)
+    out = {}
+    for h in heights:
+        z = np.union1d(np.linspace(0.0, h, n + 1)[1:], h * np.geomspace(1e-6, 0.05, 30))
+        left, right = flow.outline(h, z, theta)
+        keep = np.isfinite(left) & np.isfinite(right)
+        out[h] = {"z": z[keep], "x_left": left[keep], "x_right": right[keep]}
+    return out
+
+
 def law_table(rows: list[dict]) -> Table:
     """Every flow law fitted to the scheme with the same likelihood (view model_comparison)."""
     body = [[Cell(("★ " if r["preferred"] else "") + r["model"]), Cell(str(r["n_parameters"])),
@@ -235,32 +266,47 @@ def scheme_section(s: SchemeReport) -> SchemeSection:
     section = SchemeSection(f"{s.label}: dip {s.dip_deg:g}°, ore width {s.ore_width_m * 100:g} cm", facts, notes)
     if s.laws:
         section.flow_law, section.laws = law_sentence(s.laws), law_table(s.laws)
+    if s.validation:
+        section.flow_law = (section.flow_law + " " if section.flow_law else "") + validation_sentence(s.validation)
     if not s.usable:
         notes.append("No usable fit: no figures for this scheme.")
         return section
     heights = fg.pick_heights(list(s.experimental) or list(s.theoretical))
     ore_width = s.ore_width_m / LENGTH_UNITS_M[unit]
+    other = preferred_outlines(s.preferred_law, heights, unit) if s.preferred_law else None
+    alternative = (s.preferred_law["model"], other) if other else None
     png = fg.iez_figure(s.label, s.dip_deg, fit["z_l"], unit,
                         {h: s.experimental[h] for h in heights if h in s.experimental},
                         {h: dense_outline(s.theoretical[h], h, fit, s.dip_deg) for h in heights if h in s.theoretical},
-                        ore_width=ore_width)
+                        ore_width=ore_width, alternative=alternative)
     section.iez = Image(
         f"iez_{_slug(s.label)}.png",
         f"{s.label}: experimental IEZ boundary (dots, pooled repetitions) and theoretical outline of the fit "
         "(lines: the stored theoretical points at the marker levels, joined by the same model) for draw heights "
         f"{', '.join(f'{h:g}' for h in heights)} {unit}; z_L dashed, lower flow axis dotted, upper flow axis "
         f"dash-dotted; grey: the ore body's walls at dip {s.dip_deg:g}°, {ore_width:g} {unit} apart horizontally "
-        "(drawn centred on the upper flow axis, docs/theory.md).", png, "square")
+        "(drawn centred on the upper flow axis, docs/theory.md)"
+        + (f"; dashed: the outline of {alternative[0]}, the flow law the markers prefer (model_comparison)."
+           if alternative else "."), png, "square")
     if s.agreement:
         section.agreement = agreement_table(s.agreement, unit)
-    if s.residuals is not None and s.residuals["observed"].size:
+    if s.residuals is not None and "residual" in s.residuals and s.residuals["residual"].size:
         r = s.residuals
         section.residuals = Image(
             f"residuals_{_slug(s.label)}.png",
-            f"{s.label}: ln of each drawn marker's step midpoint against the fitted ln Q0 (Q0 in {unit}²), and the "
-            "residuals by level. Only drawn markers are shown: on the top levels only the early-drawn ones are, so "
-            "their residuals lean negative.",
-            fg.residual_figure(s.label, unit, r["level"], r["observed"], r["fitted"], fit["sigma"]))
+            f"{s.label}: randomized quantile residuals of the pooled fit, Φ⁻¹ of each marker's randomized PIT under "
+            "its predictive distribution (drawn and undrawn markers alike; view marker_residual), by level and "
+            "against N(0, 1), with the held-out ones (each marker predicted by the fit that left its repetition "
+            "out). When the model is right they are a sample of N(0, 1).",
+            fg.residual_figure(s.label, unit, r["level"], r["residual"], r["drawn"], r["heldout"]))
+    elif s.residuals is not None and s.residuals["observed"].size:  # a database before schema 0005
+        r = s.residuals
+        section.residuals = Image(
+            f"residuals_{_slug(s.label)}.png",
+            f"{s.label}: residuals ln(step midpoint) − fitted ln Q0 of the drawn markers (Q0 in {unit}²), in units "
+            "of the fit's σ: a database analysed before the quantile residuals (re-run the analysis).",
+            fg.residual_figure(s.label, unit, r["level"], (r["observed"] - r["fitted"]) / fit["sigma"],
+                               np.ones(r["level"].size, bool)))
     if s.repetitions:
         paper = s.paper if unit == PAPER_LENGTH_UNIT else None
         section.repeatability = Image(

@@ -8,7 +8,7 @@ from sqlalchemy import text
 
 from pipeline.analysis import analyse_database
 from pipeline.comparison import uses_contamination
-from pipeline.db import current_revision, downgrade_to, upgrade_to_head
+from pipeline.db import current_revision, downgrade_to, head_revision, upgrade_to_head
 from pipeline.ingest import ingest_paths
 from pipeline.laws import LAW_NAMES
 from pipeline.simulate import simulate_batch, table1_schemes
@@ -83,5 +83,5 @@ def test_migration_0004_downgrades_and_upgrades_again(analysed):
         names = set(c.dialect.get_view_names(c)) | set(c.dialect.get_table_names(c))
     assert "law_fit" not in names and "model_comparison" not in names
     upgrade_to_head(analysed)
-    assert current_revision(analysed) == "0004"
+    assert current_revision(analysed) == head_revision()
     assert rows(analysed, "SELECT COUNT(*) AS n FROM model_comparison")[0]["n"] == 0
