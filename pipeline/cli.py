@@ -245,7 +245,8 @@ def run(
         bool, typer.Option("--plan", help="Print what would run and why, and change nothing (no file, no row).")
     ] = False,
     models: Annotated[Optional[str], typer.Option(
-        "--models", help="Flow laws to compare, comma-separated (default: all); two_zone is always fitted.")] = None,
+        "--models", help="Flow laws to compare, e.g. two_zone,one_zone,... (default: all of two_zone, one_zone, kinematic, "
+                             "ellipse); two_zone, the default fit, is always fitted.")] = None,
 ) -> None:
     """The main job, as a Prefect flow: ingest DATA, fit every changed scheme, write grids and the report.
 

@@ -12,8 +12,8 @@ whose increments are exactly the likelihood's terms: G_k - G_(k-1) = (1 - p_l)[(
 P_k + p_m D/K], 1 - G_K = (1 - D) + p_l D. At p = 0, G_k is the CDF of ln discharge at the
 end of step k: a drawn marker's PIT is uniform between the CDF at its step's start and
 end, an undrawn marker's between the CDF at the total drawn and 1. The randomized PIT
-u = G_lo + V (G_hi - G_lo), V ~ U(0, 1), is exactly uniform when the model is true
-(Brockwell 2007), and Phi^-1(u) is the randomized quantile residual (Dunn & Smyth 1996).
+u = G_lo + V (G_hi - G_lo), V ~ U(0, 1), is exactly uniform when the model is true, and
+Phi^-1(u) is the randomized quantile residual (Dunn & Smyth 1996; docs/laws.md).
 Upper-tail outcomes are computed from the complements 1 - G, so residuals keep their
 precision in both tails. Pure numpy/scipy.
 """
