@@ -10,7 +10,7 @@ about 1 % of seeds. Prints per scheme the coverage (mean, min, max over seeds), 
 share of seeds whose KS p-value is below 0.01, the mean log score, the pooled fit's and
 the folds' time; with --json writes every row.
 
-    python benchmarks/bench_validation.py --seeds 10 [--schemes 0 1] [--json out/bench_validation.json]
+    python benchmarks/bench_validation.py --seeds 10 [--schemes 0 1] [--dirty] [--json out/bench_validation.json]
     python benchmarks/bench_validation.py --summarise out/part1.json out/part2.json
 """
 
@@ -25,13 +25,13 @@ import numpy as np
 
 from pipeline.comparison import compare_laws
 from pipeline.fits import DEFAULT_METHOD, fit_scheme
-from pipeline.simulate import Layout, simulated_observations, table1_schemes
+from pipeline.simulate import Layout, contaminate_observations, simulated_observations, table1_schemes
 from pipeline.validation import validate_scheme
 
-from bench_recovery import EXTRA  # the same eight schemes (run as a script: benchmarks/ is on the path)
+from bench_recovery import EXTRA, LOST, MISREAD  # the same eight schemes (run as a script: benchmarks/ is on the path)
 
 
-def run(seeds: int, schemes=None, laws: bool = False) -> list[dict]:
+def run(seeds: int, schemes=None, laws: bool = False, dirty: bool = False) -> list[dict]:
     rows = []
     for si, spec in enumerate(table1_schemes() + EXTRA):
         if schemes and si not in schemes:
@@ -39,6 +39,8 @@ def run(seeds: int, schemes=None, laws: bool = False) -> list[dict]:
         z_l = spec.params.z_l
         for seed in range(seeds):
             obs = simulated_observations(spec, Layout(), [5000 + 1000 * si + 3 * seed + k for k in range(3)])
+            if dirty:  # the recovery benchmark's lab errors in every test
+                obs = contaminate_observations(obs, MISREAD, LOST, seed=10_000 * si + seed)
             t0 = time.perf_counter()
             pooled = fit_scheme(obs, DEFAULT_METHOD, z_l)
             t1 = time.perf_counter()
@@ -63,19 +65,21 @@ def summarise(rows: list[dict]) -> str:
     by: dict[str, list[dict]] = {}
     for r in rows:
         by.setdefault(r["scheme"], []).append(r)
+    def line(name, rs):
+        done = [r for r in rs if r["status"] != "failed"]  # a failed check (the pooled fit failed) has no PITs
+        cov = np.array([r["coverage_90"] for r in done], float)
+        rej = np.mean([r["ks_p_value"] < 0.01 for r in done])
+        failed = f", {len(rs) - len(done)} failed" if len(done) < len(rs) else ""
+        return (f"| {name} | {len(rs)}{failed} | {cov.mean():.3f} ({cov.min():.3f}–{cov.max():.3f}) | {100 * rej:.1f} % "
+                f"| {np.mean([r['log_score'] for r in done]):.3f} | {np.median([r['fit_seconds'] for r in rs]):.2f} "
+                f"| {np.median([r['validation_seconds'] for r in done]):.2f} |")
+
     for scheme, rs in by.items():
-        cov = np.array([r["coverage_90"] for r in rs], float)
-        rej = np.mean([r["ks_p_value"] < 0.01 for r in rs])
-        lines.append(f"| {scheme} | {len(rs)} | {cov.mean():.3f} ({cov.min():.3f}–{cov.max():.3f}) | {100 * rej:.0f} % "
-                     f"| {np.mean([r['log_score'] for r in rs]):.3f} | {np.median([r['fit_seconds'] for r in rs]):.2f} "
-                     f"| {np.median([r['validation_seconds'] for r in rs]):.2f} |")
+        lines.append(line(scheme, rs))
+    lines.append(line("all", rows))
     cov = np.array([r["coverage_90"] for r in rows], float)
-    rej = np.mean([r["ks_p_value"] < 0.01 for r in rows])
     in_band = np.mean((cov >= 0.85) & (cov <= 0.95))
-    lines.append(f"| all | {len(rows)} | {cov.mean():.3f} ({cov.min():.3f}–{cov.max():.3f}) | {100 * rej:.1f} % | "
-                 f"{np.mean([r['log_score'] for r in rows]):.3f} | {np.median([r['fit_seconds'] for r in rows]):.2f} | "
-                 f"{np.median([r['validation_seconds'] for r in rows]):.2f} |")
-    lines.append(f"coverage in [0.85, 0.95]: {100 * in_band:.1f} % of scheme-seeds; "
+    lines.append(f"coverage in [0.85, 0.95]: {100 * in_band:.1f} % of scheme-seeds (failed checks count as outside); "
                  f"folds' time median {np.median([r['validation_seconds'] for r in rows]):.2f} s, "
                  f"max {np.max([r['validation_seconds'] for r in rows]):.2f} s")
     return "\n".join(lines)
@@ -86,13 +90,14 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--schemes", type=int, nargs="*")
     ap.add_argument("--laws", action="store_true", help="also compare the laws (the preferred one is validated too)")
+    ap.add_argument("--dirty", action="store_true", help="with 2 %% misread steps and 5 %% lost markers in every test")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--summarise", type=Path, nargs="*")
     args = ap.parse_args()
     if args.summarise:
         rows = [r for p in args.summarise for r in json.loads(p.read_text())]
     else:
-        rows = run(args.seeds, args.schemes, args.laws)
+        rows = run(args.seeds, args.schemes, args.laws, args.dirty)
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(rows, indent=1))
