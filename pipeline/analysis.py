@@ -141,7 +141,8 @@ def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS, laws: tu
     out.comparison_seconds = time.perf_counter() - t_laws
     default = out.pooled(DEFAULT_METHOD)
     if default is not None:
-        out.validation = validate_scheme(obs, default, out.laws, data.fold_z_l(unit, default.z_l), data.seed_key())
+        out.validation = validate_scheme(obs, default, out.laws, data.fold_z_l(unit, default.z_l), data.seed_key(),
+                                         [t.test_id for t in data.tests])
         out.validation_seconds = out.validation.seconds
 
     reference = out.pooled(DEFAULT_METHOD) if DEFAULT_METHOD in methods else out.pooled(methods[0])

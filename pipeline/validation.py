@@ -20,7 +20,7 @@ from __future__ import annotations
 import hashlib
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -138,8 +138,12 @@ def law_folds(pooled: LawFit) -> FoldFitter:
     return fit
 
 
-def leave_one_out(obs: MarkerObservations, model: str, fold_fit: FoldFitter, uniforms) -> Validation:
-    """Leave each repetition (test index) out in turn, fit the rest, predict it."""
+def leave_one_out(obs: MarkerObservations, model: str, fold_fit: FoldFitter, uniforms,
+                  labels: Sequence[str] | None = None) -> Validation:
+    """Leave each repetition (test index) out in turn, fit the rest, predict it.
+
+    ``labels``: a name per test index for the messages (the test ids). A fold whose fit is
+    not ``ok``, or held-out markers without a finite PIT, make the check ``suspect``."""
     t0 = time.perf_counter()
     tests = np.unique(obs.test_index)
     pit = np.full(obs.x.size, np.nan)
@@ -151,16 +155,21 @@ def leave_one_out(obs: MarkerObservations, model: str, fold_fit: FoldFitter, uni
     problems = []
     for t in tests:
         held = obs.test_index == t
+        name = labels[t] if labels is not None else f"test {t + 1}"
         try:
             pred, status, message = fold_fit(obs.subset(~held), int(t))
         except Exception as exc:  # a numerical failure is a result, not a crash
             pred, status, message = None, "failed", f"{type(exc).__name__}: {exc}"
         if pred is None:
-            problems.append(f"repetition {t + 1} left out: fit {status}: {message}")
+            problems.append(f"{name} left out: fit {status}: {message}")
             continue
+        if status != "ok":  # it still predicts, but the check is only as good as the fold's fit
+            problems.append(f"{name} left out: the fold's fit is {status} ({message})")
         pit[held], residual[held], log_prob[held] = marker_pits(obs.subset(held), pred, np.asarray(uniforms)[held])
+        if lost := int(np.count_nonzero(~np.isfinite(pit[held]))):
+            problems.append(f"{name} left out: {lost} of {int(held.sum())} markers without a finite PIT")
     done = np.isfinite(pit)
-    n_folds = int(tests.size - len(problems))
+    n_folds = len({t for t in tests if np.isfinite(pit[obs.test_index == t]).any()})
     if n_folds == 0:
         return Validation(model, "failed", "; ".join(problems), pit=pit, residual=residual,
                           seconds=time.perf_counter() - t0)
@@ -190,7 +199,8 @@ class SchemeValidation:
 
 
 def validate_scheme(obs: MarkerObservations, pooled: FitResult | None, laws: list[LawFit],
-                    fold_z_l: Callable[[int], float], seed_key: str) -> SchemeValidation:
+                    fold_z_l: Callable[[int], float], seed_key: str,
+                    labels: Sequence[str] | None = None) -> SchemeValidation:
     """Held-out checks of two_zone (the default fit) and of the preferred law when it is another,
     and the pooled default fit's randomized quantile residuals."""
     t0 = time.perf_counter()
@@ -199,7 +209,7 @@ def validate_scheme(obs: MarkerObservations, pooled: FitResult | None, laws: lis
     pred = predictor_of_fit(pooled)
     if pred is not None:
         out.pit, out.residual, _ = marker_pits(obs, pred, v)
-        check = leave_one_out(obs, "two_zone", two_zone_folds(pooled, fold_z_l), v)
+        check = leave_one_out(obs, "two_zone", two_zone_folds(pooled, fold_z_l), v, labels)
     else:
         check = Validation("two_zone", "failed", "the pooled default fit failed: nothing to start the folds from")
     out.checks.append(check)
@@ -207,6 +217,6 @@ def validate_scheme(obs: MarkerObservations, pooled: FitResult | None, laws: lis
         out.heldout_pit, out.heldout_residual = check.pit, check.residual
     preferred = next((lf for lf in laws if lf.preferred), None)
     if preferred is not None and preferred.model != "two_zone":
-        out.checks.append(leave_one_out(obs, preferred.model, law_folds(preferred), v))
+        out.checks.append(leave_one_out(obs, preferred.model, law_folds(preferred), v, labels))
     out.seconds = time.perf_counter() - t0
     return out

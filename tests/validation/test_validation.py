@@ -1,5 +1,7 @@
 """The held-out check (pipeline.validation): folds, PITs, the preferred law's check."""
 
+import dataclasses
+
 import numpy as np
 
 from pipeline.comparison import compare_laws
@@ -7,7 +9,7 @@ from pipeline.fits import DEFAULT_METHOD, fit_scheme
 from pipeline.laws import make_law
 from pipeline.laws.simulate import simulate_law_observations
 from pipeline.simulate import Layout, simulated_observations, table1_schemes
-from pipeline.validation import leave_one_out, two_zone_folds, validate_scheme
+from pipeline.validation import leave_one_out, two_zone_folds, uniforms_for, validate_scheme
 
 SPEC = table1_schemes()[1]
 
@@ -49,3 +51,31 @@ def test_the_preferred_law_is_checked_too_when_it_is_not_two_zone():
     assert 0.85 <= by["one_zone"].coverage_90 <= 0.95
     if by["two_zone"].n_markers:  # the two-zone model at the recorded z_L predicts one-zone data worse
         assert by["one_zone"].log_score > by["two_zone"].log_score
+
+
+def test_a_suspect_fold_or_unpredicted_markers_make_the_check_suspect_and_name_the_test():
+    obs = simulated_observations(SPEC, Layout(), [61, 62, 63])
+    pooled = fit_scheme(obs, DEFAULT_METHOD, SPEC.params.z_l)
+    honest = two_zone_folds(pooled, lambda _: SPEC.params.z_l)
+
+    def second_fold_suspect(train, held_out):
+        pred, status, message = honest(train, held_out)
+        return (pred, "suspect", "bounds: alpha1 at its edge") if held_out == 1 else (pred, status, message)
+
+    labels = ["D55-W32-R1", "D55-W32-R2", "D55-W32-R3"]
+    v = uniforms_for("k", obs.x.size)
+    check = leave_one_out(obs, "two_zone", second_fold_suspect, v, labels)
+    assert check.status == "suspect" and check.n_folds == 3 and check.n_markers == obs.x.size
+    assert "D55-W32-R2 left out: the fold's fit is suspect (bounds: alpha1 at its edge)" in check.message
+    assert leave_one_out(obs, "two_zone", honest, v, labels).status == "ok"
+
+    def nan_predictor(train, held_out):
+        pred, status, message = honest(train, held_out)
+        if held_out == 2:  # a predictor whose ln Q0 is NaN for every marker
+            pred = dataclasses.replace(pred, mu=lambda x, z: np.full(np.shape(x), np.nan))
+        return pred, status, message
+
+    check = leave_one_out(obs, "two_zone", nan_predictor, v, labels)
+    held = int((obs.test_index == 2).sum())
+    assert check.status == "suspect" and check.n_folds == 2 and check.n_markers == obs.x.size - held
+    assert f"D55-W32-R3 left out: {held} of {held} markers without a finite PIT" in check.message
