@@ -72,7 +72,7 @@ def drawn_funnel(x0, z0, drawn, params: TwoZoneParams) -> tuple[np.ndarray, np.n
     # In zone A: the rest of the draw acts on the segment below z_top (z0 or z_l).
     in_b = c.in_zone_b
     with np.errstate(divide="ignore", invalid="ignore"):
-        ln_rest = np.where(in_b, ln_q + np.log1p(-np.minimum(np.exp(ln_q_b - ln_q), 1.0)), ln_q)
+        ln_rest = np.where(in_b, ln_q + np.log1p(-np.exp(np.minimum(ln_q_b - ln_q, 0.0))), ln_q)
     z_top = np.minimum(z0, p.z_l)
     x_top = np.where(in_b, trace_x(x0, z0, z_top, p), x0)
     z_a = _level_after(z_top, p_a, ln_rest, ln_q_l)
