@@ -251,6 +251,12 @@ def _decode(path: Path, name: str, data: bytes, test_id: str | None) -> str:
     return text
 
 
+def decode_text(path: Path, name: str, data: bytes) -> str:
+    """A lab file's text as the reader decodes it (UTF-8 with or without a BOM, UTF-16 with
+    one); RecordError when it is neither."""
+    return _decode(path, name, data, None)
+
+
 def _count(n: int, noun: str) -> str:
     return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
 

@@ -28,7 +28,7 @@ from pathlib import Path
 from sqlalchemy import inspect, text
 from sqlalchemy.orm import Session
 
-from pipeline.labformat import TEST_FILE, TEST_FILES, content_sha256, find_test_folders
+from pipeline.labformat import TEST_FILE, TEST_FILES, RecordError, content_sha256, decode_text, find_test_folders
 from models.tables import scheme_label
 from pipeline.provenance import GRID_SOURCES, code_version, combined_sha256, report_sources, scheme_inputs_sha256
 
@@ -97,9 +97,9 @@ def folder_key(folder: Path) -> tuple[str | None, str | None]:
         files = {name: (folder / name).read_bytes() for name in TEST_FILES}
     except OSError:
         return None, None
-    try:
-        test_id = tomllib.loads(files[TEST_FILE].decode("utf-8")).get("test_id")
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError):
+    try:  # decoded as ingest decodes it: a BOM or UTF-16 file is not planned on every run
+        test_id = tomllib.loads(decode_text(folder / TEST_FILE, TEST_FILE, files[TEST_FILE])).get("test_id")
+    except (RecordError, tomllib.TOMLDecodeError):
         test_id = None
     return (test_id if isinstance(test_id, str) else None), content_sha256(files)
 

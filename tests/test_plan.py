@@ -211,3 +211,16 @@ def test_the_schema_check_without_alembic_agrees_with_alembic(state, tmp_path):
     downgrade_to(fresh, "0002")
     assert not at_head_without_alembic(fresh)
     fresh.dispose()
+
+
+@pytest.mark.parametrize("encoding", ["utf-8-sig", "utf-16"])
+def test_a_test_toml_saved_with_a_bom_has_the_key_ingest_gives_it(tmp_path, encoding):
+    from pipeline.labformat import read_test_folder
+    from pipeline.plan import folder_key
+    from tests.labfiles import write_test_folder
+
+    folder = write_test_folder(tmp_path / "plain")
+    text_ = (folder / "test.toml").read_text(encoding="utf-8")
+    (folder / "test.toml").write_bytes(text_.encode(encoding))  # as Excel or Notepad save it
+    record = read_test_folder(folder)
+    assert folder_key(folder) == (record.test_id, record.content_sha256) and record.test_id == "D55-W40-R1"
