@@ -23,6 +23,7 @@ from sqlalchemy.orm import Session
 from models import MARKER_DISCHARGE, DrawStep, Scheme, Test, scheme_label
 from models.analysis import FitResult as FitRow
 from models.analysis import IEZBoundaryPoint, IEZComparison, LawFitRow, SuspectMarker
+from models.design import DesignPredictionRow
 from models.validation import HeldoutCheck, MarkerResidual
 from pipeline.comparison import LawFit, compare_laws
 from pipeline.contours import agreement, experimental_iez, level_contours
@@ -294,7 +295,9 @@ def store_analysis(session: Session, data: SchemeData, result: SchemeAnalysis, u
     """
     session.execute(delete(SuspectMarker).where(SuspectMarker.fit_id.in_(
         select(FitRow.id).where(FitRow.scheme_id == data.scheme_id))))
-    for table in (FitRow, IEZBoundaryPoint, IEZComparison, LawFitRow, HeldoutCheck, MarkerResidual):
+    # design predictions too: they were made from the old fit and tests (forecasts go with their fit row)
+    for table in (FitRow, IEZBoundaryPoint, IEZComparison, LawFitRow, HeldoutCheck, MarkerResidual,
+                  DesignPredictionRow):
         session.execute(delete(table).where(table.scheme_id == data.scheme_id))
     inputs = data.inputs_sha256(unit, laws)
     if result.laws:

@@ -208,3 +208,22 @@ def test_stored_predictions_make_the_next_run_rewrite_the_report(db_path, tmp_pa
         assert key() != before  # the plan does not skip a report that lacks the new rows
     finally:
         engine.dispose()
+
+
+def test_a_refit_of_the_scheme_removes_its_predictions(db_path, tmp_path):
+    import shutil
+
+    from pipeline.analysis import analyse_one
+
+    copy = tmp_path / "copy.db"
+    shutil.copy(db_path, copy)
+    assert run("design", "--scheme", "D55-W40", "--db", str(copy), "--out", str(tmp_path / "out"))[0] == 0
+    assert rows(copy, "SELECT COUNT(*) AS n FROM design_prediction WHERE scheme = 'D55-W40'")[0]["n"] > 0
+    engine = make_engine(f"sqlite:///{copy}")
+    try:
+        with engine.connect() as c:
+            scheme_id = c.execute(text("SELECT id FROM scheme WHERE label = 'D55-W40'")).scalar_one()
+        analyse_one(engine, scheme_id, force=True)
+    finally:
+        engine.dispose()
+    assert rows(copy, "SELECT COUNT(*) AS n FROM design_prediction WHERE scheme = 'D55-W40'")[0]["n"] == 0
