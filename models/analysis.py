@@ -11,6 +11,7 @@ from __future__ import annotations
 import datetime as dt
 
 from sqlalchemy import Boolean, CheckConstraint, DateTime, Float, ForeignKey, Integer, String, Text, UniqueConstraint, false
+from sqlalchemy import Select, select
 from sqlalchemy.orm import Mapped, mapped_column
 
 from models.base import Base
@@ -91,6 +92,12 @@ class FitResult(Base):
     inputs_sha256: Mapped[str] = mapped_column(String(64))  # the tests' contents and settings
     code_version: Mapped[str] = mapped_column(String(64))
     created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utc_now)
+
+
+def default_fit_of(scheme_id: int) -> Select:
+    """SELECT of a scheme's default pooled fit (what the view ``scheme_fit`` shows of it)."""
+    return select(FitResult).where(FitResult.scheme_id == scheme_id, FitResult.test_pk.is_(None),
+                                   FitResult.is_default.is_(True))
 
 
 class IEZBoundaryPoint(Base):

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 import sys
-import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,13 +33,14 @@ from sqlalchemy.orm import Session
 
 from models import ForecastPoint, ForecastResult, Scheme, Test, scheme_label
 from models.analysis import FitResult as FitRow
+from models.analysis import default_fit_of
 from pipeline.errors import UserError
 from pipeline.fits.observations import LENGTH_UNITS_M
 from pipeline.fits.result import Z95
 from pipeline.forecast.curve import FLOW, Forecast, forecast
 from pipeline.forecast.defaults import default_geometry
 from pipeline.forecast.geometry import GeometryError, OreGeometry, load_geometry
-from pipeline.tempfiles import temporary_name
+from pipeline.tempfiles import replacing
 from pipeline.theory import TwoZoneParams
 
 FORECAST_FORMAT = "1"
@@ -137,8 +137,7 @@ def read_forecast_inputs(session: Session, label: str) -> ForecastInputs:
     if scheme is None:
         known = session.execute(select(Scheme.label).order_by(Scheme.label)).scalars().all()
         raise UserError(f"--scheme: no scheme {label} in the database (known: {', '.join(known) or 'none; run drawlab run first'})")
-    fit = session.execute(select(FitRow).where(
-        FitRow.scheme_id == scheme.id, FitRow.test_pk.is_(None), FitRow.is_default.is_(True))).scalars().first()
+    fit = session.scalars(default_fit_of(scheme.id)).first()
     if fit is None or fit.status == "failed" or None in [getattr(fit, k) for k in (*FLOW, "z_l")]:
         why = "has no default fit (run drawlab run first)" if fit is None else f"default fit failed: {fit.message}"
         raise UserError(f"--scheme: scheme {label} {why}")
@@ -286,15 +285,10 @@ def write_forecast_file(ds: xr.Dataset, path: Path) -> Path:
     from pipeline.gridstore import NETCDF_LOCK
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = temporary_name(path)
     encoding = {name: {"_FillValue": None} for name in ds.coords}
     encoding.update({name: {"dtype": "float64", "_FillValue": np.nan} for name in ds.data_vars})
-    try:
-        with NETCDF_LOCK:
-            ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with replacing(path) as tmp, NETCDF_LOCK:
+        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding)
     return path
 
 

@@ -37,7 +37,7 @@ from sqlalchemy import Engine, func, select
 from sqlalchemy.orm import Session
 
 from models import IEZBoundaryPoint, Marker, Scheme, Test, scheme_label
-from models.analysis import FitResult as FitRow
+from models.analysis import default_fit_of
 from pipeline.fits.observations import LENGTH_UNITS_M
 from pipeline.grids import GridCounters, add_experimental_iez, compute_grid
 from pipeline.plan import default_grid_name
@@ -145,8 +145,7 @@ def read_scheme_inputs(bind: Engine | Session, scheme_id: int) -> SchemeGridInpu
         scheme = session.get(Scheme, scheme_id)
         if scheme is None:
             raise LookupError(f"no scheme with id {scheme_id}")
-        fit = session.execute(select(FitRow).where(
-            FitRow.scheme_id == scheme_id, FitRow.test_pk.is_(None), FitRow.is_default.is_(True))).scalars().first()
+        fit = session.scalars(default_fit_of(scheme_id)).first()
         tests = session.execute(select(Test.test_id, Test.content_sha256).where(Test.scheme_id == scheme_id)
                                 .order_by(Test.test_id)).all()
         points = session.execute(

@@ -16,7 +16,7 @@ from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
 from models import DrawStep, Scheme, Test
-from models.analysis import FitResult as FitRow
+from models.analysis import default_fit_of
 from models.design import DesignPredictionRow
 from pipeline.design.information import CONTAMINATION, LOG_PARAMETERS, ModelPoint, Precision, TestPlan
 from pipeline.fits.observations import LENGTH_UNITS_M
@@ -65,8 +65,7 @@ def find_scheme(session: Session, label: str) -> Scheme:
 
 def stored_fit(session: Session, scheme: Scheme) -> StoredFit | None:
     """The scheme's default pooled fit as a model point, or None when there is none usable."""
-    row = session.scalar(select(FitRow).where(FitRow.scheme_id == scheme.id, FitRow.test_pk.is_(None),
-                                              FitRow.is_default.is_(True)))
+    row = session.scalars(default_fit_of(scheme.id)).first()
     if row is None or row.status == "failed" or row.alpha is None or row.z_l is None:
         return None
     params = TwoZoneParams(row.alpha, row.beta, row.alpha1, row.beta1, row.f, row.z_l, scheme.dip_deg)
