@@ -1,14 +1,18 @@
 """Prefect 3 flows: the only module that imports Prefect.
 
 Tasks are thin adapters around the pipeline's functions: each opens the database by URL
-(so it can run in another process, e.g. on a Dask worker), does one step for one
-subject and records a ``run_step`` row. Incremental behaviour does not use Prefect's
-cache: the flow gets the run's plan (``pipeline.plan``, from content keys) and submits a
-task only for a planned step; the others are recorded skipped with the plan's reasons.
-A task still checks its own exact key (a test's file hash, a scheme's inputs hash, a
-grid's parameter and scene key, the report's content key) and may skip too. An empty plan
-never reaches this module: ``drawlab run`` records that run without Prefect.
-Retries are only on steps that do I/O on files (ingest, grid, report).
+(so it can run in another process, e.g. on a Dask worker), does its step and records a
+``run_step`` row per subject as it finishes it. Work that is cheap per subject but writes
+goes to one task, so no task waits on another's lock: one ingest task stores every
+planned test (each in its own transaction), one grid task writes every planned grid
+(computed in parallel threads). A fit is seconds of its own, so each scheme's analysis is
+a task. Incremental behaviour does not use Prefect's cache: the flow gets the run's plan
+(``pipeline.plan``, from content keys) and gives tasks only the planned subjects; the
+others are recorded skipped with the plan's reasons. A task still checks its own exact
+key (a test's file hash, a scheme's inputs hash, a grid's parameter and scene key, the
+report's content key) and may skip too. An empty plan never reaches this module:
+``drawlab run`` records that run without Prefect. Only steps that do I/O on files are
+tried again: each test and grid file inside its task, the report by Prefect's retries.
 
 Stopping (Ctrl-C, ``stop_on_ctrl_c``): ``pipeline.stopping.stop_tasks`` makes every
 running task of this process stop at its next Python instruction and every later SQL
@@ -215,21 +219,55 @@ def _record(db_url: str, run_id: int, outcome: StepOutcome) -> StepOutcome:
     return outcome
 
 
-@task(name="ingest", retries=2, retry_delay_seconds=1, task_run_name="ingest-{name}")
-def ingest_task(db_url: str, folder: str, replace: bool, name: str, run_id: int) -> StepOutcome:
-    from pipeline.ingest import ingest_paths
+INGEST_ATTEMPTS = 3  # a test whose storing fails for a moment (a locked database) is tried again
+INGEST_RETRY_S = 1.0
+
+
+def _ingest_status(status: str) -> str:
+    return {"stored": "ran", "replaced": "ran", "skipped": "skipped", "refused": "failed"}[status]
+
+
+@task(name="ingest", task_run_name="ingest-{n_tests}-tests")
+def ingest_task(db_url: str, folders: list[str], subjects: list[str], replace: bool, run_id: int,
+                n_tests: int = 0) -> list[StepOutcome]:
+    """Every planned test, one after the other, in one task: the one writer of the batch.
+
+    Each test is stored in its own transaction (``ingest_folder``) and its step recorded as
+    soon as it is done, so a stop keeps the tests finished before it. A test whose storing
+    raises is tried ``INGEST_ATTEMPTS`` times, then recorded failed, and the batch goes on.
+    """
+    from pipeline.db import session_factory
+    from pipeline.ingest import ingest_folder
 
     with stoppable():
         logger = get_run_logger()
-        t0 = time.perf_counter()
-        # a refusal is reported once, in the run's summary: here only in Prefect's log
-        outcomes = ingest_paths(_engine(db_url), [Path(folder)], replace=replace, echo=logger.info,
-                                echo_err=logger.info)
-        o = outcomes[0]
-        status = {"stored": "ran", "replaced": "ran", "skipped": "skipped", "refused": "failed"}[o.status]
-        reason = "already stored with identical content" if status == "skipped" else o.message
-        return _record(db_url, run_id, StepOutcome("ingest", o.test_id or name, status, reason,
-                                                   time.perf_counter() - t0))
+        steps: list[StepOutcome] = []
+        with session_factory(_engine(db_url))() as session:
+            for folder, subject in zip(folders, subjects):
+                t0 = time.perf_counter()
+                for attempt in range(1, INGEST_ATTEMPTS + 1):
+                    try:
+                        o = ingest_folder(session, Path(folder), replace=replace)
+                        break
+                    except Exception as exc:  # refusals are outcomes: this is the database or the disk
+                        if attempt == INGEST_ATTEMPTS:
+                            o = None
+                            reason = f"{type(exc).__name__}: {exc}"
+                        else:
+                            time.sleep(INGEST_RETRY_S)
+                if o is None:
+                    step = StepOutcome("ingest", subject, "failed", reason, time.perf_counter() - t0)
+                else:  # a refusal is reported once, in the run's summary: here only in Prefect's log
+                    logger.info(o.message)
+                    for line in o.warnings:
+                        logger.info(line)
+                    status = _ingest_status(o.status)
+                    step = StepOutcome("ingest", o.test_id or subject, status,
+                                       "already stored with identical content" if status == "skipped" else o.message,
+                                       time.perf_counter() - t0)
+                steps.append(_record(db_url, run_id, step))
+                _progress("ingest", len(steps), len(folders), step)
+        return steps
 
 
 def fit_step(label: str, outcome) -> StepOutcome:
@@ -269,20 +307,23 @@ def analyse_task(db_url: str, scheme_id: int, label: str, unit: str, force: bool
         return [_record(db_url, run_id, s) for s in steps]
 
 
-@task(name="grid", retries=2, retry_delay_seconds=1, task_run_name="grid-{label}")
-def grid_task(db_url: str, scheme_id: int, label: str, out: str, run_id: int) -> StepOutcome:
-    from pipeline.gridstore import write_scheme_grid
+@task(name="grid", task_run_name="grids-{n_schemes}-schemes")
+def grid_task(db_url: str, schemes: list[tuple[int, str]], out: str, run_id: int,
+              n_schemes: int = 0) -> list[StepOutcome]:
+    """The default grids of ``schemes`` ((id, label) pairs): computed in parallel threads and
+    written by this task alone (``gridstore.write_grids``), a step recorded per scheme."""
+    from pipeline.gridstore import write_grids
 
     with stoppable():
-        t0 = time.perf_counter()
-        try:
-            g = write_scheme_grid(_engine(db_url), scheme_id, Path(out) / "grids")
-        except PermissionError as exc:  # not transient: no retry, a clear failed step
-            return _record(db_url, run_id, StepOutcome("grid", label, "failed", f"cannot write: {exc}",
-                                                       time.perf_counter() - t0))
-        status = {"written": "ran", "unchanged": "skipped", "skipped-no-fit": "skipped"}.get(g.status, "failed")
-        get_run_logger().info(f"{label}: grid {g.status} ({g.reason})")
-        return _record(db_url, run_id, StepOutcome("grid", label, status, g.reason, time.perf_counter() - t0))
+        logger = get_run_logger()
+        steps: list[StepOutcome] = []
+        labels = dict(schemes)
+        for g in write_grids(_engine(db_url), list(labels), Path(out) / "grids"):
+            status = {"written": "ran", "unchanged": "skipped", "skipped-no-fit": "skipped"}.get(g.status, "failed")
+            logger.info(f"{g.label}: grid {g.status} ({g.reason})")
+            steps.append(_record(db_url, run_id, StepOutcome("grid", g.label, status, g.reason, g.seconds)))
+            _progress("grid", len(steps), len(schemes), steps[-1])
+        return steps
 
 
 @task(name="report", retries=2, retry_delay_seconds=1)
@@ -316,6 +357,20 @@ def _outcome_of(future, step: str, subject: str, db_url: str, run_id: int):
             return _record(db_url, run_id, failure)
         except Exception:  # the database itself is what failed: the summary still says so
             return failure
+
+
+def _outcomes_of(future, step: str, subject: str, db_url: str, run_id: int, total: int) -> list[StepOutcome]:
+    """The steps of a task that does many subjects; one failed step if the task itself raised.
+
+    Progress was said by the task as each subject finished when it ran in this process; a
+    task run elsewhere (a Dask worker) is said here, at its end.
+    """
+    result = _outcome_of(future, step, subject, db_url, run_id)
+    outcomes = result if isinstance(result, list) else [result]
+    for done, outcome in enumerate(outcomes, start=1):
+        if outcome.process != os.getpid() or not isinstance(result, list):
+            _progress(step, done, max(total, len(outcomes)), outcome)
+    return outcomes
 
 
 def _recorded_skips(db_url: str, run_id: int, planned_skips) -> list[StepOutcome]:
@@ -357,11 +412,10 @@ def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False,
     logger.info(f"run {run_id}: data {data}, output {out}; {len(the_plan.todo)} steps planned")
     steps: list[StepOutcome] = _recorded_skips(db_url, run_id, [s for s in the_plan.skipped if s.step == "ingest"])
     planned = the_plan.planned("ingest")
-    futures = {ingest_task.submit(db_url, s.folder, replace, s.subject, run_id): s.subject for s in planned}
-    for done, fut in enumerate(as_completed(list(futures)), start=1):
-        steps.append(_outcome_of(fut, "ingest", futures[fut], db_url, run_id))
-        _progress("ingest", done, len(futures), steps[-1])
-    if planned:  # the stored tests changed: plan the schemes (and what follows) again
+    if planned:
+        future = ingest_task.submit(db_url, [s.folder for s in planned], [s.subject for s in planned], replace,
+                                    run_id, n_tests=len(planned))
+        steps += _outcomes_of(future, "ingest", "all tests", db_url, run_id, len(planned))  # the stored tests changed: plan the schemes (and what follows) again
         the_plan = make_plan(db_url, None, Path(out), **options)
 
     steps += _recorded_skips(db_url, run_id, [s for s in the_plan.skipped if s.step in ("fit", "contour", "grid")])
@@ -369,19 +423,17 @@ def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False,
     grids_due = {s.scheme_id: s.subject for s in the_plan.planned("grid")}
     analyses = {analyse_task.submit(db_url, sid, label, unit, force, run_id, laws): (sid, label)
                 for sid, label in fits.items()}
-    later = {grid_task.submit(db_url, sid, label, out, run_id): label  # fit unchanged, file to be checked
-             for sid, label in grids_due.items() if sid not in fits}
     for done, fut in enumerate(as_completed(list(analyses)), start=1):
         sid, label = analyses[fut]
         result = _outcome_of(fut, "fit", label, db_url, run_id)
         outcomes = result if isinstance(result, list) else [result]
         steps.extend(outcomes)
         _progress("fit", done, len(analyses), outcomes[0])
-        if sid in grids_due and outcomes[0].status != "failed":
-            later[grid_task.submit(db_url, sid, label, out, run_id)] = label
-    for done, fut in enumerate(as_completed(list(later)), start=1):
-        steps.append(_outcome_of(fut, "grid", later[fut], db_url, run_id))
-        _progress("grid", done, len(later), steps[-1])
+        if outcomes[0].status == "failed":
+            grids_due.pop(sid, None)
+    if grids_due:  # grids take milliseconds: one task after the fits, one writer
+        future = grid_task.submit(db_url, list(grids_due.items()), out, run_id, n_schemes=len(grids_due))
+        steps += _outcomes_of(future, "grid", "all schemes", db_url, run_id, len(grids_due))
     if report:
         changed = any(s.status != "skipped" for s in steps)
         if the_plan.planned("report") or changed:

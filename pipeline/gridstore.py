@@ -2,11 +2,12 @@
 
 The database side of ``pipeline.grids``: ``read_scheme_inputs`` reads a scheme's default
 pooled fit, its experimental IEZ points and its tests' content hashes (from an Engine or
-a Session, never committing); ``write_scheme_grid`` computes and writes one file unless
-the file on disk was made from the same inputs and scene (compared through the global
-attributes ``parameters_sha256`` and ``scene_key`` before anything is computed; an
-unchanged file is not opened for writing, so its mtime and inode stay).
-``write_default_grids`` does every scheme; ``grid_command`` is the ``drawlab grid`` body.
+a Session, never committing); ``write_grids`` computes and writes the files of many
+schemes (computed in parallel threads, written by one writer) unless the file on disk was
+made from the same inputs and scene (compared through the global attributes
+``parameters_sha256`` and ``scene_key`` before anything is computed; an unchanged file is
+not opened for writing, so its mtime and inode stay). ``write_scheme_grid`` does one
+scheme, ``write_default_grids`` every scheme; ``grid_command`` is the ``drawlab grid`` body.
 Lengths in the files are in the fit's length unit (the database stores m).
 """
 
@@ -15,11 +16,13 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
+import os
 import re
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -298,56 +301,140 @@ def write_grid_if_changed(inputs: SchemeGridInputs, scene: Scene, path: Path, *,
     return "written"
 
 
+def _outcome(inputs: SchemeGridInputs, status: str, path: Path | None, seconds: float, reason: str,
+             work: GridCounters | None = None) -> GridOutcome:
+    return GridOutcome(inputs.label, inputs.dip_deg, inputs.ore_width_m, status, path, seconds, reason, work)
+
+
+def _without_fit(inputs: SchemeGridInputs, t0: float) -> GridOutcome:
+    reason = "no default fit" if inputs.fit_status is None else f"default fit {inputs.fit_status}"
+    return _outcome(inputs, "skipped-no-fit", None, time.perf_counter() - t0, reason)
+
+
+def _computed(inputs: SchemeGridInputs, scene: Scene) -> tuple[xr.Dataset, GridCounters, float]:
+    """A worker thread's part: the dataset, its work counters and the seconds it took."""
+    from pipeline.stopping import stoppable
+
+    with stoppable():  # a Ctrl-C stops the computing threads as well as the writer
+        t0 = time.perf_counter()
+        work = GridCounters()
+        return scheme_dataset(inputs, scene, work), work, time.perf_counter() - t0
+
+
+WRITE_ATTEMPTS = 3  # a file that cannot be written for a moment (a reader holding it) is tried again
+WRITE_RETRY_S = 1.0
+
+
+def _write_with_retries(ds: xr.Dataset, path: Path) -> None:
+    for attempt in range(1, WRITE_ATTEMPTS + 1):
+        try:
+            write_grid(ds, path)
+            return
+        except PermissionError:  # not transient
+            raise
+        except OSError:
+            if attempt == WRITE_ATTEMPTS:
+                raise
+            time.sleep(WRITE_RETRY_S)
+
+
+def write_grids(bind: Engine | Session, scheme_ids: Iterable[int], grids_dir: Path | str, *,
+                scene_file: Path | None = None, scene_overrides: dict | None = None, force: bool = False,
+                workers: int | None = None) -> Iterator[GridOutcome]:
+    """The grid files of ``scheme_ids`` in ``grids_dir``; yields one outcome per scheme, in order.
+
+    The inputs are read in one session first. Grids whose file holds the same inputs and
+    scene are "unchanged" (nothing computed, the file untouched); schemes without a usable
+    default fit "skipped-no-fit". The others are computed in ``workers`` threads (default:
+    one per core, at most 4), holding no lock, and written here, one at a time: this
+    generator is the only writer. A scheme whose computation or file fails is "failed" with
+    its reason and the others go on. A SceneError (an unusable scene) is raised before
+    anything is computed. The file names are ``grid_path``'s, with the scene's name when a
+    scene file or overrides are given.
+    """
+    name = scene_name(scene_file, scene_overrides)
+    with _session(bind) as session:
+        all_inputs = [read_scheme_inputs(session, i) for i in scheme_ids]
+    decided: list[GridOutcome | tuple[SchemeGridInputs, Scene, Path]] = []
+    for inputs in all_inputs:  # every scene checked before anything is computed
+        t0 = time.perf_counter()
+        if inputs.params is None:
+            decided.append(_without_fit(inputs, t0))
+            continue
+        scene = scene_for(inputs, scene_file, scene_overrides)
+        path = Path(grids_dir) / grid_path(".", inputs.dip_deg, inputs.ore_width_m, name).relative_to("grids")
+        if not force and stored_keys(path) == (inputs.parameters_sha256(), scene.key(), grid_code_version()):
+            decided.append(_outcome(inputs, "unchanged", path, time.perf_counter() - t0,
+                                    "fit parameters and scene unchanged", GridCounters()))
+        else:
+            decided.append((inputs, scene, path))
+    jobs = [d for d in decided if isinstance(d, tuple)]
+    n_threads = max(1, min(len(jobs), workers or min(os.cpu_count() or 1, 4)))
+    with ThreadPoolExecutor(n_threads, thread_name_prefix="drawlab-grid") as pool:
+        pending = {id(d): pool.submit(_computed, d[0], d[1]) for d in jobs}
+        try:
+            for d in decided:
+                if not isinstance(d, tuple):
+                    yield d
+                    continue
+                inputs, scene, path = d
+                try:
+                    ds, work, seconds = pending[id(d)].result()
+                    t0 = time.perf_counter()
+                    _write_with_retries(ds, path)
+                    seconds += time.perf_counter() - t0
+                except Exception as exc:  # one scheme's failure must not stop the others
+                    why = f"cannot write: {exc}" if isinstance(exc, PermissionError) else f"{type(exc).__name__}: {exc}"
+                    yield _outcome(inputs, "failed", path, 0.0, why)
+                    continue
+                yield _outcome(inputs, "written", path, seconds,
+                               f"{scene.z_count} x {scene.x_count} grid ({inputs.length_unit}) written to {path.name}",
+                               work)
+        finally:  # stopped or abandoned: nothing more is computed
+            for future in pending.values():
+                future.cancel()
+
+
 def write_scheme_grid(bind: Engine | Session, scheme_id: int, grids_dir: Path | str, *,
                       scene_file: Path | None = None, scene_overrides: dict | None = None,
                       force: bool = False) -> GridOutcome:
-    """One scheme's grid file in ``grids_dir`` (named by ``grid_path``, with the scene's
-    name when a scene file or overrides are given), unless unchanged.
+    """One scheme's grid file in ``grids_dir`` (``write_grids`` for one scheme).
 
     Status "written", "unchanged" (nothing computed) or "skipped-no-fit"; raises
-    SceneError for an unusable scene and whatever the computation raises.
+    SceneError for an unusable scene and, unlike ``write_grids``, whatever the computation
+    or the file raises.
     """
     t0 = time.perf_counter()
     inputs = read_scheme_inputs(bind, scheme_id)
     if inputs.params is None:
-        reason = "no default fit" if inputs.fit_status is None else f"default fit {inputs.fit_status}"
-        return GridOutcome(inputs.label, inputs.dip_deg, inputs.ore_width_m, "skipped-no-fit", None,
-                           time.perf_counter() - t0, reason)
+        return _without_fit(inputs, t0)
     scene = scene_for(inputs, scene_file, scene_overrides)
-    name = scene_name(scene_file, scene_overrides)
-    path = Path(grids_dir) / grid_path(".", inputs.dip_deg, inputs.ore_width_m, name).relative_to("grids")
+    path = Path(grids_dir) / grid_path(".", inputs.dip_deg, inputs.ore_width_m,
+                                       scene_name(scene_file, scene_overrides)).relative_to("grids")
     work = GridCounters()
     status = write_grid_if_changed(inputs, scene, path, force=force, counters=work)
     reason = (f"{scene.z_count} x {scene.x_count} grid ({inputs.length_unit}) written to {path.name}"
               if status == "written" else "fit parameters and scene unchanged")
-    return GridOutcome(inputs.label, inputs.dip_deg, inputs.ore_width_m, status, path, time.perf_counter() - t0,
-                       reason, work)
+    return _outcome(inputs, status, path, time.perf_counter() - t0, reason, work)
 
 
 def write_default_grids(engine: Engine | Session, out_dir: Path | str, echo: Callable[[str], object] = print, *,
                         scene_file: Path | None = None, scene_overrides: dict | None = None,
                         labels: list[str] | None = None, force: bool = False) -> list[GridOutcome]:
-    """One grid per scheme under ``out_dir/grids``; schemes without a usable fit are skipped.
+    """One grid per scheme under ``out_dir/grids`` (``write_grids``), steepest and widest first.
 
     The scene is each scheme's ``default_scene``, with the keys of ``scene_file`` and then
     ``scene_overrides`` (Scene field names; None values ignored) replacing its own.
     ``labels`` restricts the schemes (``D55-W40`` style). A scheme whose grid fails is
     reported as "failed" and the others go on; a SceneError is raised.
     """
-    outcomes = []
     with _session(engine) as session:
-        chosen = [(i.scheme_id, i) for i in read_all_inputs(session) if labels is None or i.label in labels]
-    for scheme_id, inputs in chosen:
-        t0 = time.perf_counter()
-        try:
-            outcome = write_scheme_grid(engine, scheme_id, Path(out_dir) / "grids", scene_file=scene_file,
-                                        scene_overrides=scene_overrides, force=force)
-        except SceneError:
-            raise
-        except Exception as exc:  # one scheme's failure must not stop the others
-            outcome = GridOutcome(inputs.label, inputs.dip_deg, inputs.ore_width_m, "failed",
-                                  grid_path(out_dir, inputs.dip_deg, inputs.ore_width_m), time.perf_counter() - t0,
-                                  f"{type(exc).__name__}: {exc}")
+        schemes = session.execute(select(Scheme.id, Scheme.dip_deg, Scheme.ore_width_m)
+                                  .order_by(Scheme.dip_deg.desc(), Scheme.ore_width_m.desc())).all()
+    chosen = [i for i, dip, width in schemes if labels is None or scheme_label(dip, width) in labels]
+    outcomes = []
+    for outcome in write_grids(engine, chosen, Path(out_dir) / "grids", scene_file=scene_file,
+                               scene_overrides=scene_overrides, force=force):
         outcomes.append(outcome)
         echo(f"{outcome.label}: {outcome.status} ({outcome.reason}, {outcome.seconds:.2f} s)")
     return outcomes

@@ -323,7 +323,7 @@ def test_a_task_that_raises_is_a_recorded_failed_step_and_the_run_completed_with
     def broken(*_args, **_kw):
         raise RuntimeError("injected: grid writer broke")
 
-    monkeypatch.setattr(gridstore, "write_scheme_grid", broken)
+    monkeypatch.setattr(gridstore, "write_grid", broken)
     result, db_url = run(batch, tmp_path, grids=True)
     assert counts(result, "grid") == {"ran": 0, "skipped": 0, "failed": 2}
     assert result["status"] == "completed_with_failures"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import json
 import os
@@ -425,3 +426,43 @@ def test_a_scene_grid_has_its_own_name_and_the_run_never_replaces_it(db, tmp_pat
     bad.write_text('name = "../up"\n')
     with pytest.raises(SceneError, match="bad.toml: name must be"):
         write_scheme_grid(db, fitted, tmp_path / "grids", scene_file=bad)
+
+
+def test_write_grids_computes_in_worker_threads_writes_in_the_caller_and_a_failure_stops_no_other(
+        db, tmp_path, monkeypatch):
+    import threading
+
+    import pipeline.gridstore as gridstore
+
+    first, second = (i.scheme_id for i in read_all_inputs(db))
+    computed_in, written_in = [], []
+    real_inputs = gridstore.read_scheme_inputs
+    real_dataset, real_write = gridstore.scheme_dataset, gridstore.write_grid
+
+    def inputs_of(bind, scheme_id):  # the second scheme as fitted as the first (its own label and file)
+        if scheme_id == second:
+            return dataclasses.replace(real_inputs(bind, first), scheme_id=second, dip_deg=40.0, ore_width_m=0.3)
+        return real_inputs(bind, scheme_id)
+
+    def dataset(inputs, scene, counters=None):
+        computed_in.append(threading.current_thread().name)
+        if inputs.scheme_id == first:
+            raise RuntimeError("injected: this grid broke")
+        return real_dataset(inputs, scene, counters)
+
+    def write(ds, path):
+        written_in.append(threading.current_thread().name)
+        return real_write(ds, path)
+
+    monkeypatch.setattr(gridstore, "read_scheme_inputs", inputs_of)
+    monkeypatch.setattr(gridstore, "scheme_dataset", dataset)
+    monkeypatch.setattr(gridstore, "write_grid", write)
+    outcomes = list(gridstore.write_grids(db, [first, second], tmp_path / "grids", workers=2))
+    assert [(o.label, o.status) for o in outcomes] == [("D55-W40", "failed"), ("D40-W30", "written")]
+    assert outcomes[0].reason == "RuntimeError: injected: this grid broke" and not outcomes[0].path.exists()
+    assert outcomes[1].path.is_file()
+    assert len(computed_in) == 2 and all(name.startswith("drawlab-grid") for name in computed_in)
+    assert written_in == [threading.current_thread().name]  # the one writer: the caller
+
+    again = list(gridstore.write_grids(db, [first, second], tmp_path / "grids"))
+    assert [o.status for o in again] == ["failed", "unchanged"] and len(computed_in) == 3
