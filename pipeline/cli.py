@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
@@ -313,7 +314,10 @@ def run(
         # the temporary server may log a cancelled event flush as it stops at exit: a
         # shutdown race inside Prefect that loses nothing of ours; --verbose shows it
         os.environ.setdefault("PREFECT_LOGGING_SERVER_LEVEL", "CRITICAL")
-    typer.echo(f"prefect: {'server ' + server if server else 'temporary local server (none running: see drawlab server)'}")
+    from pipeline.warmrun import CHILD_ENV
+
+    warm_note = " (warm runner: drawlab server)" if os.environ.get(CHILD_ENV) else ""
+    typer.echo(f"prefect: {'server ' + server + warm_note if server else 'temporary local server (none running: see drawlab server)'}")
     from pipeline import flows
 
     flow_fn = flows.drawlab_run
@@ -332,7 +336,10 @@ def run(
         finally:
             flows.PROGRESS_HOOKS.remove(progress)
     flows.close_engines()  # the database file alone now holds everything
-    raise typer.Exit(_report_run(url, result))
+    code = _report_run(url, result)
+    flows.drain_prefect_workers()  # the last logs and events are with the server now
+    _EXIT_AT_ONCE.append(code)
+    raise typer.Exit(code)
 
 
 def _report_run(url: str, result: dict) -> int:
@@ -637,6 +644,7 @@ def server_start(
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(1) from None
     typer.echo(("started: " if started else "already running: ") + state.describe())
+    typer.echo(_runner_line())
 
 
 @server_app.command("stop")
@@ -665,6 +673,15 @@ def server_status() -> None:
         typer.echo(f"not answering: pid {state.pid} at {state.api_url} (starting, or stuck: drawlab server stop)")
         raise typer.Exit(3)
     typer.echo(state.describe())
+    typer.echo(_runner_line())
+
+
+def _runner_line() -> str:
+    from pipeline.localserver import runner_pid
+
+    pid = runner_pid()
+    return (f"warm runner: pid {pid} (drawlab run starts there, without seconds of imports)" if pid else
+            "warm runner: not running (drawlab server start starts it; runs still use the server)")
 
 
 @app.command()
@@ -812,6 +829,13 @@ def _unreachable(err: Exception):
     return UserError(f"cannot connect to the database given by --db or $DRAWLAB_DB: {reason}")
 
 
+#: Set by ``run`` once a flow's results are written and reported: ``entry`` then ends the
+#: process at once. Prefect, SciPy, xarray and matplotlib loaded make the interpreter's own
+#: teardown take 1-3 s, for nothing (the database is closed, files are renamed into place,
+#: the server has every log line and event).
+_EXIT_AT_ONCE: list[int] = []
+
+
 def entry() -> None:
     """The ``drawlab`` console script: ``app`` behind the error boundary.
 
@@ -821,8 +845,20 @@ def entry() -> None:
     """
     from pipeline.errors import USER_ERROR_EXIT, UserError, missing_extra, unwritable
 
+    if sys.argv[1:2] == ["run"]:  # `drawlab server start`'s warm runner, when it can serve this run
+        from pipeline.localserver import home
+        from pipeline.warmrun import delegate
+
+        if (code := delegate(sys.argv[1:], home())) is not None:
+            sys.exit(code)
     try:
         app()
+    except SystemExit:
+        if _EXIT_AT_ONCE:  # a run that used Prefect: all written, closed and sent; skip seconds of teardown
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(_EXIT_AT_ONCE[-1])
+        raise
     except UserError as err:
         problem = err
     except ImportError as err:

@@ -494,11 +494,12 @@ def temporary_server() -> Iterator[str]:
         with temporary_settings(updates={PREFECT_API_URL: server.api_url}):
             yield server.api_url
     finally:
-        _drain_prefect_workers()  # send the last logs and events while the server still listens
+        drain_prefect_workers()  # send the last logs and events while the server still listens
         server.stop()
 
 
-def _drain_prefect_workers(timeout_s: float = 5.0) -> None:
+def drain_prefect_workers(timeout_s: float = 5.0) -> None:
+    """Send Prefect's pending log lines and events to the API now (not at the process's exit)."""
     from prefect.events.worker import EventsWorker
     from prefect.logging.handlers import APILogWorker
 

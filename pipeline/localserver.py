@@ -6,7 +6,9 @@ many times a day, `drawlab server start` keeps one running in the background ins
 bound to 127.0.0.1, in a session of its own (a Ctrl-C in the terminal does not reach it),
 with its state (Prefect's database, ``server.json``, ``server.log``) under the user's
 data folder. `drawlab run` uses it when it answers; when it is gone, the temporary server
-is the fallback, never an error. No Prefect import here: the server is a subprocess.
+is the fallback, never an error. Beside it runs the warm runner (``pipeline.warmrun``),
+which spares each run its seconds of imports. No Prefect import here: the server and the
+runner are subprocesses.
 """
 
 from __future__ import annotations
@@ -122,9 +124,11 @@ def _free_port(preferred: int) -> int:
 
 
 def start(port: int | None = None, timeout_s: float = START_TIMEOUT_S) -> tuple[ServerState, bool]:
-    """Start the server unless it is up; (its state, whether it was started now)."""
+    """Start the server unless it is up, and the warm runner beside it (``pipeline.warmrun``)
+    unless one of this code is up; (the server's state, whether it was started now)."""
     state = read_state()
     if state is not None:
+        start_runner(state.api_url)
         return state, False
     folder = home()
     folder.mkdir(parents=True, exist_ok=True)
@@ -150,7 +154,75 @@ def start(port: int | None = None, timeout_s: float = START_TIMEOUT_S) -> tuple[
     state = ServerState(pid=proc.pid, port=port, api_url=api_url, prefect_version=_prefect_version(),
                         python=sys.executable, started_at=time.time())
     write_atomic(folder / STATE_FILE, json.dumps(asdict(state), indent=1) + "\n")
+    start_runner(api_url)
     return state, True
+
+
+RUNNER_START_TIMEOUT_S = 60.0  # its imports: seconds on a busy machine
+
+
+def runner_pid() -> int | None:
+    """The warm runner's pid when it is up and serves this code (a stale record: None)."""
+    from pipeline import warmrun
+
+    try:
+        state = json.loads((home() / warmrun.STATE_FILE).read_text(encoding="utf-8"))
+        pid = int(state["pid"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if not process_alive(pid):
+        (home() / warmrun.STATE_FILE).unlink(missing_ok=True)
+        return None
+    return pid if state.get("key") == warmrun.code_key() else None
+
+
+def start_runner(api_url: str, timeout_s: float = RUNNER_START_TIMEOUT_S) -> int | None:
+    """Start the warm runner unless one of this code is up (one of older code is stopped
+    first); its pid, or None when it did not come up (then runs are simply not warm)."""
+    from pipeline import warmrun
+
+    if (pid := runner_pid()) is not None:
+        return pid
+    stop_runner()
+    folder = home()
+    env = {k: v for k, v in os.environ.items() if k not in (warmrun.CHILD_ENV, "PREFECT_API_URL")}
+    env = {**warmrun.RUN_PREFECT_ENV, **env, "PREFECT_API_URL": api_url}
+    with open(folder / LOG_FILE, "ab") as log:
+        proc = subprocess.Popen([sys.executable, "-m", "pipeline.warmrun", str(folder), api_url],
+                                stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                start_new_session=True)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        if runner_pid() == proc.pid:
+            return proc.pid
+        time.sleep(0.1)
+    if proc.poll() is None:
+        _stop_pid(proc.pid)
+    return None
+
+
+def stop_runner() -> None:
+    """Stop the warm runner, if any (its running children are told to stop and record it)."""
+    from pipeline import warmrun
+
+    path = home() / warmrun.STATE_FILE
+    try:
+        pid = int(json.loads(path.read_text(encoding="utf-8"))["pid"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return
+    if _is_runner_process(pid):
+        _stop_pid(pid, timeout_s=warmrun.STOP_WAIT_S + 5.0)
+    path.unlink(missing_ok=True)
+    (home() / warmrun.SOCKET_FILE).unlink(missing_ok=True)
+
+
+def _is_runner_process(pid: int) -> bool:
+    if not process_alive(pid):
+        return False
+    try:
+        return b"pipeline.warmrun" in Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return not Path("/proc/self").exists()
 
 
 def _stop_pid(pid: int, timeout_s: float = STOP_TIMEOUT_S) -> None:
@@ -170,6 +242,7 @@ def _stop_pid(pid: int, timeout_s: float = STOP_TIMEOUT_S) -> None:
 
 def stop() -> ServerState | None:
     """Stop the recorded server; the state it had, None when none was running."""
+    stop_runner()
     state = read_state()
     if state is None:
         return None

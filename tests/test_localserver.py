@@ -83,3 +83,87 @@ def test_start_run_against_it_and_stop(server_home, tmp_path):
     # gone: the next run falls back to a temporary server, no error
     fallback = drawlab("run", "--data", "data", "--db", "r.db", "--out", "out", "--force", cwd=tmp_path)
     assert fallback.returncode == 0 and "temporary local server" in fallback.stdout, fallback.stderr
+
+
+def latest_run(db: Path) -> tuple:
+    import sqlite3
+
+    with sqlite3.connect(db) as c:
+        return c.execute("SELECT run_id, status, pid FROM pipeline_run ORDER BY run_id DESC LIMIT 1").fetchone()
+
+
+def wait_for(predicate, timeout_s: float) -> bool:
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.2)
+    return predicate()
+
+
+def running_client(*args, cwd: Path) -> subprocess.Popen:
+    """A `drawlab run` whose stdout is read until the run itself has started (its Prefect line)."""
+    env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
+    proc = subprocess.Popen([DRAWLAB, "run", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=cwd, env=env)
+    for line in proc.stdout:
+        if line.startswith("prefect:"):
+            assert "(warm runner" in line, line
+            return proc
+    raise AssertionError(f"the run ended before it started: {proc.wait()} {proc.stderr.read()}")
+
+
+def test_the_warm_runner_serves_runs_passes_stops_on_and_steps_aside_for_other_code(server_home, tmp_path):
+    import signal
+
+    from pipeline import warmrun
+    from pipeline.tempfiles import process_alive
+
+    assert drawlab("server", "start", cwd=tmp_path).returncode == 0
+    runner = localserver.runner_pid()
+    assert runner is not None and (server_home / warmrun.SOCKET_FILE).exists()
+    assert f"warm runner: pid {runner}" in drawlab("server", "status", cwd=tmp_path).stdout
+    simulate_batch(tmp_path / "data", [table1_schemes()[i] for i in (0, 4)], repetitions=2, seed=3)
+    args = ("--data", "data", "--db", "r.db", "--out", "out")
+
+    done = drawlab("run", *args, cwd=tmp_path)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "(warm runner: drawlab server)" in done.stdout and "fit     2 ran" in done.stdout
+    run_id, status, pid = latest_run(tmp_path / "r.db")
+    assert status == "completed" and pid != runner and not process_alive(pid)  # a child of its own, gone
+    assert (tmp_path / "out" / "report" / "report.html").is_file()
+    noop = drawlab("run", *args, cwd=tmp_path)
+    assert noop.returncode == 0 and "prefect: not started" in noop.stdout and latest_run(tmp_path / "r.db")[0] == 2
+
+    bad = tmp_path / "bad"
+    simulate_batch(bad, [table1_schemes()[4]], repetitions=1, seed=5)
+    next(bad.glob("*/markers.csv")).write_text("this is not a marker file\n")
+    refused = drawlab("run", "--data", "bad", "--db", "bad.db", "--out", "badout", cwd=tmp_path)
+    assert refused.returncode == 1 and "(warm runner" in refused.stdout  # the exit status comes through
+
+    client = running_client(*args, "--force", cwd=tmp_path)  # Ctrl-C in the terminal: the client's SIGINT
+    assert wait_for(lambda: latest_run(tmp_path / "r.db")[:2] == (3, "running"), 60)
+    client.send_signal(signal.SIGINT)
+    assert client.wait(timeout=60) == 130
+    assert "recorded as interrupted" in client.stderr.read()  # the run's own words, on the client's terminal
+    _, status, pid = latest_run(tmp_path / "r.db")
+    assert status == "interrupted" and wait_for(lambda: not process_alive(pid), 10)
+
+    client = running_client(*args, "--force", cwd=tmp_path)  # the client killed: its run stops and says so
+    assert wait_for(lambda: latest_run(tmp_path / "r.db")[:2] == (4, "running"), 60)
+    client.kill()
+    client.wait()
+    assert wait_for(lambda: latest_run(tmp_path / "r.db")[1] == "interrupted"
+                    and latest_run(tmp_path / "r.db")[0] == 4, 60)
+    assert wait_for(lambda: not process_alive(latest_run(tmp_path / "r.db")[2]), 10)
+
+    state = json.loads((server_home / warmrun.STATE_FILE).read_text())
+    (server_home / warmrun.STATE_FILE).write_text(json.dumps({**state, "key": "other code"}))
+    plain = drawlab("run", *args, "--force", cwd=tmp_path)  # another code than the runner's: not delegated
+    assert plain.returncode == 0 and "(warm runner" not in plain.stdout and "prefect: server" in plain.stdout
+    assert latest_run(tmp_path / "r.db")[1] == "completed"
+
+    assert drawlab("server", "stop", cwd=tmp_path).returncode == 0
+    assert wait_for(lambda: not process_alive(runner), 10) and not (server_home / warmrun.SOCKET_FILE).exists()
