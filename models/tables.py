@@ -25,6 +25,7 @@ from sqlalchemy import (
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
 from models.base import Base
+from pipeline.scheme_names import scheme_label  # one definition, free of SQLAlchemy: re-exported
 
 #: Longest accepted ``test_id`` / ``marker_id`` (characters); the reader enforces it.
 ID_MAX_LENGTH = 100
@@ -38,11 +39,6 @@ WARNING_KINDS = ("none_drawn", "all_drawn", "step_mass", "outside_model", "incon
 def utc_now() -> dt.datetime:
     """The current time as an aware UTC datetime."""
     return dt.datetime.now(dt.UTC)
-
-
-def scheme_label(dip_deg: float, ore_width_m: float) -> str:
-    """A scheme's short name, as in the test ids: 'D55-W40' (dip in degrees, width in cm)."""
-    return f"D{dip_deg:g}-W{round(ore_width_m * 100, 6):g}"
 
 
 def _label_default(context) -> str:

@@ -156,6 +156,21 @@ def _absolute_url(url: str) -> str:
     return u.render_as_string(hide_password=False)
 
 
+def _run_url(db: str | None) -> str:
+    """``drawlab run``'s database URL, absolute: an existing SQLite file named plainly is taken
+    as it is, without SQLAlchemy (so ``run --plan`` starts quickly); anything else goes
+    through ``pipeline.db.resolve_url``, which checks it and says what is wrong."""
+    from pipeline.dbdefaults import sqlite_file_url
+    from pipeline.query import direct_sqlite_file
+
+    path = direct_sqlite_file(db)
+    if path is not None:  # as _absolute_url writes it: a relative path resolved, an absolute one kept
+        return sqlite_file_url(path if path.is_absolute() else path.resolve())
+    from pipeline import db as dbmod
+
+    return _absolute_url(dbmod.resolve_url(db))
+
+
 def _unwritable(folder: Path) -> str | None:
     """Why files cannot be written under ``folder`` (None if they can); creates it if missing."""
     import os
@@ -256,7 +271,6 @@ def run(
     started) or against the one PREFECT_API_URL names. Exit status 1 when any test was
     refused or any step failed.
     """
-    from pipeline import db as dbmod
     from pipeline.labformat import LENGTH_UNITS, find_test_folders  # the fit units too, without scipy
 
     if fit_unit not in LENGTH_UNITS:
@@ -270,7 +284,7 @@ def run(
         raise typer.Exit(2) from None
     if dask:
         from prefect_dask import DaskTaskRunner  # a missing extra is said before anything starts
-    url = _absolute_url(dbmod.resolve_url(db))
+    url = _run_url(db)
     if not data.is_dir():
         typer.echo(f"error: data folder {data} does not exist (looked for {data.resolve()}; give one with --data)",
                    err=True)
@@ -279,6 +293,7 @@ def run(
         typer.echo(f"error: no test folder found under {data.resolve()} (a test folder holds test.toml, "
                    "markers.csv and draws.csv)", err=True)
         raise typer.Exit(1)
+    from pipeline.dbread import shown_url
     from pipeline.plan import make_plan
 
     try:
@@ -288,14 +303,14 @@ def run(
         typer.echo("interrupted (Ctrl-C) while planning: nothing changed", err=True)
         raise typer.Exit(130) from None
     if show_plan:  # the make -n of drawlab: nothing written, not even the output folder
-        typer.echo(f"database: {dbmod.display_url(url)}; data: {data}; output: {out}")
+        typer.echo(f"database: {shown_url(url)}; data: {data}; output: {out}")
         typer.echo(plan.describe())
         raise typer.Exit(0)
     problem = _unwritable(out)
     if problem:
         typer.echo(f"error: output folder {out} {problem} (choose another with --out)", err=True)
         raise typer.Exit(2)
-    typer.echo(f"database: {dbmod.display_url(url)}; data: {data}; output: {out}")
+    typer.echo(f"database: {shown_url(url)}; data: {data}; output: {out}")
     if plan.empty:
         raise typer.Exit(_run_without_tasks(url, out.resolve(), plan))
     import contextlib

@@ -17,9 +17,10 @@ import tomllib
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
+if TYPE_CHECKING:  # numpy loads when a folder is read, not for the walk and hashes (`drawlab run --plan`)
+    import numpy as np
 
 TEST_FILE = "test.toml"
 MARKERS_FILE = "markers.csv"
@@ -188,6 +189,8 @@ def content_sha256(files: dict[str, bytes]) -> str:
 
 def read_test_folder(path: Path | str) -> TestRecord:
     """Read and validate one test folder; raise ``RecordError`` on the first problem."""
+    import numpy as np
+
     path = Path(path)
     files = {TEST_FILE: _read_bytes(path, TEST_FILE, None)}
     meta = _parse_test_toml(path, files[TEST_FILE])
@@ -486,6 +489,8 @@ class _Table:
         In a semicolon- or tab-separated file a decimal comma (``1,816``) is a decimal
         point; a value with more than one comma, or a comma and a point, stays refused.
         """
+        import numpy as np
+
         values = self.columns[name]
         joined = "".join(values)
         if "," in joined and self.delimiter != ",":
@@ -662,6 +667,8 @@ def _header_problem(
 
 def _parse_draws(path: Path, data: bytes, test_id: str, mass_divisor: float) -> dict[str, Any]:
     """draws.csv: masses (kg) ordered by step; steps must be exactly 1..n."""
+    import numpy as np
+
     table = _read_table(path, DRAWS_FILE, data, test_id, DRAW_COLUMNS)
     mass = table.floats("mass", mass_divisor)
     not_positive = np.flatnonzero(mass <= 0)
@@ -704,6 +711,8 @@ def _parse_markers(
     path: Path, data: bytes, test_id: str, length_divisor: float, n_steps: int
 ) -> dict[str, Any]:
     """markers.csv: ids, positions (m, z0 > 0) and discharge steps (None: not drawn)."""
+    import numpy as np
+
     table = _read_table(path, MARKERS_FILE, data, test_id, MARKER_COLUMNS)
     ids = table.columns["marker_id"]
     joined = "".join(ids)

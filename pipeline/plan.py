@@ -11,8 +11,12 @@ planned: its task then checks its exact key (the grid's parameter and scene key,
 report's content key) and may still skip. Reading a grid's exact key needs netCDF and the
 grid modules (seconds of imports), which is why the plan keeps its own record instead.
 
-Reads keys, never marker rows; imports neither Prefect nor matplotlib, xarray or scipy,
-and writes nothing (``remember_verified`` is called by the run, not by the plan).
+Reads keys, never marker rows, through ``pipeline.dbread``'s two-method interface: on a
+SQLite file the standard library's sqlite3 (no SQLAlchemy import, so ``drawlab run --plan``
+starts quickly), elsewhere a SQLAlchemy session; every function here that reads takes a
+Session or such a Reader. Imports neither Prefect, SQLAlchemy (on a SQLite file), Alembic
+nor matplotlib, xarray or scipy, and writes nothing (``remember_verified`` is called by
+the run, not by the plan).
 """
 
 from __future__ import annotations
@@ -24,13 +28,15 @@ import re
 import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from sqlalchemy import inspect, text
-from sqlalchemy.orm import Session
-
+from pipeline.dbread import Reader, open_reader, reader_of, shown_url
 from pipeline.labformat import TEST_FILE, TEST_FILES, RecordError, content_sha256, decode_text, find_test_folders
-from models.tables import scheme_label
 from pipeline.provenance import GRID_SOURCES, code_version, combined_sha256, report_sources, scheme_inputs_sha256
+from pipeline.scheme_names import scheme_label
+
+if TYPE_CHECKING:  # SQLAlchemy loads only off the sqlite3 route (0.3 s of imports)
+    from sqlalchemy.orm import Session
 
 _PACKAGE = Path(__file__).resolve().parent
 VERIFIED_FILE = ".drawlab_verified.json"  # in OUT: keys of the grid and report files a run checked
@@ -135,35 +141,36 @@ def _version_of(dist: str) -> str:
         return "-"
 
 
-def grid_verify_key(session: Session, scheme_id: int, path: Path) -> str:
+def grid_verify_key(session: Session | Reader, scheme_id: int, path: Path) -> str:
     """What a default grid file is made from, cheaply: the scheme's default pooled fit row,
     its tests, the computing and grid code, and the file itself (size, mtime)."""
-    fit = session.execute(text(
-        "SELECT id, created_at, status FROM fit_result WHERE scheme_id = :s AND test_pk IS NULL AND is_default "
-        "ORDER BY id LIMIT 1"), {"s": scheme_id}).one_or_none()
-    tests = session.execute(text("SELECT test_id, content_sha256 FROM test WHERE scheme_id = :s ORDER BY test_id"),
-                            {"s": scheme_id}).all()
+    db = reader_of(session)
+    fits = db.rows("SELECT id, created_at, status FROM fit_result WHERE scheme_id = :s AND test_pk IS NULL "
+                   "AND is_default ORDER BY id LIMIT 1", {"s": scheme_id})
+    fit = fits[0] if fits else None
+    tests = db.rows("SELECT test_id, content_sha256 FROM test WHERE scheme_id = :s ORDER BY test_id", {"s": scheme_id})
     code = _files_digest(_PACKAGE / n for n in GRID_SOURCES)
     return combined_sha256(code_version(), code, str(fit), *(f"{t}:{h}" for t, h in tests), _stat(path))
 
 
-def report_verify_key(session: Session, out: Path, database: str) -> str:
+def report_verify_key(session: Session | Reader, out: Path, database: str) -> str:
     """What the report is made from, cheaply: its code, the stored rows it reads (by id and
-    time), the grid files and the report's own files (size, mtime)."""
+    time), the grid files and the report's own files (size, mtime). ``database``: the
+    database's URL as ``pipeline.db.display_url`` shows it."""
+    db = reader_of(session)
     code = _files_digest(report_sources())
     tables = ["test", "scheme", "fit_result", "iez_boundary_point", "iez_comparison", "suspect_marker_row",
               "refused_input", "ingest_warning", "law_fit", "heldout_check", "marker_residual_row",
               "forecast_result", "forecast_point", "design_prediction_row"]  # every table a report section reads
-    present = set(inspect(session.connection()).get_table_names())
+    present = db.tables()
     parts = [code, _version_of("matplotlib"), _version_of("jinja2"), database]
     for table in tables:
         if table in present:  # a count and the largest id: any insert or delete changes one of them
-            parts.append(f"{table}:{session.execute(text(f'SELECT COUNT(*), MAX(id) FROM {table}')).one()}")
-    if "test" in present:
-        parts.extend(f"{r}" for r in session.execute(text(
-            "SELECT id, test_id, content_sha256, stale FROM test ORDER BY id")))
+            parts.append(f"{table}:{db.rows(f'SELECT COUNT(*), MAX(id) FROM {table}')[0]}")
+    if "test" in present:  # rows as tuples: the text a SQLAlchemy Row gives too
+        parts.extend(f"{r}" for r in db.rows("SELECT id, test_id, content_sha256, stale FROM test ORDER BY id"))
     if "fit_result" in present:
-        parts.extend(f"{r}" for r in session.execute(text("SELECT id, created_at FROM fit_result ORDER BY id")))
+        parts.extend(f"{r}" for r in db.rows("SELECT id, created_at FROM fit_result ORDER BY id"))
     grids = out / "grids"
     parts.extend(f"{p.name}:{_stat(p)}" for p in sorted(grids.glob("*.nc")) if grids.is_dir())
     parts.extend(_stat(out / "report" / n) for n in ("report.html", "report.md"))
@@ -181,21 +188,24 @@ def read_verified(out: Path) -> dict[str, str]:
 # --- the plan ------------------------------------------------------------------------------
 
 
-def _stored(session: Session | None, sql: str, params: dict | None = None) -> list:
-    return [] if session is None else session.execute(text(sql), params or {}).all()
+def _stored(db: Reader | None, sql: str, params: dict | None = None) -> list:
+    return [] if db is None else db.rows(sql, params)
 
 
-def make_plan_with(session: Session | None, data: Path | None, out: Path, database: str, *, unit: str = "dm",
-                   force: bool = False, grids: bool = True, report: bool = True,
+def make_plan_with(session: Session | Reader | None, data: Path | None, out: Path, database: str, *,
+                   unit: str = "dm", force: bool = False, grids: bool = True, report: bool = True,
                    laws: tuple[str, ...] | None = None) -> Plan:
-    """The plan through ``session`` (None: no database yet, so everything runs); reads only.
-    ``laws``: the flow laws to compare (None: all), part of a scheme's inputs key.
+    """The plan through ``session``, a Session or a ``pipeline.dbread.Reader`` (None: no
+    database yet, so everything runs); reads only. ``database``: the URL as
+    ``pipeline.db.display_url`` shows it (part of the report's key). ``laws``: the flow
+    laws to compare (None: all), part of a scheme's inputs key.
 
     ``data`` None: the stored tests only (no ingest steps), as after an ingest."""
+    db = reader_of(session)
     out = Path(out)
     todo: list[PlannedStep] = []
     skipped: list[PlannedStep] = []
-    stored_tests = dict(_stored(session, "SELECT test_id, content_sha256 FROM test"))
+    stored_tests = dict(_stored(db, "SELECT test_id, content_sha256 FROM test"))
     for folder in find_test_folders([Path(data)] if data is not None else []):
         test_id, sha = folder_key(folder)
         if test_id is not None and stored_tests.get(test_id) == sha:
@@ -207,12 +217,12 @@ def make_plan_with(session: Session | None, data: Path | None, out: Path, databa
     notes = []
     if todo:
         notes.append("schemes are planned again after the tests are ingested")
-    schemes = _stored(session, "SELECT id, dip_deg, ore_width_m FROM scheme ORDER BY dip_deg DESC, ore_width_m DESC")
+    schemes = _stored(db, "SELECT id, dip_deg, ore_width_m FROM scheme ORDER BY dip_deg DESC, ore_width_m DESC")
     hashes: dict[int, list[str]] = {}
-    for sid, sha in _stored(session, "SELECT scheme_id, content_sha256 FROM test"):
+    for sid, sha in _stored(db, "SELECT scheme_id, content_sha256 FROM test"):
         hashes.setdefault(sid, []).append(sha)
-    fitted = dict(_stored(session, "SELECT scheme_id, MIN(inputs_sha256) FROM fit_result GROUP BY scheme_id"))
-    default_status = dict(_stored(session, "SELECT scheme_id, status FROM fit_result "
+    fitted = dict(_stored(db, "SELECT scheme_id, MIN(inputs_sha256) FROM fit_result GROUP BY scheme_id"))
+    default_status = dict(_stored(db, "SELECT scheme_id, status FROM fit_result "
                                            "WHERE test_pk IS NULL AND is_default"))
     verified = read_verified(out)
     for sid, dip, width in schemes:
@@ -234,7 +244,7 @@ def make_plan_with(session: Session | None, data: Path | None, out: Path, databa
             continue
         path = out / "grids" / default_grid_name(dip, width)
         key = f"grid:{path.name}"
-        if key in verified and verified[key] == grid_verify_key(session, sid, path):
+        if key in verified and verified[key] == grid_verify_key(db, sid, path):
             skipped.append(PlannedStep("grid", label, UNCHANGED_GRID, scheme_id=sid))
         else:
             todo.append(PlannedStep("grid", label, "no grid file yet" if not path.exists()
@@ -242,73 +252,51 @@ def make_plan_with(session: Session | None, data: Path | None, out: Path, databa
     if report:
         if todo:
             todo.append(PlannedStep("report", "all", "after the steps above"))
-        elif session is not None and verified.get("report") == report_verify_key(session, out, database):
+        elif db is not None and verified.get("report") == report_verify_key(db, out, database):
             skipped.append(PlannedStep("report", "all", UNCHANGED_REPORT))
         else:
             todo.append(PlannedStep("report", "all", "not checked since its inputs changed"))
     return Plan(tuple(todo), tuple(skipped), tuple(notes))
 
 
-def _untouched_engine(db_url: str):
-    """A SQLite file with no write-ahead log beside it, opened ``immutable``: SQLite then
-    creates no ``-wal``/``-shm`` files either (a log beside it: read-only as usual)."""
-    from urllib.parse import quote
-
-    from sqlalchemy.engine import URL
-
-    from pipeline.db import make_engine
-    from pipeline.query import read_only_engine, sqlite_path
-
-    path = sqlite_path(db_url)
-    if path is None or not path.is_file() or Path(f"{path}-wal").exists():
-        return read_only_engine(db_url)
-    url = URL.create("sqlite", database="file:" + quote(str(path.resolve())),
-                     query={"mode": "ro", "immutable": "1", "uri": "true"})
-    return make_engine(url.render_as_string(hide_password=False))
-
-
-def make_plan(db_url: str, data: Path | None, out: Path, *, untouched: bool = False, **options) -> Plan:
-    """The plan for ``drawlab run`` on the database at ``db_url``, opened read-only.
+def make_plan(db_url: str, data: Path | None, out: Path, *, untouched: bool = False, sqlalchemy: bool = False,
+              **options) -> Plan:
+    """The plan for ``drawlab run`` on the database at ``db_url``, opened read-only
+    (``pipeline.dbread.open_reader``: sqlite3 on a plain SQLite file URL, no SQLAlchemy import).
 
     ``untouched``: not a byte written next to the database either (``drawlab run --plan``).
+    ``sqlalchemy``: read through SQLAlchemy whatever the URL (the same plan: the tests say so).
     """
-    from pipeline.db import display_url
-    from pipeline.query import read_only_engine
-
+    database = shown_url(db_url)
     try:
-        engine = _untouched_engine(db_url) if untouched else read_only_engine(db_url)
+        reader = open_reader(db_url, untouched=untouched, sqlalchemy=sqlalchemy)
     except FileNotFoundError:  # no database file yet: everything is to be done
-        return make_plan_with(None, data, out, display_url(db_url), **options)
-    try:
-        with Session(engine) as session:  # never committed: rolled back
-            if "test" not in inspect(session.connection()).get_table_names():
-                return make_plan_with(None, data, out, display_url(db_url), **options)
-            return make_plan_with(session, data, out, display_url(db_url), **options)
-    finally:
-        engine.dispose()
+        return make_plan_with(None, data, out, database, **options)
+    with reader:
+        return make_plan_with(reader if "test" in reader.tables() else None, data, out, database, **options)
 
 
-def remember_verified(session: Session, out: Path, database: str, steps) -> None:
+def remember_verified(session: Session | Reader, out: Path, database: str, steps) -> None:
     """Record the keys of the grid files and the report a run has just checked (steps that
     ran or were skipped by their task), so the next plan can skip them without a task."""
+    db = reader_of(session)
     out = Path(out)
     verified = read_verified(out)
     out.mkdir(parents=True, exist_ok=True)
-    schemes = {scheme_label(d, w): (i, d, w) for i, d, w in
-               session.execute(text("SELECT id, dip_deg, ore_width_m FROM scheme")).all()}
+    schemes = {scheme_label(d, w): (i, d, w) for i, d, w in db.rows("SELECT id, dip_deg, ore_width_m FROM scheme")}
     for s in steps:
         if s.step == "grid" and s.subject in schemes:
             sid, dip, width = schemes[s.subject]
             path = out / "grids" / default_grid_name(dip, width)
             key = f"grid:{path.name}"
             if s.status in ("ran", "skipped") and path.exists():
-                verified[key] = grid_verify_key(session, sid, path)
+                verified[key] = grid_verify_key(db, sid, path)
             else:
                 verified.pop(key, None)
     for s in steps:
         if s.step == "report":
             if s.status in ("ran", "skipped"):
-                verified["report"] = report_verify_key(session, out, database)
+                verified["report"] = report_verify_key(db, out, database)
             else:
                 verified.pop("report", None)
     path = out / VERIFIED_FILE
@@ -339,6 +327,8 @@ def write_last_run(out: Path, text_: str) -> None:
 
 def scheme_fit_rows(session: Session) -> list[dict]:
     """Rows of the ``scheme_fit`` view (one per scheme: its default pooled fit), steepest and widest first."""
+    from sqlalchemy import text
+
     result = session.execute(text("SELECT * FROM scheme_fit ORDER BY dip_deg DESC, ore_width_m DESC"))
     return [dict(row._mapping) for row in result]
 
@@ -361,6 +351,8 @@ def at_head_without_alembic(engine) -> bool:
         if found.get("down_revision") and found["down_revision"] != "None":
             parents.add(found["down_revision"])
     heads = revisions - parents
+    from sqlalchemy import text
+
     try:
         with engine.connect() as connection:
             stored = connection.execute(text("SELECT version_num FROM alembic_version")).scalars().all()
