@@ -53,7 +53,9 @@ class SqliteReader:
         return self._connection.execute(sql, params or {}).fetchall()
 
     def tables(self) -> set[str]:
-        return {name for (name,) in self.rows("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        # SQLite's own tables (sqlite_sequence, sqlite_stat1) left out, as SQLAlchemy leaves them out
+        return {name for (name,) in self.rows(
+            "SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite~_%' ESCAPE '~'")}
 
     def close(self) -> None:
         if self._connection.in_transaction:

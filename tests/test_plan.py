@@ -54,11 +54,11 @@ def url_of(root: Path) -> str:
     return f"sqlite:///{root / 'run.db'}"
 
 
-def drawlab(root: Path, *args: str, probe: bool = False) -> subprocess.CompletedProcess:
-    """``drawlab run ARGS`` in a fresh interpreter; with ``probe`` it prints, last, the heavy
-    libraries it imported."""
+def drawlab(root: Path, *args: str, probe: bool = False, modules: tuple[str, ...] = HEAVY) -> subprocess.CompletedProcess:
+    """``drawlab run ARGS`` in a fresh interpreter; with ``probe`` it prints, last, which of
+    ``modules`` (the heavy libraries) it imported."""
     script = ("import sys\nfrom pipeline.cli import app\ntry:\n    app(sys.argv[1:])\nexcept SystemExit as e:\n"
-              "    code = e.code\nprint('IMPORTED', [m for m in %r if m in sys.modules])\nsys.exit(code)\n" % (HEAVY,))
+              "    code = e.code\nprint('IMPORTED', [m for m in %r if m in sys.modules])\nsys.exit(code)\n" % (modules,))
     command = [sys.executable, "-c", script] if probe else [str(Path(sys.executable).with_name("drawlab"))]
     env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
     return subprocess.run([*command, "run", "--db", url_of(root), "--data", str(root / "batch"), "--out",
@@ -86,7 +86,7 @@ def test_without_a_database_every_test_and_the_report_are_planned(tmp_path):
 
 def test_plan_flag_prints_the_plan_and_changes_nothing(state):
     before_db, before_out = (state / "run.db").read_bytes(), files_under(state / "out")
-    proc = drawlab(state, "--plan", probe=True)
+    proc = drawlab(state, "--plan", probe=True, modules=HEAVY + ("sqlalchemy", "numpy"))  # sqlite3 alone
     assert proc.returncode == 0, proc.stderr
     assert "plan: 0 steps to run: nothing changed" in proc.stdout
     assert "skip  ingest  x4: already stored with identical content" in proc.stdout
@@ -224,3 +224,119 @@ def test_a_test_toml_saved_with_a_bom_has_the_key_ingest_gives_it(tmp_path, enco
     (folder / "test.toml").write_bytes(text_.encode(encoding))  # as Excel or Notepad save it
     record = read_test_folder(folder)
     assert folder_key(folder) == (record.test_id, record.content_sha256) and record.test_id == "D55-W40-R1"
+
+
+# --- the plan through sqlite3 and through SQLAlchemy ------------------------------------------
+
+
+def plan_both_ways(url: str, data: Path | None, out: Path, **options):
+    """The plan through sqlite3 and through SQLAlchemy, each opened as ``--plan`` opens the
+    database (untouched) and as a run does: required to be one and the same ``Plan``."""
+    plans = [make_plan(url, data, out, untouched=untouched, sqlalchemy=via, **options)
+             for via in (False, True) for untouched in (True, False)]
+    assert all(p == plans[0] for p in plans[1:]), [p.describe() for p in plans]
+    return plans[0]
+
+
+def todo_of(plan) -> list[tuple[str, str, str]]:
+    return [(s.step, s.subject, s.reason) for s in plan.todo]
+
+
+def test_no_database_file_or_an_empty_one_plans_alike_both_ways(tmp_path):
+    import sqlite3
+
+    from pipeline.db import upgrade_to_head
+
+    simulate_batch(tmp_path / "batch", SCHEMES, repetitions=2, seed=9)
+    everything = [("ingest", "new test")] * 4 + [("report", "after the steps above")]
+    plan = plan_both_ways(f"sqlite:///{tmp_path / 'none.db'}", tmp_path / "batch", tmp_path / "out")
+    assert [(s.step, s.reason) for s in plan.todo] == everything and not (tmp_path / "none.db").exists()
+    sqlite3.connect(tmp_path / "bare.db").execute("CREATE TABLE other (x)").connection.commit()  # no drawlab table
+    plan = plan_both_ways(f"sqlite:///{tmp_path / 'bare.db'}", tmp_path / "batch", tmp_path / "out")
+    assert [(s.step, s.reason) for s in plan.todo] == everything
+    engine = make_engine(f"sqlite:///{tmp_path / 'head.db'}")
+    upgrade_to_head(engine)  # every table, no row
+    engine.dispose()
+    plan = plan_both_ways(f"sqlite:///{tmp_path / 'head.db'}", tmp_path / "batch", tmp_path / "out")
+    assert [(s.step, s.reason) for s in plan.todo] == everything
+    plan = plan_both_ways(f"sqlite:///{tmp_path / 'head.db'}", None, tmp_path / "out")  # no test stored
+    assert todo_of(plan) == [("report", "all", "not checked since its inputs changed")]
+
+
+def test_after_a_run_both_ways_plan_nothing_and_compute_the_same_keys(state):
+    from pipeline.dbread import SqliteReader
+    from pipeline.plan import grid_verify_key, report_verify_key
+
+    for options in ({}, {"force": True}, {"laws": ("two_zone", "one_zone")}, {"grids": False, "report": False}):
+        plan = plan_both_ways(url_of(state), state / "batch", state / "out", **options)
+        assert plan.empty == (not options.get("force") and "laws" not in options), options
+    assert len(plan_both_ways(url_of(state), None, state / "out").skipped) == 2 * 3 + 1
+    engine = make_engine(url_of(state))
+    grid = state / "out" / "grids" / "drawlab_grid_dip50_width0.40m.nc"
+    with Session(engine) as session, SqliteReader(state / "run.db", untouched=True) as reader:
+        sid = session.execute(text("SELECT id FROM scheme WHERE dip_deg = 50")).scalar_one()
+        assert grid_verify_key(reader, sid, grid) == grid_verify_key(session, sid, grid)
+        assert report_verify_key(reader, state / "out", "db") == report_verify_key(session, state / "out", "db")
+    engine.dispose()
+
+
+def test_a_changed_test_plans_alike_both_ways_before_and_after_its_ingest(state):
+    toml = state / "batch" / "D50-W40-R1" / "test.toml"
+    toml.write_text(toml.read_text().replace('operator = "drawlab simulate"', 'operator = "someone else"'))
+    plan = plan_both_ways(url_of(state), state / "batch", state / "out")
+    assert todo_of(plan) == [("ingest", "D50-W40-R1", "content changed"), ("report", "all", "after the steps above")]
+    from pipeline.ingest import ingest_paths
+
+    engine = make_engine(url_of(state))
+    ingest_paths(engine, [toml.parent], replace=True, echo=lambda m: None)
+    with engine.connect():  # a writer still open: its write-ahead log lies beside the file
+        assert Path(f"{state / 'run.db'}-wal").exists()
+        for data in (None, state / "batch"):
+            plan = plan_both_ways(url_of(state), data, state / "out")
+            assert [(s.step, s.subject) for s in plan.todo] == [("fit", "D50-W40"), ("grid", "D50-W40"),
+                                                                ("report", "all")]
+    engine.dispose()
+
+
+def test_a_changed_grid_or_report_file_plans_alike_both_ways(state):
+    grids = sorted((state / "out" / "grids").glob("*.nc"))
+    os.utime(grids[0], ns=(0, 0))
+    plan = plan_both_ways(url_of(state), state / "batch", state / "out")
+    assert [(s.step, s.reason) for s in plan.todo] == [
+        ("grid", "not checked since its fit, tests or code changed"), ("report", "after the steps above")]
+    grids[0].unlink()
+    plan = plan_both_ways(url_of(state), state / "batch", state / "out")
+    assert [(s.step, s.reason) for s in plan.todo] == [("grid", "no grid file yet"), ("report", "after the steps above")]
+    shutil.rmtree(state)
+    shutil.copytree(state.with_name("pristine"), state)
+    report = state / "out" / "report" / "report.html"
+    report.write_text(report.read_text() + "\n")
+    plan = plan_both_ways(url_of(state), state / "batch", state / "out")
+    assert todo_of(plan) == [("report", "all", "not checked since its inputs changed")]
+
+
+def test_postgresql_plans_through_sqlalchemy_as_sqlite_does(db_url, tmp_path):
+    """The same ingested tests on either database: the same plan (PostgreSQL: the SQLAlchemy route)."""
+    from pipeline.db import upgrade_to_head
+    from pipeline.ingest import ingest_paths
+    from pipeline.plan import grid_verify_key, remember_verified, report_verify_key
+    from pipeline.runlog import StepOutcome
+
+    simulate_batch(tmp_path / "batch", SCHEMES, repetitions=1, seed=9)
+    engine = make_engine(db_url)
+    upgrade_to_head(engine)
+    ingest_paths(engine, [tmp_path / "batch"], echo=lambda m: None)
+    engine.dispose()
+    plan = make_plan(db_url, tmp_path / "batch", tmp_path / "out", untouched=True)
+    assert [(s.step, s.reason) for s in plan.skipped] == [("ingest", "already stored with identical content")] * 2
+    assert [(s.step, s.reason) for s in plan.todo] == [("fit", "not analysed yet"), ("grid", "after its fit")] * 2 + [
+        ("report", "after the steps above")]
+    if db_url.startswith("sqlite"):
+        assert plan_both_ways(db_url, tmp_path / "batch", tmp_path / "out") == plan
+    engine = make_engine(db_url)
+    with Session(engine) as session:  # the keys a run records, through a session on either database
+        remember_verified(session, tmp_path / "out", "db", [StepOutcome("report", "all", "ran", None, 0.0)])
+        assert read_verified(tmp_path / "out") == {"report": report_verify_key(session, tmp_path / "out", "db")}
+        sid = session.execute(text("SELECT MIN(id) FROM scheme")).scalar_one()
+        assert len(grid_verify_key(session, sid, tmp_path / "none.nc")) == 64
+    engine.dispose()
