@@ -13,10 +13,10 @@ grid modules (seconds of imports), which is why the plan keeps its own record in
 
 Reads keys, never marker rows, through ``pipeline.dbread``'s two-method interface: on a
 SQLite file the standard library's sqlite3 (no SQLAlchemy import, so ``drawlab run --plan``
-starts quickly), elsewhere a SQLAlchemy session; every function here that reads takes a
-Session or such a Reader. Imports neither Prefect, SQLAlchemy (on a SQLite file), Alembic
-nor matplotlib, xarray or scipy, and writes nothing (``remember_verified`` is called by
-the run, not by the plan).
+starts quickly), elsewhere a SQLAlchemy session; ``make_plan_with``, the two verify keys
+and ``remember_verified`` take a Session or such a Reader alike. The plan imports neither
+Prefect, Alembic, numpy, matplotlib, xarray or scipy, nor SQLAlchemy on a SQLite file, and
+writes nothing (``remember_verified`` is called by the run, not by the plan).
 """
 
 from __future__ import annotations
