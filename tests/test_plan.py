@@ -54,11 +54,13 @@ def url_of(root: Path) -> str:
     return f"sqlite:///{root / 'run.db'}"
 
 
-def drawlab(root: Path, *args: str, probe: bool = False, modules: tuple[str, ...] = HEAVY) -> subprocess.CompletedProcess:
+def drawlab(root: Path, *args: str, probe: bool = False,
+            modules: tuple[str, ...] = HEAVY) -> subprocess.CompletedProcess:
     """``drawlab run ARGS`` in a fresh interpreter; with ``probe`` it prints, last, which of
     ``modules`` (the heavy libraries) it imported."""
     script = ("import sys\nfrom pipeline.cli import app\ntry:\n    app(sys.argv[1:])\nexcept SystemExit as e:\n"
-              "    code = e.code\nprint('IMPORTED', [m for m in %r if m in sys.modules])\nsys.exit(code)\n" % (modules,))
+              "    code = e.code\nprint('IMPORTED', [m for m in %r if m in sys.modules])\nsys.exit(code)\n"
+              % (modules,))
     command = [sys.executable, "-c", script] if probe else [str(Path(sys.executable).with_name("drawlab"))]
     env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
     return subprocess.run([*command, "run", "--db", url_of(root), "--data", str(root / "batch"), "--out",
@@ -306,7 +308,8 @@ def test_a_changed_grid_or_report_file_plans_alike_both_ways(state):
         ("grid", "not checked since its fit, tests or code changed"), ("report", "after the steps above")]
     grids[0].unlink()
     plan = plan_both_ways(url_of(state), state / "batch", state / "out")
-    assert [(s.step, s.reason) for s in plan.todo] == [("grid", "no grid file yet"), ("report", "after the steps above")]
+    assert [(s.step, s.reason) for s in plan.todo] == [("grid", "no grid file yet"),
+                                                       ("report", "after the steps above")]
     shutil.rmtree(state)
     shutil.copytree(state.with_name("pristine"), state)
     report = state / "out" / "report" / "report.html"
