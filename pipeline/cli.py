@@ -320,6 +320,7 @@ def run(
     if not verbose:  # Prefect still logs everything to its API (the UI names each scheme)
         os.environ.setdefault("PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL", "WARNING")
     server = os.environ.get("PREFECT_API_URL")
+    warm = None
     if not server:
         from pipeline.localserver import running_api_url
 
@@ -332,6 +333,11 @@ def run(
     from pipeline.warmrun import CHILD_ENV
 
     warm_note = " (warm runner: drawlab server)" if os.environ.get(CHILD_ENV) else ""
+    if warm and not warm_note:
+        from pipeline.localserver import runner_record
+
+        if (record := runner_record()) and not record[1]:
+            warm_note = " (its warm runner has older code: drawlab server start renews it)"
     typer.echo(f"prefect: {'server ' + server + warm_note if server else 'temporary local server (none running: see drawlab server)'}")
     from pipeline import flows
 
@@ -692,11 +698,15 @@ def server_status() -> None:
 
 
 def _runner_line() -> str:
-    from pipeline.localserver import runner_pid
+    from pipeline.localserver import runner_record
 
-    pid = runner_pid()
-    return (f"warm runner: pid {pid} (drawlab run starts there, without seconds of imports)" if pid else
-            "warm runner: not running (drawlab server start starts it; runs still use the server)")
+    record = runner_record()
+    if record is None:
+        return "warm runner: not running (drawlab server start starts it; runs still use the server)"
+    pid, current = record
+    if not current:
+        return f"warm runner: pid {pid} has older drawlab code or packages: not used (drawlab server start renews it)"
+    return f"warm runner: pid {pid} (drawlab run starts there, without seconds of imports)"
 
 
 @app.command()

@@ -51,7 +51,8 @@ PROGRESS_HOOKS: list[Callable[[str, int, int, StepOutcome], None]] = []
 
 def _progress(step: str, done: int, total: int, outcome: StepOutcome) -> None:
     for hook in PROGRESS_HOOKS:
-        hook(step, done, total, outcome)
+        with contextlib.suppress(Exception):  # a terminal that went away (a closed pipe) fails no step
+            hook(step, done, total, outcome)
 
 
 def _quiet_prefect_console() -> None:
@@ -415,7 +416,8 @@ def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False,
     if planned:
         future = ingest_task.submit(db_url, [s.folder for s in planned], [s.subject for s in planned], replace,
                                     run_id, n_tests=len(planned))
-        steps += _outcomes_of(future, "ingest", "all tests", db_url, run_id, len(planned))  # the stored tests changed: plan the schemes (and what follows) again
+        steps += _outcomes_of(future, "ingest", "all tests", db_url, run_id, len(planned))
+        # the stored tests changed: plan the schemes (and what follows) again
         the_plan = make_plan(db_url, None, Path(out), **options)
 
     steps += _recorded_skips(db_url, run_id, [s for s in the_plan.skipped if s.step in ("fit", "contour", "grid")])
@@ -496,6 +498,13 @@ def temporary_server() -> Iterator[str]:
     finally:
         drain_prefect_workers()  # send the last logs and events while the server still listens
         server.stop()
+
+
+def import_engines() -> None:
+    """Import the parts of Prefect a run loads when it starts its flow (the warm runner: once)."""
+    import prefect.flow_engine  # noqa: F401
+    import prefect.task_engine  # noqa: F401
+    import prefect.task_runners  # noqa: F401
 
 
 def drain_prefect_workers(timeout_s: float = 5.0) -> None:

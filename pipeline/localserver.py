@@ -161,8 +161,9 @@ def start(port: int | None = None, timeout_s: float = START_TIMEOUT_S) -> tuple[
 RUNNER_START_TIMEOUT_S = 60.0  # its imports: seconds on a busy machine
 
 
-def runner_pid() -> int | None:
-    """The warm runner's pid when it is up and serves this code (a stale record: None)."""
+def runner_record() -> tuple[int, bool] | None:
+    """(pid, whether it serves this very code) of the warm runner when it is up, else None
+    (a stale record is removed)."""
     from pipeline import warmrun
 
     try:
@@ -170,10 +171,16 @@ def runner_pid() -> int | None:
         pid = int(state["pid"])
     except (OSError, ValueError, KeyError, TypeError):
         return None
-    if not process_alive(pid):
+    if not _is_runner_process(pid):
         (home() / warmrun.STATE_FILE).unlink(missing_ok=True)
         return None
-    return pid if state.get("key") == warmrun.code_key() else None
+    return pid, state.get("key") == warmrun.code_key()
+
+
+def runner_pid() -> int | None:
+    """The warm runner's pid when it is up and serves this code, else None."""
+    record = runner_record()
+    return record[0] if record and record[1] else None
 
 
 def start_runner(api_url: str, timeout_s: float = RUNNER_START_TIMEOUT_S) -> int | None:

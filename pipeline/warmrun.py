@@ -15,7 +15,8 @@ template, so an edited checkout is never served stale code) and the same Prefect
 in the environment. Otherwise, or when it does not answer, `drawlab run` runs in its own
 process as before, never an error. The runner starts no thread before it forks (its
 loop is ``selectors`` on the main thread), so each child is a clean copy.
-No Prefect import at module level: the client side must stay cheap.
+No Prefect import here (``pipeline.flows`` imports it in the runner): the client side must
+stay cheap.
 """
 
 from __future__ import annotations
@@ -170,11 +171,10 @@ def preload() -> None:
     """Import what a run imports, once (before any fork), in a run's order: ``pipeline.flows``
     first, as it sets Prefect's environment before Prefect is imported."""
     import pipeline.cli  # noqa: F401
-    import pipeline.flows  # noqa: F401
+    import pipeline.flows
+
+    pipeline.flows.import_engines()
     import alembic.command  # noqa: F401
-    import prefect.flow_engine  # noqa: F401
-    import prefect.task_engine  # noqa: F401
-    import prefect.task_runners  # noqa: F401
     import pipeline.analysis  # noqa: F401
     import pipeline.figures  # noqa: F401
     import pipeline.gridstore  # noqa: F401
