@@ -92,6 +92,13 @@ def latest_run(db: Path) -> tuple:
         return c.execute("SELECT run_id, status, pid FROM pipeline_run ORDER BY run_id DESC LIMIT 1").fetchone()
 
 
+def runs(db: Path) -> dict[int, str]:
+    import sqlite3
+
+    with sqlite3.connect(db) as c:
+        return dict(c.execute("SELECT run_id, status FROM pipeline_run").fetchall())
+
+
 def wait_for(predicate, timeout_s: float) -> bool:
     import time
 
@@ -147,12 +154,16 @@ def test_the_warm_runner_serves_runs_passes_stops_on_and_steps_aside_for_other_c
     assert wait_for(lambda: latest_run(tmp_path / "r.db")[:2] == (3, "running"), 60)
     client.send_signal(signal.SIGINT)
     assert client.wait(timeout=60) == 130
-    assert "recorded as interrupted" in client.stderr.read()  # the run's own words, on the client's terminal
+    said = client.stderr.read()  # the run's own words, on the client's terminal
     _, status, pid = latest_run(tmp_path / "r.db")
-    assert status == "interrupted" and wait_for(lambda: not process_alive(pid), 10)
+    assert wait_for(lambda: not process_alive(pid), 10)
+    # rarely a stopped task still holds SQLite's write lock: then it says so, and the next run marks it
+    assert (status, "run 3 recorded as interrupted" in said) in (("interrupted", True), ("running", False)), said
+    assert status == "interrupted" or "not recorded now: database is locked; the next run will" in said, said
 
     client = running_client(*args, "--force", cwd=tmp_path)  # the client killed: its run stops and says so
     assert wait_for(lambda: latest_run(tmp_path / "r.db")[:2] == (4, "running"), 60)
+    assert runs(tmp_path / "r.db")[3] == "interrupted"  # now, or by this run's start
     client.kill()
     client.wait()
     assert wait_for(lambda: latest_run(tmp_path / "r.db")[1] == "interrupted"
