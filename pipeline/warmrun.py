@@ -138,6 +138,7 @@ def delegate(argv: list[str], home: Path) -> int | None:
         encoding = getattr(sys.stdout, "encoding", None) or "utf-8"
         _send(sock, {"argv": argv, "cwd": os.getcwd(), "env": env, "encoding": encoding}, [0, 1, 2])
         started, _ = _recv(sock)
+        _send(sock, {"go": True})  # without it the child ends unstarted: never a run twice
     except (OSError, ValueError, ConnectionError):
         sock.close()
         return None  # not started: the run goes on in this process
@@ -181,15 +182,19 @@ def preload() -> None:
     import pipeline.report.render  # noqa: F401
 
 
-def _child(request: dict, fds: list[int], keep: set[int], added_env: dict[str, str]) -> None:
+def _child(request: dict, fds: list[int], keep: set[int], added_env: dict[str, str], go: int) -> None:
     """In the forked child: become the client's `drawlab` process and run it; never returns.
 
     ``added_env``: what the runner's imports set in its environment (``setdefault``), set
-    again here as the same imports would in a fresh process.
+    again here as the same imports would in a fresh process. ``go``: a pipe that says
+    whether the client took the run (one byte) or gave up waiting (closed: end unstarted).
     """
     code = 1
     try:
         signal.set_wakeup_fd(-1)
+        if os.read(go, 1) != b"1":
+            os._exit(0)
+        os.close(go)
         os.setpgid(0, 0)  # a group of its own: stopping the runner's group leaves the run to stop itself
         for fd in keep:
             with contextlib.suppress(OSError):
@@ -244,8 +249,11 @@ def serve(home: Path, api_url: str) -> None:
     path = home / SOCKET_FILE
     path.unlink(missing_ok=True)
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    listener.bind(str(path))
-    os.chmod(path, 0o600)  # the user's own runs only
+    umask = os.umask(0o177)
+    try:
+        listener.bind(str(path))  # the user's own runs only: the socket is 0600 from the start
+    finally:
+        os.umask(umask)
     listener.listen(16)
     wake_r, wake_w = os.pipe()
     os.set_blocking(wake_w, False)
@@ -304,16 +312,23 @@ def _accept(listener: socket.socket, selector: selectors.BaseSelector, children:
         print(f"refused a request: {exc}", flush=True)
         conn.close()
         return
+    go_r, go_w = os.pipe()
     pid = os.fork()
     if pid == 0:
-        _child(request, fds, own_fds | {conn.fileno()} | {c.fileno() for c in children.values()}, added_env)
+        os.close(go_w)
+        _child(request, fds, own_fds | {conn.fileno()} | {c.fileno() for c in children.values()}, added_env, go_r)
+    os.close(go_r)
     for fd in fds:
         os.close(fd)
-    conn.settimeout(None)
-    try:
+    try:  # the client may have given up meanwhile and started the run itself
         _send(conn, {"pid": pid})
-    except OSError:
-        os.kill(pid, signal.SIGINT)
+        _recv(conn)
+        os.write(go_w, b"1")
+    except (OSError, ValueError, ConnectionError):
+        print(f"client gone before its run {pid} started: not run", flush=True)
+    finally:
+        os.close(go_w)  # unstarted, the child reads nothing and ends
+    conn.settimeout(None)
     children[pid] = conn
     selector.register(conn, selectors.EVENT_READ, pid)
 

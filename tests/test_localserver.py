@@ -144,6 +144,15 @@ def test_the_warm_runner_serves_runs_passes_stops_on_and_steps_aside_for_other_c
     noop = drawlab("run", *args, cwd=tmp_path)
     assert noop.returncode == 0 and "prefect: not started" in noop.stdout and latest_run(tmp_path / "r.db")[0] == 2
 
+    import socket  # a client that gives up before it says go: its run never starts (no run twice)
+
+    with socket.socket(socket.AF_UNIX) as sock, open(os.devnull, "r+") as null:
+        sock.connect(str(server_home / warmrun.SOCKET_FILE))
+        env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
+        warmrun._send(sock, {"argv": ["run", *args, "--force"], "cwd": str(tmp_path), "env": env}, [null.fileno()] * 3)
+        unstarted = warmrun._recv(sock)[0]["pid"]
+    assert wait_for(lambda: not process_alive(unstarted), 10) and latest_run(tmp_path / "r.db")[0] == 2
+
     bad = tmp_path / "bad"
     simulate_batch(bad, [table1_schemes()[4]], repetitions=1, seed=5)
     next(bad.glob("*/markers.csv")).write_text("this is not a marker file\n")
