@@ -273,19 +273,22 @@ def ingest_task(db_url: str, folders: list[str], subjects: list[str], replace: b
 
 def fit_step(label: str, outcome) -> StepOutcome:
     """The fit step of an analysis that ran: failed when the default fit failed, and a
-    suspect (or boundary) default fit says so in its reason."""
+    suspect (or boundary) default fit says so in its reason. Its seconds are the whole
+    analysis but its contours: reading the markers, every fit, the flow laws, the held-out
+    check and storing the results."""
     fit = outcome.default_fit
+    seconds = outcome.seconds - outcome.contour_seconds
     if fit is None:
         return StepOutcome("fit", label, "failed", f"{label}: no default fit ({outcome.reason})",
-                           outcome.fit_seconds)
+                           seconds)
     if fit.status == "failed":
         return StepOutcome("fit", label, "failed", f"{label}: {fit.method} fit failed: {fit.message}",
-                           outcome.fit_seconds)
+                           seconds)
     if fit.status == "ok":
         return StepOutcome("fit", label, "ran", f"{fit.method} fit ok: {fit.message}".rstrip(": "),
-                           outcome.fit_seconds)
+                           seconds)
     word = "suspect" if fit.status == "suspect" else f"{fit.status}, suspect"
-    return StepOutcome("fit", label, "ran", f"{fit.method} fit {word}: {fit.message}", outcome.fit_seconds)
+    return StepOutcome("fit", label, "ran", f"{fit.method} fit {word}: {fit.message}", seconds)
 
 
 @task(name="analyse", task_run_name="analyse-{label}")
@@ -375,8 +378,17 @@ def _outcomes_of(future, step: str, subject: str, db_url: str, run_id: int, tota
 
 
 def _recorded_skips(db_url: str, run_id: int, planned_skips) -> list[StepOutcome]:
-    """Steps the plan decided need not run: recorded skipped with their reasons, without a task."""
-    return [_record(db_url, run_id, StepOutcome(s.step, s.subject, "skipped", s.reason, 0.0)) for s in planned_skips]
+    """Steps the plan decided need not run: recorded skipped with their reasons, without a
+    task, all in one transaction (a commit each cost a run tens of milliseconds per step)."""
+    from pipeline.db import session_factory
+    from pipeline.runlog import record_step
+
+    outcomes = [StepOutcome(s.step, s.subject, "skipped", s.reason, 0.0) for s in planned_skips]
+    if outcomes:
+        with session_factory(_engine(db_url)).begin() as session:
+            for outcome in outcomes:
+                record_step(session, run_id, outcome)
+    return outcomes
 
 
 @flow(name="drawlab-run")
