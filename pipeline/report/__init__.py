@@ -5,19 +5,15 @@ numbers; ``document`` turns them into tables and figures (``pipeline.figures``);
 ``render`` lays the document out with the Jinja2 templates in ``templates/`` and writes
 ``report.html``, ``report.md`` and ``figures/*.png``. This module holds the two entry
 points: ``write_report_if_changed`` (the pipeline's report step) and ``report_command``
-(the CLI).
+(the CLI). The other names are imported on first use (PEP 562), so a figure worker
+process (``figurepool``) imports matplotlib but not the database code.
 """
 
 from __future__ import annotations
 
+import importlib
 import sys
 from pathlib import Path
-
-from pipeline.db import display_url, resolve_url
-from pipeline.report.data import PAPER_LENGTH_UNIT, PAPER_TABLE1, ReportData, SchemeReport, in_unit, \
-    load_report_data, paper_values, read_report_data
-from pipeline.report.render import report_code_version, report_key, stored_report_key, to_html, to_markdown, \
-    write_report
 
 __all__ = [
     "PAPER_LENGTH_UNIT", "PAPER_TABLE1", "ReportData", "SchemeReport", "build_report", "in_unit",
@@ -25,9 +21,26 @@ __all__ = [
     "stored_report_key", "to_html", "to_markdown", "write_report", "write_report_if_changed",
 ]
 
+_LAZY = {name: "pipeline.report.data" for name in (
+    "PAPER_LENGTH_UNIT", "PAPER_TABLE1", "ReportData", "SchemeReport", "in_unit", "load_report_data", "paper_values",
+    "read_report_data")}
+_LAZY.update({name: "pipeline.report.render" for name in (
+    "report_code_version", "report_key", "stored_report_key", "to_html", "to_markdown", "write_report")})
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 def build_report(url: str, out_dir: Path, grids_dir: Path | None = None) -> tuple[Path, Path]:
     """Write ``out_dir/report.html`` (self-contained) and ``out_dir/report.md`` (+ ``figures/*.png``)."""
+    from pipeline.report.data import read_report_data
+    from pipeline.report.render import write_report
+
     return write_report(read_report_data(url, grids_dir), Path(out_dir))
 
 
@@ -37,6 +50,9 @@ def write_report_if_changed(url: str, out: Path, force: bool = False) -> tuple[s
     Returns ("ran", what was written) or ("skipped", why): an existing report made from the
     same results, inputs and report code (``report_key``) is left alone.
     """
+    from pipeline.report.data import read_report_data
+    from pipeline.report.render import report_key, stored_report_key, write_report
+
     out_dir = Path(out) / "report"
     data = read_report_data(url, Path(out) / "grids")
     unchanged = stored_report_key(out_dir / "report.html") == report_key(data) and (out_dir / "report.md").exists()
@@ -50,6 +66,8 @@ def write_report_if_changed(url: str, out: Path, force: bool = False) -> tuple[s
 def report_command(out: Path, db: str | None) -> int:
     """CLI entry: the report into ``out/report/`` (grids listed from ``out/grids/``); exit code."""
     from sqlalchemy.exc import SQLAlchemyError
+
+    from pipeline.db import display_url, resolve_url
 
     url = resolve_url(db)
     try:

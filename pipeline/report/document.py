@@ -41,7 +41,7 @@ class Table:
 class Image:
     name: str  # file name in figures/
     caption: str
-    png: bytes
+    png: bytes  # or a figurecache.PendingFigure until the figure cache's block ends (render.write_report)
     css: str = "wide"  # wide | square
 
 

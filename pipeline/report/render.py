@@ -3,7 +3,8 @@
 ``report.html`` is self-contained: inline CSS, figures as base64 PNG data URIs, no
 external resource. ``report.md`` links the same figures as PNG files in ``figures/``.
 Files are written through a temporary file and a rename, figures first, the HTML (which
-carries the report key) last.
+carries the report key) last. The figures the cache misses are all drawn before anything
+is rendered (``figurecache``, ``figurepool``: in worker processes when there are enough).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from pipeline import __version__
 from pipeline.provenance import report_sources
 from pipeline.report.data import ReportData
 from pipeline.report.document import Document, build_document
-from pipeline.report.figurecache import figure_cache
+from pipeline.report.figurecache import figure_cache, png_of
 from pipeline.tempfiles import write_atomic
 
 TEMPLATES = Path(__file__).with_name("templates")
@@ -104,9 +105,12 @@ def write_report(data: ReportData, out_dir: Path) -> tuple[Path, Path]:
     out_dir = Path(out_dir)
     with figure_cache(out_dir / FIGURE_CACHE):  # unchanged figures are not drawn again
         doc = build_document(data)
+    # the block's end drew the figures the cache missed (in worker processes when there are enough)
+    images = doc.images()
+    for image in images:
+        image.png = png_of(image.png)
     figures_dir = out_dir / "figures"
     figures_dir.mkdir(parents=True, exist_ok=True)
-    images = doc.images()
     names = {image.name for image in images}
     for stale in figures_dir.glob("*.png"):  # figures of an earlier report that this one has not
         if stale.name not in names:
