@@ -96,6 +96,24 @@ def test_worker_count_pays_for_workers_only_with_enough_figures(monkeypatch):
             worker_count(20)
 
 
+def _count_in_a_daemon(answer) -> None:
+    answer.put(worker_count(500))
+
+
+def test_a_daemonic_process_draws_in_process(monkeypatch):
+    """A Dask worker is daemonic (drawlab run --dask): a pool there would fail to start."""
+    monkeypatch.setenv(WORKERS_ENV, "2")
+    ctx = multiprocessing.get_context("spawn")
+    answer = ctx.Queue()
+    daemon = ctx.Process(target=_count_in_a_daemon, args=(answer,), daemon=True)
+    daemon.start()
+    try:
+        assert answer.get(timeout=120) == 0
+    finally:
+        daemon.join(10)
+    assert worker_count(500) == (2 if (os.cpu_count() or 1) >= 2 else 0)  # here, not daemonic: the pool
+
+
 def test_a_wrong_worker_count_is_one_line_and_exit_2(db_path, tmp_path):
     env = {**os.environ, WORKERS_ENV: "many"}
     done = subprocess.run([sys.executable, "-m", "pipeline.cli", "report", "--out", str(tmp_path),
@@ -183,6 +201,7 @@ def test_no_worker_outlives_a_stopped_report(tmp_path, how):
     env = {**os.environ, WORKERS_ENV: "2", "PYTHONPATH": str(ROOT)}
     child = subprocess.Popen([sys.executable, "-c", CHILD, how, str(tmp_path / "cache")], cwd=ROOT, env=env,
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    helpers: list[int] = []
     try:
         deadline, workers = time.monotonic() + 120, []
         while time.monotonic() < deadline and child.poll() is None:
@@ -211,3 +230,6 @@ def test_no_worker_outlives_a_stopped_report(tmp_path, how):
         if child.poll() is None:
             child.kill()
             child.wait()
+        for pid in helpers:  # what a failed run of this test left: not the next test's load
+            if running(pid) and "multiprocessing" in cmdline(pid):
+                os.kill(pid, signal.SIGKILL)

@@ -61,7 +61,9 @@ class _Cache:
         from pipeline.report.figurepool import draw_jobs, worker_count
 
         jobs, self.pending = list(self.pending.values()), {}
-        self.workers = worker_count(len(jobs)) if jobs else 0
+        if not jobs:
+            return
+        self.workers = worker_count(len(jobs))
         for job, png in draw_jobs(jobs, self.workers):
             write_atomic(job.path, png)
             job.png = png

@@ -41,7 +41,13 @@ class Job(Protocol):
 
 
 def worker_count(n_jobs: int) -> int:
-    """Worker processes for ``n_jobs`` missed figures: 0 draws them in this process."""
+    """Worker processes for ``n_jobs`` missed figures: 0 draws them in this process.
+
+    Always 0 in a daemonic process (a Dask worker's, ``drawlab run --dask``): those may
+    not start processes of their own.
+    """
+    import multiprocessing
+
     raw = os.environ.get(WORKERS_ENV, "").strip()
     cpus = os.cpu_count() or 1
     if raw:
@@ -55,7 +61,7 @@ def worker_count(n_jobs: int) -> int:
         workers = min(asked, cpus, n_jobs)
     else:
         workers = min(cpus, n_jobs) if n_jobs >= MIN_POOL_FIGURES else 0
-    return workers if workers >= 2 else 0
+    return workers if workers >= 2 and not multiprocessing.current_process().daemon else 0
 
 
 def draw_pickled(name: str, pickled: bytes) -> bytes:
