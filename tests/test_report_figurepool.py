@@ -30,8 +30,9 @@ def db_path(tmp_path_factory):
     return analysed_database(tmp_path_factory.mktemp("pool"), [table1_schemes()[0], table1_schemes()[4]])
 
 
-def spawned_workers() -> list[multiprocessing.Process]:
-    return [p for p in multiprocessing.active_children() if p.is_alive()]
+def spawned_workers() -> list[int]:
+    """This process's worker processes still running (a killed one not yet reaped is not)."""
+    return [p.pid for p in multiprocessing.active_children() if running(p.pid)]
 
 
 def test_the_pool_draws_every_figure_byte_for_byte_as_this_process_does(db_path, tmp_path, monkeypatch):
@@ -80,16 +81,30 @@ def test_a_figure_that_raises_raises_its_own_error_and_keeps_the_ones_drawn(tmp_
     assert not list(tmp_path.glob("*.tmp*")) and not spawned_workers()
 
 
-def test_worker_count_pays_for_workers_only_with_enough_figures(monkeypatch):
+def test_a_cache_file_that_cannot_be_written_stops_the_workers_at_once(tmp_path, monkeypatch):
+    monkeypatch.setenv(WORKERS_ENV, "2")
+    with pytest.raises(FileNotFoundError) as failed:
+        with figure_cache(tmp_path) as cache:
+            for i in range(20):
+                fg.residual_figure(*residual_args(i))
+            first = next(iter(cache.pending.values()))
+            first.path = tmp_path / "no such folder" / first.path.name
+    assert failed.traceback and not spawned_workers()  # the traceback alive, the workers not
+
+
+def test_worker_count_pays_for_workers_only_with_enough_figures_and_idle_cores(monkeypatch):
     monkeypatch.delenv(WORKERS_ENV, raising=False)
-    cpus = os.cpu_count() or 1
-    assert worker_count(MIN_POOL_FIGURES - 1) == 0
-    assert worker_count(MIN_POOL_FIGURES) == (min(cpus, MIN_POOL_FIGURES) if cpus >= 2 else 0)
+    monkeypatch.setattr(os, "cpu_count", lambda: 4)
+    assert worker_count(MIN_POOL_FIGURES - 1, load=0.0) == 0
+    assert worker_count(MIN_POOL_FIGURES, load=0.0) == 4
+    assert worker_count(MIN_POOL_FIGURES, load=1.0) == 4  # the load of this process alone
+    assert worker_count(MIN_POOL_FIGURES, load=2.6) == 2  # others keep 1.6 cores busy
+    assert worker_count(500, load=4.0) == 0  # others keep three cores busy: one is left, ours
     monkeypatch.setenv(WORKERS_ENV, "1")
-    assert worker_count(500) == 0
-    monkeypatch.setenv(WORKERS_ENV, "64")
-    assert worker_count(3) == min(3, cpus) if cpus >= 2 else 0
-    assert worker_count(500) == min(64, cpus) if cpus >= 2 else 0
+    assert worker_count(500, load=0.0) == 0
+    monkeypatch.setenv(WORKERS_ENV, "64")  # asked for: neither the threshold nor the load applies
+    assert worker_count(3, load=9.0) == 3
+    assert worker_count(500, load=9.0) == 4
     for raw in ("0", "two", "-1"):
         monkeypatch.setenv(WORKERS_ENV, raw)
         with pytest.raises(UserError, match=WORKERS_ENV):
@@ -148,12 +163,11 @@ CHILD = textwrap.dedent("""
                 report()
 
         def on_sigint(*_):
-            import multiprocessing
+            from tests.test_report_figurepool import spawned_workers
 
             stop_tasks()
             wait_for_tasks(10.0)  # the task has left: its workers must be gone before os._exit
-            print(f"stopped, workers left {len([p for p in multiprocessing.active_children() if p.is_alive()])}",
-                  flush=True)
+            print(f"stopped, workers left {len(spawned_workers())}", flush=True)
             os._exit(130)
 
         signal.signal(signal.SIGINT, on_sigint)

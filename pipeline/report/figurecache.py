@@ -64,10 +64,12 @@ class _Cache:
         if not jobs:
             return
         self.workers = worker_count(len(jobs))
-        for job, png in draw_jobs(jobs, self.workers):
-            write_atomic(job.path, png)
-            job.png = png
-            self.drawn += 1
+        # closing: an error or StopRun here ends the workers now, not when the traceback goes
+        with contextlib.closing(draw_jobs(jobs, self.workers)) as drawn:
+            for job, png in drawn:
+                write_atomic(job.path, png)
+                job.png = png
+                self.drawn += 1
 
 
 _CURRENT: contextvars.ContextVar[_Cache | None] = contextvars.ContextVar("figure_cache", default=None)

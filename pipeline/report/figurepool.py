@@ -2,10 +2,10 @@
 
 ``draw_jobs(jobs, worker_count(len(jobs)))`` yields ``(job, png)`` as each figure is
 drawn; a job is anything with ``name`` (a ``pipeline.figures`` function) and ``pickled``
-(its arguments as the cache keyed them). Few jobs are drawn here, one after another; from
-``MIN_POOL_FIGURES`` on (or with ``DRAWLAB_REPORT_WORKERS`` ≥ 2) they go to a pool of at
-most ``os.cpu_count()`` processes. Both ways draw from the same pickled arguments with the
-same code, so the PNG bytes are the same.
+(its arguments as the cache keyed them). Few jobs are drawn here, one after another;
+from ``MIN_POOL_FIGURES`` on, when cores are idle (or with ``DRAWLAB_REPORT_WORKERS`` ≥ 2),
+they go to a pool of at most ``os.cpu_count()`` processes. Both ways draw from the same
+pickled arguments with the same code, so the PNG bytes are the same.
 
 Start method ``spawn``: the report runs in a Prefect task thread of a process with other
 threads (Prefect's, SQLAlchemy's), where ``fork`` copies locks held by those threads;
@@ -17,21 +17,26 @@ it as soon as this process is gone (``os._exit``, a kill), and a failure, ``Stop
 or Ctrl-C here kills the workers before the error goes on. After a figure's error the
 figures before it are still drawn and kept, the later ones are not, and the first error in
 the jobs' order is raised: what drawing them here one after another would do.
+As with any ``spawn`` pool, a script of one's own that writes a report must start its
+work under ``if __name__ == "__main__":`` (the workers import the script's module).
 """
 
 from __future__ import annotations
 
 import concurrent.futures
 import os
+import time
 from collections.abc import Iterable, Iterator
 from typing import Protocol
 
 from pipeline.errors import UserError
 
 WORKERS_ENV = "DRAWLAB_REPORT_WORKERS"  # 1: draw in this process; N ≥ 2: a pool of at most N
-#: Fewer missed figures than this are drawn here: a worker's start-up (importing
-#: matplotlib, ~1 s) costs more than the figures it would take over (~0.2 s each).
-MIN_POOL_FIGURES = 12
+#: Fewer missed figures than this are drawn here. A worker starts in ~1.5 s (matplotlib's
+#: and SciPy's imports, its first figure's fonts), a figure takes ~0.3 s of CPU: on two
+#: idle cores two workers win from ~10 figures on, with a margin; a one-scheme change
+#: (4 figures) never starts them.
+MIN_POOL_FIGURES = 16
 _POLL_S = 0.2  # the waiting thread runs Python this often, so StopRun reaches it
 
 
@@ -40,9 +45,13 @@ class Job(Protocol):
     pickled: bytes
 
 
-def worker_count(n_jobs: int) -> int:
+def worker_count(n_jobs: int, load: float | None = None) -> int:
     """Worker processes for ``n_jobs`` missed figures: 0 draws them in this process.
 
+    ``DRAWLAB_REPORT_WORKERS`` set: that many at most. Otherwise a pool only from
+    ``MIN_POOL_FIGURES`` on, and no more workers than the cores that are idle besides this
+    process's own (``load``: the 1-minute load average, which counts this process): cores
+    that others keep busy are not ours to take, and workers there only add their start-up.
     Always 0 in a daemonic process (a Dask worker's, ``drawlab run --dask``): those may
     not start processes of their own.
     """
@@ -60,7 +69,9 @@ def worker_count(n_jobs: int) -> int:
                             "figures (1: in drawlab's own process)")
         workers = min(asked, cpus, n_jobs)
     else:
-        workers = min(cpus, n_jobs) if n_jobs >= MIN_POOL_FIGURES else 0
+        load = os.getloadavg()[0] if load is None else load
+        idle = int(cpus - max(load - 1.0, 0.0) + 0.5)  # this process's own core counts as idle
+        workers = min(cpus, n_jobs, idle) if n_jobs >= MIN_POOL_FIGURES else 0
     return workers if workers >= 2 and not multiprocessing.current_process().daemon else 0
 
 
@@ -116,17 +127,22 @@ def _draw_in_pool(jobs: list[Job], workers: int) -> Iterator[tuple[Job, bytes]]:
 
 
 def _kill_workers(pool: concurrent.futures.ProcessPoolExecutor) -> None:
+    """Kill the pool's workers and wait until each has ended (its sentinel closes as it dies;
+    the pool's own thread may be the one that reaps it)."""
+    import multiprocessing.connection
+
     processes = list((getattr(pool, "_processes", None) or {}).values())  # no public way before Python 3.14
+    sentinels = []
     for process in processes:
         try:
             process.kill()
+            sentinels.append(process.sentinel)
         except (OSError, ValueError, AttributeError):  # already gone
             pass
-    for process in processes:
-        try:
-            process.join(5.0)
-        except (OSError, ValueError, AttributeError, AssertionError):
-            pass
+    deadline = time.monotonic() + 5.0
+    while sentinels and time.monotonic() < deadline:
+        ended = multiprocessing.connection.wait(sentinels, timeout=max(deadline - time.monotonic(), 0.0))
+        sentinels = [s for s in sentinels if s not in ended]
 
 
 def _start_worker() -> None:
