@@ -9,12 +9,13 @@ pickled arguments with the same code, so the PNG bytes are the same.
 
 Start method ``spawn``: the report runs in a Prefect task thread of a process with other
 threads (Prefect's, SQLAlchemy's), where ``fork`` copies locks held by those threads;
-``forkserver`` would keep a server process alive for the rest of this process's life
-with a process-wide preload list, to save a worker's ~1 s of imports that the workers
-pay side by side anyway. Nothing is left behind: a worker ignores Ctrl-C (the terminal
+``forkserver`` would keep a server process alive for the rest of this process's life,
+with a preload list shared by all of this process's users of it, to save each worker
+its ~1.5 s of imports. Nothing is left behind: a worker ignores Ctrl-C (the terminal
 sends it to the whole process group; this process decides), its watchdog thread ends
-it as soon as this process is gone (``os._exit``, a kill), and a failure, ``StopRun``
-or Ctrl-C here kills the workers before the error goes on. After a figure's error the
+it as soon as this process is gone (``os._exit`` as ``stop_on_ctrl_c`` ends a run, or a
+kill), and a failure, ``StopRun`` or Ctrl-C here kills the workers before the error
+goes on. After a figure's error the
 figures before it are still drawn and kept, the later ones are not, and the first error in
 the jobs' order is raised: what drawing them here one after another would do.
 As with any ``spawn`` pool, a script of one's own that writes a report must start its
@@ -25,7 +26,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import os
-import time
 from collections.abc import Iterable, Iterator
 from typing import Protocol
 
@@ -69,7 +69,11 @@ def worker_count(n_jobs: int, load: float | None = None) -> int:
                             "figures (1: in drawlab's own process)")
         workers = min(asked, cpus, n_jobs)
     else:
-        load = os.getloadavg()[0] if load is None else load
+        if load is None:
+            try:
+                load = os.getloadavg()[0]
+            except (OSError, AttributeError):  # no load average here: take the cores as idle
+                load = 0.0
         idle = int(cpus - max(load - 1.0, 0.0) + 0.5)  # this process's own core counts as idle
         workers = min(cpus, n_jobs, idle) if n_jobs >= MIN_POOL_FIGURES else 0
     return workers if workers >= 2 and not multiprocessing.current_process().daemon else 0
@@ -127,27 +131,25 @@ def _draw_in_pool(jobs: list[Job], workers: int) -> Iterator[tuple[Job, bytes]]:
 
 
 def _kill_workers(pool: concurrent.futures.ProcessPoolExecutor) -> None:
-    """Kill the pool's workers and wait until each has ended (its sentinel closes as it dies;
-    the pool's own thread may be the one that reaps it)."""
-    import multiprocessing.connection
-
+    """Kill the pool's workers and wait until each has ended: reaped here, or by the pool's
+    own thread (then ``join`` returns at once)."""
     processes = list((getattr(pool, "_processes", None) or {}).values())  # no public way before Python 3.14
-    sentinels = []
     for process in processes:
         try:
             process.kill()
-            sentinels.append(process.sentinel)
         except (OSError, ValueError, AttributeError):  # already gone
             pass
-    deadline = time.monotonic() + 5.0
-    while sentinels and time.monotonic() < deadline:
-        ended = multiprocessing.connection.wait(sentinels, timeout=max(deadline - time.monotonic(), 0.0))
-        sentinels = [s for s in sentinels if s not in ended]
+    for process in processes:
+        try:
+            process.join(5.0)
+        except (OSError, ValueError, AssertionError):
+            pass
 
 
 def _start_worker() -> None:
     """In each worker: ignore Ctrl-C, end with this worker's parent, import the drawing code now."""
     import multiprocessing
+    import multiprocessing.connection
     import signal
     import threading
 
@@ -157,8 +159,6 @@ def _start_worker() -> None:
         def end_with_parent() -> None:
             multiprocessing.connection.wait([parent.sentinel])  # readable once the parent's end closes
             os._exit(1)
-
-        import multiprocessing.connection
 
         threading.Thread(target=end_with_parent, name="end-with-parent", daemon=True).start()
     from pipeline import figures  # noqa: F401  (matplotlib: the worker's start-up, not its first figure)
