@@ -371,30 +371,43 @@ class SchemeOutcome:
 
 def analyse_one(engine: Engine, scheme_id: int, *, unit: str = "dm", force: bool = False,
                 laws: tuple[str, ...] | None = None) -> SchemeOutcome:
-    """Analyse one scheme in its own transaction, unless its inputs are unchanged.
+    """Analyse one scheme, unless its inputs are unchanged: read, compute, then store in a
+    short transaction of its own.
 
     A scheme whose stored results were made from the same test contents, unit, laws
-    (None: all) and code is skipped (unless ``force``). An exception is reported as a
-    failed outcome, not raised.
+    (None: all) and code is skipped (unless ``force``). The markers are read and the fits
+    computed holding no write lock (SQLite: many schemes analysed at once never wait on
+    each other's computing); the store re-checks the inputs under the write lock: results
+    another run stored meanwhile from the same inputs are kept (skipped), and results of
+    tests that changed meanwhile are not stored (failed, with the reason; the next run
+    analyses the scheme again). An exception is reported as a failed outcome, not raised.
     """
-    from pipeline.db import session_factory
+    from pipeline.db import reading_session, session_factory
 
     t0 = time.perf_counter()
     label, dip, width = f"scheme {scheme_id}", float("nan"), float("nan")
     try:
-        with session_factory(engine).begin() as session:
-            # the scheme's row locked for the whole analysis: a second run analysing it at the
-            # same time waits, then finds it done (PostgreSQL; SQLite's BEGIN IMMEDIATE already
-            # serialises writers)
-            scheme = session.get(Scheme, scheme_id, with_for_update=True)
+        with reading_session(engine) as session, session.begin():
+            scheme = session.get(Scheme, scheme_id)
             label, dip, width = scheme_label(scheme.dip_deg, scheme.ore_width_m), scheme.dip_deg, scheme.ore_width_m
             # decided from the tests' hashes alone, before any marker is read
-            if not force and stored_inputs_sha256(session, scheme_id) == inputs_sha256(
-                    scheme_tests(session, scheme_id), unit, laws):
+            key = inputs_sha256(scheme_tests(session, scheme_id), unit, laws)
+            if not force and stored_inputs_sha256(session, scheme_id) == key:
                 return SchemeOutcome(scheme_id, label, dip, width, "skipped", "inputs and code unchanged",
                                      time.perf_counter() - t0)
             data = load_scheme(session, scheme_id, unit)
-            result = analyse_scheme(data, unit, laws=laws)
+        result = analyse_scheme(data, unit, laws=laws)
+        with session_factory(engine).begin() as session:
+            # the scheme's row locked while its results are replaced (PostgreSQL; SQLite's
+            # BEGIN IMMEDIATE already serialises writers)
+            session.get(Scheme, scheme_id, with_for_update=True)
+            if inputs_sha256(scheme_tests(session, scheme_id), unit, laws) != key:
+                return SchemeOutcome(scheme_id, label, dip, width, "failed",
+                                     "its tests changed while it was analysed (another run stored them): not "
+                                     "stored; the next run analyses it again", time.perf_counter() - t0)
+            if not force and stored_inputs_sha256(session, scheme_id) == key:
+                return SchemeOutcome(scheme_id, label, dip, width, "skipped",
+                                     "analysed meanwhile from the same inputs by another run", time.perf_counter() - t0)
             store_analysis(session, data, result, unit, laws)
     except Exception as exc:  # one scheme's failure must not stop the others
         return SchemeOutcome(scheme_id, label, dip, width, "failed", f"{type(exc).__name__}: {exc}",

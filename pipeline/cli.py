@@ -880,6 +880,9 @@ def entry() -> None:
         app()
     except SystemExit:
         if _EXIT_AT_ONCE:  # a run that used Prefect: all written, closed and sent; skip seconds of teardown
+            from pipeline.db import close_all_engines
+
+            close_all_engines()  # what the skipped exit would do: every SQLite file left self-contained
             sys.stdout.flush()
             sys.stderr.flush()
             os._exit(_EXIT_AT_ONCE[-1])

@@ -148,9 +148,19 @@ def make_engine(url: str, **engine_kwargs) -> Engine:
 
     @event.listens_for(engine, "begin")
     def _begin_immediate(connection: Connection) -> None:
-        connection.exec_driver_sql("BEGIN" if read_only else "BEGIN IMMEDIATE")
+        reading = read_only or connection.get_execution_options().get(READING_OPTION)
+        connection.exec_driver_sql("BEGIN" if reading else "BEGIN IMMEDIATE")
 
     return engine
+
+
+READING_OPTION = "drawlab_reading"  # an execution option: this transaction only reads
+
+
+def reading_session(engine: Engine) -> Session:
+    """A session for reads only: on SQLite its transactions take no write lock (``BEGIN``,
+    not ``BEGIN IMMEDIATE``), so a long read-compute step never holds up the writers."""
+    return Session(bind=engine.execution_options(**{READING_OPTION: True}), expire_on_commit=False)
 
 
 #: Every writable SQLite engine of this process, closed (checkpointed) at exit.
@@ -186,7 +196,7 @@ def close_engine(engine: Engine) -> None:
 
 
 @atexit.register
-def _close_all_engines() -> None:
+def close_all_engines() -> None:
     """At interpreter exit, leave every SQLite file this process wrote self-contained."""
     for engine in list(_WRITABLE_SQLITE):
         with contextlib.suppress(Exception):  # exiting: never turn a clean exit into a traceback
