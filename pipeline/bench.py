@@ -1,6 +1,6 @@
 """Benchmarks of the closed forms, the IEZ outline, the fits and the pipeline (issues 8, 17).
 
-Five cases; each prints a table, adds JSON rows ``{case, method, tolerance, n_points,
+The cases below, and ``design`` and ``forecast`` further down; each prints a table, adds JSON rows ``{case, method, tolerance, n_points,
 seconds, seconds_per_point, max_rel_error, reference, ...}`` and draws a PNG of time against
 error (``scaling``: time against size) into ``out``. Every error figure names what it is
 measured against in ``reference``:
@@ -29,11 +29,15 @@ measured against in ``reference``:
   (no-op) and with one changed test, against the temporary Prefect server (and a running
   one if PREFECT_API_URL is set); per row the wall time, the summed step seconds of the run
   (``compute_s``, from its run_step rows) and the rest (``overhead_s``). No error figure.
+- ``scale`` (only on request, ``--case scale``): ``drawlab run`` on simulated archives of 30
+  and 100 schemes, cold and after one changed test, with peak memory and the figures redrawn
+  (``pipeline/bench_scale.py``); plot ``bench_scale.png`` of time and memory against schemes.
 
 Targets: closed form >= 1000x faster per point than the numerical route, with |d ln Q0| <=
 1e-10 against it; a grid at >= 50 M points/s on one core; a no-op ``drawlab run`` in at most
 1 s and a fifth of a cold one. Speed figures depend on machine
-load (the load average is printed). Run: ``python -m pipeline.bench [--quick] [--json P] [--out D]``.
+load (the load average is printed). Run: ``python -m pipeline.bench [--quick] [--json P] [--out D]
+[--case C] [--scale-sizes 30,100]``.
 """
 
 from __future__ import annotations
@@ -680,6 +684,10 @@ X_LABEL = {"discharge": "max |d ln Q0| (relative error of Q0) against the legend
 
 def plot_case(case: str, rows: list[dict], out: Path) -> Path:
     """PNG of time against error (scaling: time against size), log-log; the legend names each reference."""
+    if case == "scale":
+        from pipeline.bench_scale import plot_scale
+
+        return plot_scale(rows, out)
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -729,6 +737,10 @@ def check_accuracy(rows: list[dict]) -> bool:
 def report_targets(rows: list[dict]) -> bool:
     """Print each target with its figures and references; False when an accuracy check fails."""
     ok = check_accuracy(rows)
+    if any(r["case"] == "scale" for r in rows):
+        from pipeline.bench_scale import print_targets
+
+        print_targets([r for r in rows if r["case"] == "scale"])
     for r in rows:
         if "target" not in r:
             continue
@@ -912,13 +924,30 @@ def _bench_forecast(quick: bool) -> list[dict]:
 RUNNERS["forecast"] = _bench_forecast
 
 
+# --- scale (issue 13): the pipeline on archives of 30 and 100 simulated schemes ---------------
+def _bench_scale(quick: bool, sizes: tuple[int, ...] | None = None) -> list[dict]:
+    from pipeline.bench_scale import bench_scale
+
+    return bench_scale(quick, sizes)
+
+
+CASES = (*CASES, "scale")
+ON_REQUEST = ("scale",)  # minutes of `drawlab run`s: only when --case asks for it
+DEFAULT_CASES = tuple(c for c in CASES if c not in ON_REQUEST)
+RUNNERS["scale"] = _bench_scale
+COLUMNS["scale"] = ["method", "server", "schemes", "tests", "seconds", "compute_s", "overhead_s", "ingest_phase_s",
+                    "peak_rss_mb", "figures_drawn", "steps_ran"]
+X_LABEL["scale"] = "schemes"
+
+
 def main(quick: bool = False, json_path: Path | None = None, out: Path = Path("out/bench"),
-         cases: tuple[str, ...] = CASES) -> int:
+         cases: tuple[str, ...] = DEFAULT_CASES, scale_sizes: tuple[int, ...] | None = None) -> int:
     """Run the cases; tables to stdout, JSON (``json_path``, default out/bench.json) and PNGs.
 
     Every row with an error figure names what it is measured against (``reference``).
     Returns 0, or 1 when an accuracy check fails (``ACCURACY_LIMITS``). Speed targets are
-    reported, not enforced: they depend on the machine's load.
+    reported, not enforced: they depend on the machine's load. ``scale_sizes``: the scale
+    case's numbers of schemes (default: ``bench_scale.chosen_sizes``).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -929,7 +958,7 @@ def main(quick: bool = False, json_path: Path | None = None, out: Path = Path("o
     rows: list[dict] = []
     for case in cases:
         t0 = time.perf_counter()
-        mine = RUNNERS[case](quick)
+        mine = RUNNERS[case](quick, scale_sizes) if case == "scale" else RUNNERS[case](quick)
         for r in mine:
             if r.get("max_rel_error") is not None and case in DEFAULT_REFERENCE:
                 r.setdefault("reference", DEFAULT_REFERENCE[case])
@@ -950,10 +979,14 @@ if __name__ == "__main__":
     parser.add_argument("--json", type=Path)
     parser.add_argument("--out", type=Path, default=Path("out/bench"))
     parser.add_argument("--case", action="append", choices=CASES)
+    parser.add_argument("--scale-sizes", help="the scale case's numbers of schemes, e.g. 30,100")
     parser.add_argument("--grid-probe", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.grid_probe:
         r = grid_throughput(1000, 5)
         print(json.dumps({k: r[k] for k in ("grid_path", "plain_broadcast", "blas", "max_abs_diff")}))
         sys.exit(0)
-    sys.exit(main(args.quick, args.json, args.out, tuple(args.case or CASES)))
+    from pipeline.bench_scale import parse_sizes
+
+    sizes = parse_sizes(args.scale_sizes) if args.scale_sizes else None
+    sys.exit(main(args.quick, args.json, args.out, tuple(args.case or DEFAULT_CASES), sizes))
