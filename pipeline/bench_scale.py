@@ -183,8 +183,10 @@ def measure_run(work: Path, env: dict) -> dict:
     before = figure_state(work / "out")
     done = run_measured(drawlab("run", "--data", str(work / "data"), "--db", f"sqlite:///{work / 'bench.db'}",
                                 "--out", str(work / "out"), "--replace"), env, work)
-    if done.exit_code != 0:
-        raise RuntimeError(f"drawlab run exited {done.exit_code}:\n{done.tail()}")
+    if done.exit_code != 0:  # e.g. one scheme's fit failed: the run is still measured, and said so
+        print(f"note: drawlab run exited {done.exit_code} on {work / 'data'}:\n{done.tail()}")
+        if not (work / "bench.db").exists():
+            raise RuntimeError(f"drawlab run exited {done.exit_code} and recorded no run:\n{done.tail()}")
     after = figure_state(work / "out")
     compute = run_compute(work / "bench.db")
     changed = sorted(name for name, digest in after[1].items() if before[1].get(name) != digest)
@@ -302,11 +304,13 @@ def print_targets(rows: list[dict]) -> None:
 
 
 def plot_scale(rows: list[dict], out: Path) -> Path:
-    """Two panels against the number of schemes (log-log): wall and compute [s]; peak memory [MB]."""
+    """Two panels against the number of schemes (log x): wall (solid) and compute (dashed)
+    [s], log y; peak memory [MB], linear y from 0."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from matplotlib.ticker import ScalarFormatter
 
-    fig = Figure(figsize=(10, 4.4))
+    fig = Figure(figsize=(10, 4.6))
     FigureCanvasAgg(fig)
     times, memory = fig.subplots(1, 2)
     runs = sorted({(r["method"], r["server"]) for r in rows if r["method"] != "drawlab ingest"})
@@ -314,20 +318,26 @@ def plot_scale(rows: list[dict], out: Path) -> Path:
         mine = sorted((r for r in rows if (r["method"], r["server"]) == (method, server)), key=lambda r: r["schemes"])
         n = [r["schemes"] for r in mine]
         label = f"{method}, {server} server"
-        wall = times.loglog(n, [r["seconds"] for r in mine], f"{marker}-", label=f"wall: {label}")[0]
-        times.loglog(n, [r["compute_s"] for r in mine], f"{marker}--", color=wall.get_color(),
-                     label=f"compute: {label}")
-        memory.loglog(n, [r["peak_rss_mb"] for r in mine], f"{marker}-", color=wall.get_color(), label=label)
+        wall = times.loglog(n, [r["seconds"] for r in mine], f"{marker}-", label=label)[0]
+        times.loglog(n, [r["compute_s"] for r in mine], f"{marker}--", color=wall.get_color(), alpha=0.7)
+        memory.semilogx(n, [r["peak_rss_mb"] for r in mine], f"{marker}-", color=wall.get_color(), label=label)
     mine = sorted((r for r in rows if r["method"] == "drawlab ingest"), key=lambda r: r["schemes"])
-    times.loglog([r["schemes"] for r in mine], [r["seconds"] for r in mine], "k:x", label="drawlab ingest (wall)")
+    times.loglog([r["schemes"] for r in mine], [r["seconds"] for r in mine], "k:x", label="drawlab ingest")
+    memory.semilogx([r["schemes"] for r in mine], [r["peak_rss_mb"] for r in mine], "k:x", label="drawlab ingest")
+    memory.set_ylim(bottom=0)
+    sizes = sorted({r["schemes"] for r in rows})
     for ax, ylabel in ((times, "seconds"), (memory, "peak RSS of the drawlab process [MB]")):
         ax.set_xlabel(f"schemes ({REPETITIONS} tests of {LAYOUT.n_levels * (2 * LAYOUT.markers_per_side + 1)} "
                       "markers each)")
         ax.set_ylabel(ylabel)
+        ax.set_xticks(sizes)
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter("")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=6)
-    times.set_title("drawlab run: wall (solid) and summed steps (dashed)", fontsize=9)
-    memory.set_title("peak memory", fontsize=9)
+        ax.legend(fontsize=7, loc="upper left" if ax is times else "lower right")
+    times.yaxis.set_major_formatter(ScalarFormatter())
+    times.set_title("drawlab run: wall (solid) and summed step seconds (dashed)", fontsize=9)
+    memory.set_title("peak memory (ru_maxrss)", fontsize=9)
     fig.tight_layout()
     path = Path(out) / "bench_scale.png"
     fig.savefig(path, dpi=110)
