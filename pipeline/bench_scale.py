@@ -34,8 +34,9 @@ import sys
 import tempfile
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass, field, replace
-from datetime import date, timedelta
+from datetime import date
 from pathlib import Path
 
 import numpy as np
@@ -149,14 +150,20 @@ def drawlab(*args: str) -> list[str]:
 
 
 def run_compute(db_path: Path) -> dict:
-    """The last run's summed step seconds, in total and per step kind, and its steps that ran."""
+    """The last run's summed seconds of the steps that ran, in total and per step kind; its
+    failed steps apart (their seconds are mostly waiting: a lock, a pool), with their reasons."""
     with sqlite3.connect(db_path) as db:
         run_id, = db.execute("SELECT MAX(run_id) FROM pipeline_run").fetchone()
-        per = dict(db.execute("SELECT step, COALESCE(SUM(seconds), 0) FROM run_step WHERE run_id = ? GROUP BY step",
-                              (run_id,)).fetchall())
-        ran, = db.execute("SELECT COUNT(*) FROM run_step WHERE run_id = ? AND status = 'ran'", (run_id,)).fetchone()
-    steps = {kind: float(per.get(kind, 0.0)) for kind in STEP_KINDS}
-    return dict(run_id=run_id, compute_s=sum(steps.values()), steps_s=steps, steps_ran=int(ran))
+        rows = db.execute("SELECT step, status, COALESCE(seconds, 0), reason FROM run_step WHERE run_id = ?",
+                          (run_id,)).fetchall()
+    steps = {kind: sum(sec for step, status, sec, _ in rows if step == kind and status == "ran")
+             for kind in STEP_KINDS}
+    failed = [(step, sec, (reason or "").splitlines()[0][:120] if reason else "") for step, status, sec, reason in rows
+              if status == "failed"]
+    reasons = Counter(f"{step}: {reason}" for step, _, reason in failed)
+    return dict(run_id=run_id, compute_s=sum(steps.values()), steps_s=steps,
+                steps_ran=sum(status == "ran" for _, status, _, _ in rows), steps_failed=len(failed),
+                failed_s=sum(sec for _, sec, _ in failed), failed_reasons=dict(reasons.most_common(3)))
 
 
 def figure_state(out: Path) -> tuple[set[str], dict[str, str]]:
@@ -262,7 +269,7 @@ def judge(rows: list[dict], labels: list[str]) -> None:
         if r["method"] == "cold":
             r["wall_per_compute"] = r["seconds"] / r["compute_s"] if r["compute_s"] else None
             r["target_wall"] = f"wall <= {WALL_PER_COMPUTE_TARGET:g} x compute"
-            r["target_wall_met"] = bool(r["wall_per_compute"] is not None
+            r["target_wall_met"] = bool(r["wall_per_compute"] is not None and not r["steps_failed"]
                                         and r["wall_per_compute"] <= WALL_PER_COMPUTE_TARGET)
             phase = r["ingest_phase_s"]
             r["ingest_ratio"] = None if phase is None else phase / ingest[r["schemes"]]
@@ -294,7 +301,11 @@ def print_targets(rows: list[dict]) -> None:
             print(f"target {'MET' if r['target_ingest_met'] else 'MISSED'}: {r['target_ingest']} ({where}): "
                   f"{phase} s against {ingest[r['schemes']]:.1f} s ({ingest_ratio}x; ingest steps sum "
                   f"{r['steps_s']['ingest']:.1f} s)")
-        elif r["method"] == "one change":
+        if r.get("steps_failed"):
+            print(f"  {r['method']} ({where}): {r['steps_failed']} steps FAILED ({r['failed_s']:.0f} s summed, not "
+                  "in compute; a failed step does not meet the wall target): "
+                  + "; ".join(f"{n} x {reason}" for reason, n in r["failed_reasons"].items()))
+        if r["method"] == "one change":
             print(f"target {'MET' if r['target_figures_met'] else 'MISSED'}: one change ({where}, "
                   f"{r['changed_test']}) {r['target_figures']}: {r['figures_drawn']} drawn of "
                   f"{r['figures_total']} (cold: all), changed files: {', '.join(r['figures_changed']) or 'none'}"

@@ -76,7 +76,7 @@ def test_the_ingest_phase_runs_from_the_planned_line_to_the_last_ingest_line():
 
 def _run_row(method, **extra):
     return {**dict(case="scale", method=method, server="temporary", schemes=3, seconds=10.0, compute_s=4.0,
-                   ingest_phase_s=3.0, figures_drawn=9, figures_total=9, figures_changed=[]), **extra}
+                   ingest_phase_s=3.0, figures_drawn=9, figures_total=9, figures_changed=[], steps_failed=0), **extra}
 
 
 def test_a_one_change_run_that_redraws_another_schemes_figure_misses_its_target():
@@ -90,8 +90,39 @@ def test_a_one_change_run_that_redraws_another_schemes_figure_misses_its_target(
     assert cold["ingest_ratio"] == 1.5 and cold["target_ingest_met"]
     assert change["figures_foreign"] == ["residuals_D46-W16.png"] and not change["target_figures_met"]
     change["figures_changed"] = ["iez_D45-W16.png", "overview.png"]
+    cold["seconds"], cold["steps_failed"] = 7.0, 1
     bs.judge(rows, labels)
     assert change["figures_foreign"] == [] and change["target_figures_met"]
+    assert cold["wall_per_compute"] == 1.75 and not cold["target_wall_met"]  # a failed step: not met
+    cold["steps_failed"] = 0
+    bs.judge(rows, labels)
+    assert cold["target_wall_met"]
+
+
+def test_compute_sums_the_last_runs_steps_that_ran_and_keeps_failed_ones_apart(tmp_path):
+    from pipeline.db import make_engine, session_factory, upgrade_to_head
+    from pipeline.runlog import StepOutcome, record_step, start_run
+
+    engine = make_engine(f"sqlite:///{tmp_path / 'runs.db'}")
+    upgrade_to_head(engine)
+    with session_factory(engine).begin() as session:
+        old = start_run(session, "v")
+        record_step(session, old, StepOutcome("fit", "A", "ran", "ok", 100.0))
+        run = start_run(session, "v")
+        for step, subject, status, seconds, reason in [
+                ("ingest", "A-R1", "ran", 0.5, "stored"), ("fit", "A", "ran", 2.0, "ok"),
+                ("fit", "B", "failed", 31.0, "OperationalError: database is locked\n[SQL: BEGIN]"),
+                ("contour", "B", "failed", 0.0, "OperationalError: database is locked\n[SQL: BEGIN]"),
+                ("grid", "A", "skipped", 0.0, "unchanged"), ("report", "all", "ran", 1.5, "wrote")]:
+            record_step(session, run, StepOutcome(step, subject, status, reason, seconds))
+    engine.dispose()
+    got = bs.run_compute(tmp_path / "runs.db")
+    assert got["run_id"] == run
+    assert got["steps_s"] == {"ingest": 0.5, "fit": 2.0, "contour": 0.0, "grid": 0.0, "report": 1.5}
+    assert got["compute_s"] == 4.0 and got["steps_ran"] == 3
+    assert got["steps_failed"] == 2 and got["failed_s"] == 31.0
+    assert got["failed_reasons"] == {"fit: OperationalError: database is locked": 1,
+                                     "contour: OperationalError: database is locked": 1}
 
 
 def test_two_schemes_end_to_end_rows_plot_and_fewer_figures_after_one_change(tmp_path, monkeypatch, capsys):
@@ -106,6 +137,7 @@ def test_two_schemes_end_to_end_rows_plot_and_fewer_figures_after_one_change(tmp
                and r["exit_code"] == 0 and r["peak_rss_mb"] > 0 for r in rows)
     ingest, cold, change = rows
     for r in (cold, change):
+        assert r["steps_failed"] == 0, r["failed_reasons"]
         assert set(r["steps_s"]) == {"ingest", "fit", "contour", "grid", "report"}
         assert r["compute_s"] == pytest.approx(sum(r["steps_s"].values()))
         assert 0.0 < r["compute_s"] <= r["seconds"]
