@@ -936,7 +936,7 @@ ON_REQUEST = ("scale",)  # minutes of `drawlab run`s: only when --case asks for 
 DEFAULT_CASES = tuple(c for c in CASES if c not in ON_REQUEST)
 RUNNERS["scale"] = _bench_scale
 COLUMNS["scale"] = ["method", "server", "schemes", "tests", "seconds", "compute_s", "overhead_s", "ingest_phase_s",
-                    "peak_rss_mb", "figures_drawn", "steps_ran", "steps_failed"]
+                    "cpu_s", "peak_rss_mb", "figures_drawn", "steps_ran", "steps_failed"]
 X_LABEL["scale"] = "schemes"
 
 

@@ -101,12 +101,14 @@ def change_one_test(archive: Path, spec: SchemeSpec) -> str:
 @dataclass
 class Finished:
     """A finished subprocess: wall [s], peak RSS [KiB], exit code, and its output lines stamped
-    with the ``time.perf_counter()`` at which each was read."""
+    with the ``time.perf_counter()`` at which each was read; CPU [s], user + system, its own and
+    its reaped children's."""
 
     wall_s: float
     max_rss_kib: int
     exit_code: int
     lines: list[tuple[float, str]] = field(default_factory=list)
+    cpu_s: float = 0.0
 
     def first(self, pattern: str) -> float | None:
         return next((t for t, line in self.lines if re.search(pattern, line)), None)
@@ -139,7 +141,7 @@ def run_measured(command: list[str], env: dict, cwd: Path) -> Finished:
         r.join()
     lines.sort(key=lambda item: item[0])
     return Finished(wall_s=wall, max_rss_kib=int(usage.ru_maxrss), exit_code=proc.returncode,
-                    lines=[(t - t0, line) for t, line in lines])
+                    lines=[(t - t0, line) for t, line in lines], cpu_s=usage.ru_utime + usage.ru_stime)
 
 
 def drawlab(*args: str) -> list[str]:
@@ -161,8 +163,9 @@ def run_compute(db_path: Path) -> dict:
     failed = [(step, sec, (reason or "").splitlines()[0][:120] if reason else "") for step, status, sec, reason in rows
               if status == "failed"]
     reasons = Counter(f"{step}: {reason}" for step, _, reason in failed)
-    return dict(run_id=run_id, compute_s=sum(steps.values()), steps_s=steps,
-                steps_ran=sum(status == "ran" for _, status, _, _ in rows), steps_failed=len(failed),
+    ran = Counter(step for step, status, _, _ in rows if status == "ran")
+    return dict(run_id=run_id, compute_s=sum(steps.values()), steps_s=steps, ran_by_step=dict(ran),
+                steps_ran=sum(ran.values()), steps_failed=len(failed),
                 failed_s=sum(sec for _, sec, _ in failed), failed_reasons=dict(reasons.most_common(3)))
 
 
@@ -198,7 +201,7 @@ def measure_run(work: Path, env: dict) -> dict:
     compute = run_compute(work / "bench.db")
     changed = sorted(name for name, digest in after[1].items() if before[1].get(name) != digest)
     return dict(seconds=done.wall_s, **compute, overhead_s=done.wall_s - compute["compute_s"],
-                ingest_phase_s=ingest_phase_s(done), peak_rss_mb=done.max_rss_kib / 1024,
+                ingest_phase_s=ingest_phase_s(done), peak_rss_mb=done.max_rss_kib / 1024, cpu_s=done.cpu_s,
                 figures_drawn=len(after[0] - before[0]), figures_total=len(after[0]), figures_changed=changed,
                 exit_code=done.exit_code)
 
@@ -208,7 +211,7 @@ def measure_ingest(archive: Path, work: Path, env: dict) -> dict:
     done = run_measured(drawlab("ingest", str(archive), "--db", f"sqlite:///{work / 'ingest.db'}"), env, work)
     if done.exit_code != 0:
         raise RuntimeError(f"drawlab ingest exited {done.exit_code}:\n{done.tail()}")
-    return dict(seconds=done.wall_s, peak_rss_mb=done.max_rss_kib / 1024, exit_code=done.exit_code)
+    return dict(seconds=done.wall_s, peak_rss_mb=done.max_rss_kib / 1024, cpu_s=done.cpu_s, exit_code=done.exit_code)
 
 
 # --- the case -------------------------------------------------------------------------------
@@ -269,8 +272,11 @@ def judge(rows: list[dict], labels: list[str]) -> None:
         if r["method"] == "cold":
             r["wall_per_compute"] = r["seconds"] / r["compute_s"] if r["compute_s"] else None
             r["target_wall"] = f"wall <= {WALL_PER_COMPUTE_TARGET:g} x compute"
-            r["target_wall_met"] = bool(r["wall_per_compute"] is not None and not r["steps_failed"]
-                                        and r["wall_per_compute"] <= WALL_PER_COMPUTE_TARGET)
+            # steps that overlap count their waits for each other (SQLite's one writer, the pool):
+            # summed, they can exceed the wall, and then the ratio says nothing of the overhead
+            r["target_wall_met"] = (None if r["compute_s"] > r["seconds"] else
+                                    bool(r["wall_per_compute"] is not None and not r["steps_failed"]
+                                         and r["wall_per_compute"] <= WALL_PER_COMPUTE_TARGET))
             phase = r["ingest_phase_s"]
             r["ingest_ratio"] = None if phase is None else phase / ingest[r["schemes"]]
             r["target_ingest"] = f"ingest phase in the flow <= {INGEST_RATIO_TARGET:g} x drawlab ingest"
@@ -282,12 +288,19 @@ def judge(rows: list[dict], labels: list[str]) -> None:
             foreign = [f for f in r["figures_changed"]
                        if mine not in f and any(re.search(rf"_{re.escape(o)}\.png$", f) for o in others)]
             r["figures_foreign"] = foreign
+            r["cold_figures_drawn"] = cold_drawn[(r["server"], r["schemes"])]
             r["target_figures"] = "only the changed scheme's figures and the overview redrawn"
-            r["target_figures_met"] = bool(not foreign and r["figures_drawn"] < cold_drawn[(r["server"], r["schemes"])])
+            r["target_figures_met"] = bool(not foreign and r["figures_drawn"] < r["cold_figures_drawn"])
 
 
 def _fmt(value: float | None, spec: str) -> str:
     return "-" if value is None else format(value, spec)
+
+
+def _names(names: list[str], shown: int = 6) -> str:
+    if not names:
+        return "none"
+    return ", ".join(names[:shown]) + (f", ... ({len(names)} in all)" if len(names) > shown else "")
 
 
 def print_targets(rows: list[dict]) -> None:
@@ -295,8 +308,11 @@ def print_targets(rows: list[dict]) -> None:
     for r in rows:
         where = f"{r['schemes']} schemes, {r['server']} server"
         if r["method"] == "cold":
-            print(f"target {'MET' if r['target_wall_met'] else 'MISSED'}: cold run ({where}) {r['target_wall']}: "
-                  f"{r['seconds']:.1f} s against {r['compute_s']:.1f} s ({_fmt(r['wall_per_compute'], '.2f')}x)")
+            verdict = {True: "MET", False: "MISSED", None: "NOT JUDGED"}[r["target_wall_met"]]
+            print(f"target {verdict}: cold run ({where}) {r['target_wall']}: {r['seconds']:.1f} s against "
+                  f"{r['compute_s']:.1f} s ({_fmt(r['wall_per_compute'], '.2f')}x; CPU {r['cpu_s']:.1f} s)"
+                  + (": the summed steps exceed the wall, so they hold waits for each other" if verdict == "NOT JUDGED"
+                     else ""))
             phase, ingest_ratio = _fmt(r["ingest_phase_s"], ".1f"), _fmt(r["ingest_ratio"], ".1f")
             print(f"target {'MET' if r['target_ingest_met'] else 'MISSED'}: {r['target_ingest']} ({where}): "
                   f"{phase} s against {ingest[r['schemes']]:.1f} s ({ingest_ratio}x; ingest steps sum "
@@ -308,8 +324,11 @@ def print_targets(rows: list[dict]) -> None:
         if r["method"] == "one change":
             print(f"target {'MET' if r['target_figures_met'] else 'MISSED'}: one change ({where}, "
                   f"{r['changed_test']}) {r['target_figures']}: {r['figures_drawn']} drawn of "
-                  f"{r['figures_total']} (cold: all), changed files: {', '.join(r['figures_changed']) or 'none'}"
-                  + (f"; other schemes': {', '.join(r['figures_foreign'])}" if r["figures_foreign"] else ""))
+                  f"{r['figures_total']} (the cold run drew {r['cold_figures_drawn']}), changed files: {_names(r['figures_changed'])}"
+                  + (f"; other schemes': {_names(r['figures_foreign'])}" if r["figures_foreign"] else ""))
+            if r.get("ran_by_step", {}).get("fit", 0) > 1:  # the cold run's failed schemes, analysed again
+                print(f"  one change ({where}): {r['ran_by_step']['fit']} schemes analysed, not one: the cold "
+                      "run's failed fits were run again, so their figures were redrawn too")
     print(f"  load average {os.getloadavg()[0]:.2f}; peak memory is the drawlab process's ru_maxrss (with its "
           "reaped children, a maximum), not a warm server's")
 

@@ -62,6 +62,7 @@ def test_peak_memory_is_the_childs_own_and_lines_are_stamped(tmp_path):
     done = bs.run_measured([sys.executable, "-c", code], {}, tmp_path)
     assert done.exit_code == 3
     assert done.max_rss_kib >= 300 * 1024
+    assert 0.0 < done.cpu_s
     assert [line for _, line in done.lines] == ["done"]
     assert 0.0 <= done.lines[0][0] <= done.wall_s
 
@@ -97,6 +98,9 @@ def test_a_one_change_run_that_redraws_another_schemes_figure_misses_its_target(
     cold["steps_failed"] = 0
     bs.judge(rows, labels)
     assert cold["target_wall_met"]
+    cold["seconds"] = 3.0  # summed steps above the wall: they overlapped and waited, no verdict
+    bs.judge(rows, labels)
+    assert cold["target_wall_met"] is None
 
 
 def test_compute_sums_the_last_runs_steps_that_ran_and_keeps_failed_ones_apart(tmp_path):
@@ -120,6 +124,7 @@ def test_compute_sums_the_last_runs_steps_that_ran_and_keeps_failed_ones_apart(t
     assert got["run_id"] == run
     assert got["steps_s"] == {"ingest": 0.5, "fit": 2.0, "contour": 0.0, "grid": 0.0, "report": 1.5}
     assert got["compute_s"] == 4.0 and got["steps_ran"] == 3
+    assert got["ran_by_step"] == {"ingest": 1, "fit": 1, "report": 1}
     assert got["steps_failed"] == 2 and got["failed_s"] == 31.0
     assert got["failed_reasons"] == {"fit: OperationalError: database is locked": 1,
                                      "contour: OperationalError: database is locked": 1}
@@ -141,6 +146,7 @@ def test_two_schemes_end_to_end_rows_plot_and_fewer_figures_after_one_change(tmp
         assert set(r["steps_s"]) == {"ingest", "fit", "contour", "grid", "report"}
         assert r["compute_s"] == pytest.approx(sum(r["steps_s"].values()))
         assert 0.0 < r["compute_s"] <= r["seconds"]
+        assert 0.0 < r["cpu_s"]
         assert r["overhead_s"] == pytest.approx(r["seconds"] - r["compute_s"])
         assert 0.0 < r["ingest_phase_s"] < r["seconds"]
     assert cold["figures_drawn"] == cold["figures_total"] > 0
@@ -149,6 +155,7 @@ def test_two_schemes_end_to_end_rows_plot_and_fewer_figures_after_one_change(tmp
     assert "iez_D45-W16.png" in change["figures_changed"]
     assert not any("D46-W16" in name for name in change["figures_changed"])
     assert change["target_figures_met"] and change["steps_ran"] < cold["steps_ran"]
+    assert change["ran_by_step"]["ingest"] == 1 and change["ran_by_step"]["fit"] == 1
     assert isinstance(cold["target_wall_met"], bool) and isinstance(cold["target_ingest_met"], bool)
     assert (out / "bench_scale.png").stat().st_size > 0
     printed = capsys.readouterr().out
