@@ -10,16 +10,20 @@ repetition of the first scheme simulated again with another seed) and ``--replac
 Each run against the temporary Prefect server, and against a warm ``drawlab server`` the
 bench starts (``DRAWLAB_BENCH_SCALE_SERVERS=temporary`` leaves the warm one out).
 
-Per run: wall time [s]; compute [s], the run's summed ``run_step.seconds``, in total and per
-step kind; overhead = wall - compute; the ingest phase's wall inside the flow (from the
-flow's "steps planned" log line to the last ingest step's progress line, both stamped as
-they are printed); peak memory, ``ru_maxrss`` of the ``drawlab`` process from ``os.wait4``
-(the largest resident set of that process and of the children it reaped, such as the
-temporary Prefect server: a maximum, not a sum; a warm server is not its child and is not
-counted); the figures the report drew (new entries in ``out/report/.figure-cache/``) and
-the figure files whose bytes changed. Targets (issue 13): a cold run's wall at most twice
-its compute; the ingest phase inside the flow at most 3 times ``drawlab ingest`` of the
-same tests; after one change, only that scheme's figures and the overview redrawn.
+Per run: wall time [s]; compute [s], the summed ``run_step.seconds`` of the run's steps that
+ran, in total and per step kind (failed steps apart: count, seconds, reasons); overhead =
+wall - compute; CPU [s] (user + system of the process and its reaped children, from
+``os.wait4``); the ingest phase's wall inside the flow (from the flow's "steps planned" log
+line to the last ingest step's progress line, both stamped as they are printed); peak
+memory, ``ru_maxrss`` of the ``drawlab`` process from ``os.wait4`` (the largest resident set
+of that process and of the children it reaped, such as the temporary Prefect server: a
+maximum, not a sum; a warm server is not its child and is not counted); the figures the
+report drew (new entries in ``out/report/.figure-cache/``) and the figure files whose bytes
+changed. Targets (issue 13): a cold run's wall at most twice its compute (a failed step
+misses it; not judged when the summed steps exceed the wall, as overlapping steps then
+count their waits for each other: SQLite's one writer, the connection pool); the ingest
+phase inside the flow at most 3 times ``drawlab ingest`` of the same tests; after one
+change, only that scheme's figures and the overview redrawn.
 """
 
 from __future__ import annotations
