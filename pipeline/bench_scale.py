@@ -13,8 +13,8 @@ bench starts (``DRAWLAB_BENCH_SCALE_SERVERS=temporary`` leaves the warm one out)
 Per run: wall time [s]; compute [s], the summed ``run_step.seconds`` of the run's steps that
 ran, in total and per step kind (failed steps apart: count, seconds, reasons); overhead =
 wall - compute; CPU [s] (user + system of the process and its reaped children, from
-``os.wait4``); the ingest phase's wall inside the flow (from the flow's "steps planned" log
-line to the last ingest step's progress line, both stamped as they are printed); peak
+``os.wait4``); the ingest phase's wall inside the flow (from the run's ``pipeline_run.started_at`` to
+the last ingest step's progress line, stamped as it is printed); peak
 memory, ``ru_maxrss`` of the ``drawlab`` process from ``os.wait4`` (the largest resident set
 of that process and of the children it reaped, such as the temporary Prefect server: a
 maximum, not a sum; a warm server is not its child and is not counted); the figures the
@@ -28,6 +28,7 @@ change, only that scheme's figures and the overview redrawn.
 
 from __future__ import annotations
 
+import datetime as dt
 import hashlib
 import os
 import re
@@ -113,9 +114,7 @@ class Finished:
     exit_code: int
     lines: list[tuple[float, str]] = field(default_factory=list)
     cpu_s: float = 0.0
-
-    def first(self, pattern: str) -> float | None:
-        return next((t for t, line in self.lines if re.search(pattern, line)), None)
+    started_epoch: float = 0.0  # time.time() at the start [s since the epoch]: the lines' origin
 
     def last(self, pattern: str) -> float | None:
         return next((t for t, line in reversed(self.lines) if re.search(pattern, line)), None)
@@ -127,7 +126,7 @@ class Finished:
 def run_measured(command: list[str], env: dict, cwd: Path) -> Finished:
     """Run ``command``; its wall time, ``ru_maxrss`` (os.wait4) and stamped stdout/stderr lines."""
     lines: list[tuple[float, str]] = []
-    t0 = time.perf_counter()
+    started, t0 = time.time(), time.perf_counter()
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
                             env=env, cwd=cwd, text=True, bufsize=1)
 
@@ -145,7 +144,8 @@ def run_measured(command: list[str], env: dict, cwd: Path) -> Finished:
         r.join()
     lines.sort(key=lambda item: item[0])
     return Finished(wall_s=wall, max_rss_kib=int(usage.ru_maxrss), exit_code=proc.returncode,
-                    lines=[(t - t0, line) for t, line in lines], cpu_s=usage.ru_utime + usage.ru_stime)
+                    lines=[(t - t0, line) for t, line in lines], cpu_s=usage.ru_utime + usage.ru_stime,
+                    started_epoch=started)
 
 
 def drawlab(*args: str) -> list[str]:
@@ -159,7 +159,8 @@ def run_compute(db_path: Path) -> dict:
     """The last run's summed seconds of the steps that ran, in total and per step kind; its
     failed steps apart (their seconds are mostly waiting: a lock, a pool), with their reasons."""
     with sqlite3.connect(db_path) as db:
-        run_id, = db.execute("SELECT MAX(run_id) FROM pipeline_run").fetchone()
+        run_id, started_at = db.execute("SELECT run_id, started_at FROM pipeline_run ORDER BY run_id DESC "
+                                        "LIMIT 1").fetchone()
         rows = db.execute("SELECT step, status, COALESCE(seconds, 0), reason FROM run_step WHERE run_id = ?",
                           (run_id,)).fetchall()
     steps = {kind: sum(sec for step, status, sec, _ in rows if step == kind and status == "ran")
@@ -168,7 +169,9 @@ def run_compute(db_path: Path) -> dict:
               if status == "failed"]
     reasons = Counter(f"{step}: {reason}" for step, _, reason in failed)
     ran = Counter(step for step, status, _, _ in rows if status == "ran")
-    return dict(run_id=run_id, compute_s=sum(steps.values()), steps_s=steps, ran_by_step=dict(ran),
+    started = dt.datetime.fromisoformat(started_at).replace(tzinfo=dt.timezone.utc).timestamp()  # stored UTC
+    return dict(run_id=run_id, run_started_epoch=started, compute_s=sum(steps.values()), steps_s=steps,
+                ran_by_step=dict(ran),
                 steps_ran=sum(ran.values()), steps_failed=len(failed),
                 failed_s=sum(sec for _, sec, _ in failed), failed_reasons=dict(reasons.most_common(3)))
 
@@ -185,11 +188,12 @@ def figure_slug(label: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", label)
 
 
-def ingest_phase_s(done: Finished) -> float | None:
-    """The flow's ingest phase [s]: from its "steps planned" log line to the last ingest progress
-    line (None when either is missing, e.g. nothing was ingested)."""
-    start, end = done.first(r"steps planned"), done.last(r"^\s+ingest\s+\[\d+/\d+\]")
-    return None if start is None or end is None else end - start
+def ingest_phase_s(done: Finished, run_started_epoch: float) -> float | None:
+    """The flow's ingest phase [s]: from its run's ``pipeline_run.started_at`` (recorded as the
+    flow begins, before any ingest) to the last ingest progress line as it was printed (None
+    when nothing was ingested). No Prefect log line needed: its settings stay as a user's."""
+    end = done.last(r"^\s+ingest\s+\[\d+/\d+\]")
+    return None if end is None else done.started_epoch + end - run_started_epoch
 
 
 def measure_run(work: Path, env: dict) -> dict:
@@ -205,7 +209,7 @@ def measure_run(work: Path, env: dict) -> dict:
     compute = run_compute(work / "bench.db")
     changed = sorted(name for name, digest in after[1].items() if before[1].get(name) != digest)
     return dict(seconds=done.wall_s, **compute, overhead_s=done.wall_s - compute["compute_s"],
-                ingest_phase_s=ingest_phase_s(done), peak_rss_mb=done.max_rss_kib / 1024, cpu_s=done.cpu_s,
+                ingest_phase_s=ingest_phase_s(done, compute["run_started_epoch"]), peak_rss_mb=done.max_rss_kib / 1024, cpu_s=done.cpu_s,
                 figures_drawn=len(after[0] - before[0]), figures_total=len(after[0]), figures_changed=changed,
                 exit_code=done.exit_code)
 
@@ -242,8 +246,7 @@ def _servers(env: dict):
 def bench_scale(quick: bool, sizes: tuple[int, ...] | None = None) -> list[dict]:
     """Rows: per size one ``drawlab ingest``, and per server a cold run and a one-change run."""
     sizes = chosen_sizes(quick, sizes)
-    # progress lines as printed (not buffered), and the flow's own "steps planned" log line
-    env = {"PYTHONUNBUFFERED": "1", "PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL": "INFO"}
+    env = {"PYTHONUNBUFFERED": "1"}  # output lines as printed, to stamp them
     rows: list[dict] = []
     with tempfile.TemporaryDirectory(prefix="drawlab-bench-scale-") as tmp:
         tmp = Path(tmp)

@@ -4,6 +4,7 @@ server; no timing asserted)."""
 
 import json
 import sys
+import time
 
 import pytest
 from pipeline import bench_scale as bs
@@ -67,12 +68,12 @@ def test_peak_memory_is_the_childs_own_and_lines_are_stamped(tmp_path):
     assert 0.0 <= done.lines[0][0] <= done.wall_s
 
 
-def test_the_ingest_phase_runs_from_the_planned_line_to_the_last_ingest_line():
-    done = bs.Finished(10.0, 1, 0, [(1.0, "prefect: temporary"), (4.0, "INFO | run 1: 9 steps planned"),
-                                    (5.0, "  ingest  [1/2] A ran"), (6.5, "  ingest  [2/2] B ran"),
-                                    (8.0, "  fit     [1/1] S ran")])
-    assert bs.ingest_phase_s(done) == pytest.approx(2.5)
-    assert bs.ingest_phase_s(bs.Finished(1.0, 1, 0, [(0.5, "no flow")])) is None
+def test_the_ingest_phase_runs_from_the_runs_start_to_the_last_ingest_line():
+    done = bs.Finished(10.0, 1, 0, [(1.0, "prefect: temporary"), (5.0, "  ingest  [1/2] A ran"),
+                                    (6.5, "  ingest  [2/2] B ran"), (8.0, "  fit     [1/1] S ran")],
+                       started_epoch=1000.0)
+    assert bs.ingest_phase_s(done, run_started_epoch=1004.0) == pytest.approx(2.5)
+    assert bs.ingest_phase_s(bs.Finished(1.0, 1, 0, [(0.5, "no flow")]), 1000.0) is None
 
 
 def _run_row(method, **extra):
@@ -122,6 +123,7 @@ def test_compute_sums_the_last_runs_steps_that_ran_and_keeps_failed_ones_apart(t
     engine.dispose()
     got = bs.run_compute(tmp_path / "runs.db")
     assert got["run_id"] == run
+    assert abs(got["run_started_epoch"] - time.time()) < 600  # stored in UTC, read back as UTC
     assert got["steps_s"] == {"ingest": 0.5, "fit": 2.0, "contour": 0.0, "grid": 0.0, "report": 1.5}
     assert got["compute_s"] == 4.0 and got["steps_ran"] == 3
     assert got["ran_by_step"] == {"ingest": 1, "fit": 1, "report": 1}
