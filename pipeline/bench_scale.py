@@ -8,7 +8,10 @@ of the archive into an empty database (its wall time, start-up included), and a 
 ``drawlab run`` into a new database and output folder, then one changed test (one
 repetition of the first scheme simulated again with another seed) and ``--replace``.
 Each run against the temporary Prefect server, and against a warm ``drawlab server`` the
-bench starts (``DRAWLAB_BENCH_SCALE_SERVERS=temporary`` leaves the warm one out).
+bench starts (``DRAWLAB_BENCH_SCALE_SERVERS=temporary`` leaves the warm one out). Each run
+is a process of its own (``DRAWLAB_NO_WARM_RUNNER=1``), so that ``os.wait4`` measures the
+run itself: here the warm server saves the server's start, not the imports (the warm
+runner's gain is the ``pipeline`` case's).
 
 Per run: wall time [s]; compute [s], the summed ``run_step.seconds`` of the run's steps that
 ran, in total and per step kind (failed steps apart: count, seconds, reasons); overhead =
@@ -246,7 +249,9 @@ def _servers(env: dict):
 def bench_scale(quick: bool, sizes: tuple[int, ...] | None = None) -> list[dict]:
     """Rows: per size one ``drawlab ingest``, and per server a cold run and a one-change run."""
     sizes = chosen_sizes(quick, sizes)
-    env = {"PYTHONUNBUFFERED": "1"}  # output lines as printed, to stamp them
+    # output lines as printed, to stamp them; each run in a process of its own (not the warm
+    # runner), so that wait4 gives the run's own CPU time and peak memory
+    env = {"PYTHONUNBUFFERED": "1", "DRAWLAB_NO_WARM_RUNNER": "1"}
     rows: list[dict] = []
     with tempfile.TemporaryDirectory(prefix="drawlab-bench-scale-") as tmp:
         tmp = Path(tmp)
