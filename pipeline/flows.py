@@ -391,7 +391,19 @@ def _recorded_skips(db_url: str, run_id: int, planned_skips) -> list[StepOutcome
     return outcomes
 
 
-@flow(name="drawlab-run")
+def _task_runner():
+    """Threads for the tasks: one per core (the fits are Python holding the GIL, so more
+    threads only wait, each holding a database connection; Prefect's own default is
+    unbounded: 100 schemes once ran 100 fits at a time and ran out of connections).
+    PREFECT_TASK_RUNNER_THREAD_POOL_MAX_WORKERS, when set, wins."""
+    from prefect.task_runners import ThreadPoolTaskRunner
+
+    if os.environ.get("PREFECT_TASK_RUNNER_THREAD_POOL_MAX_WORKERS"):
+        return ThreadPoolTaskRunner()
+    return ThreadPoolTaskRunner(max_workers=max(2, os.cpu_count() or 2))
+
+
+@flow(name="drawlab-run", task_runner=_task_runner())
 def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False, unit: str = "dm",
                 force: bool = False, grids: bool = True, report: bool = True, plan: dict | None = None,
                 laws: list[str] | None = None) -> dict:

@@ -229,6 +229,10 @@ def _child(request: dict, fds: list[int], keep: set[int], added_env: dict[str, s
         traceback.print_exc()
         code = 1
     finally:
+        with contextlib.suppress(Exception):  # what the interpreter's exit would have done
+            from pipeline.db import close_all_engines
+
+            close_all_engines()
         with contextlib.suppress(Exception):
             sys.stdout.flush()
             sys.stderr.flush()
