@@ -210,14 +210,21 @@ def stop_on_ctrl_c(db_url: str, out: Path, say: Callable[[str], object], quiet: 
         signal.signal(signal.SIGINT, previous)
 
 
-def _record(db_url: str, run_id: int, outcome: StepOutcome) -> StepOutcome:
-    """Write the step's row in its own transaction."""
+def _record_all(db_url: str, run_id: int, outcomes: list[StepOutcome]) -> list[StepOutcome]:
+    """Write the steps' rows in one transaction of their own."""
     from pipeline.db import session_factory
     from pipeline.runlog import record_step
 
-    with session_factory(_engine(db_url)).begin() as session:
-        record_step(session, run_id, outcome)
-    return outcome
+    if outcomes:
+        with session_factory(_engine(db_url)).begin() as session:
+            for outcome in outcomes:
+                record_step(session, run_id, outcome)
+    return outcomes
+
+
+def _record(db_url: str, run_id: int, outcome: StepOutcome) -> StepOutcome:
+    """Write the step's row in its own transaction."""
+    return _record_all(db_url, run_id, [outcome])[0]
 
 
 INGEST_ATTEMPTS = 3  # a test whose storing fails for a moment (a locked database) is tried again
@@ -239,6 +246,7 @@ def ingest_task(db_url: str, folders: list[str], subjects: list[str], replace: b
     """
     from pipeline.db import session_factory
     from pipeline.ingest import ingest_folder
+    from pipeline.plan import UNCHANGED_TEST
 
     with stoppable():
         logger = get_run_logger()
@@ -264,7 +272,7 @@ def ingest_task(db_url: str, folders: list[str], subjects: list[str], replace: b
                         logger.info(line)
                     status = _ingest_status(o.status)
                     step = StepOutcome("ingest", o.test_id or subject, status,
-                                       "already stored with identical content" if status == "skipped" else o.message,
+                                       UNCHANGED_TEST if status == "skipped" else o.message,
                                        time.perf_counter() - t0)
                 steps.append(_record(db_url, run_id, step))
                 _progress("ingest", len(steps), len(folders), step)
@@ -312,21 +320,19 @@ def analyse_task(db_url: str, scheme_id: int, label: str, unit: str, force: bool
 
 
 @task(name="grid", task_run_name="grids-{n_schemes}-schemes")
-def grid_task(db_url: str, schemes: list[tuple[int, str]], out: str, run_id: int,
-              n_schemes: int = 0) -> list[StepOutcome]:
-    """The default grids of ``schemes`` ((id, label) pairs): computed in parallel threads and
-    written by this task alone (``gridstore.write_grids``), a step recorded per scheme."""
+def grid_task(db_url: str, scheme_ids: list[int], out: str, run_id: int, n_schemes: int = 0) -> list[StepOutcome]:
+    """The default grids of ``scheme_ids``: computed in parallel threads and written by this
+    task alone (``gridstore.write_grids``), a step recorded per scheme."""
     from pipeline.gridstore import write_grids
 
     with stoppable():
         logger = get_run_logger()
         steps: list[StepOutcome] = []
-        labels = dict(schemes)
-        for g in write_grids(_engine(db_url), list(labels), Path(out) / "grids"):
+        for g in write_grids(_engine(db_url), scheme_ids, Path(out) / "grids"):
             status = {"written": "ran", "unchanged": "skipped", "skipped-no-fit": "skipped"}.get(g.status, "failed")
             logger.info(f"{g.label}: grid {g.status} ({g.reason})")
             steps.append(_record(db_url, run_id, StepOutcome("grid", g.label, status, g.reason, g.seconds)))
-            _progress("grid", len(steps), len(schemes), steps[-1])
+            _progress("grid", len(steps), len(scheme_ids), steps[-1])
         return steps
 
 
@@ -380,15 +386,8 @@ def _outcomes_of(future, step: str, subject: str, db_url: str, run_id: int, tota
 def _recorded_skips(db_url: str, run_id: int, planned_skips) -> list[StepOutcome]:
     """Steps the plan decided need not run: recorded skipped with their reasons, without a
     task, all in one transaction (a commit each cost a run tens of milliseconds per step)."""
-    from pipeline.db import session_factory
-    from pipeline.runlog import record_step
-
-    outcomes = [StepOutcome(s.step, s.subject, "skipped", s.reason, 0.0) for s in planned_skips]
-    if outcomes:
-        with session_factory(_engine(db_url)).begin() as session:
-            for outcome in outcomes:
-                record_step(session, run_id, outcome)
-    return outcomes
+    return _record_all(db_url, run_id, [StepOutcome(s.step, s.subject, "skipped", s.reason, 0.0)
+                                        for s in planned_skips])
 
 
 def _task_runner():
@@ -458,7 +457,7 @@ def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False,
         if outcomes[0].status == "failed":
             grids_due.pop(sid, None)
     if grids_due:  # grids take milliseconds: one task after the fits, one writer
-        future = grid_task.submit(db_url, list(grids_due.items()), out, run_id, n_schemes=len(grids_due))
+        future = grid_task.submit(db_url, list(grids_due), out, run_id, n_schemes=len(grids_due))
         steps += _outcomes_of(future, "grid", "all schemes", db_url, run_id, len(grids_due))
     if report:
         changed = any(s.status != "skipped" for s in steps)

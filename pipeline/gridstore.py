@@ -294,8 +294,7 @@ def write_grid_if_changed(inputs: SchemeGridInputs, scene: Scene, path: Path, *,
 
     Returns "written" or "unchanged" (then nothing was computed and the file not touched).
     """
-    wanted = (inputs.parameters_sha256(), scene.key(), grid_code_version())
-    if not force and stored_keys(path) == wanted:
+    if not force and stored_keys(path) == _wanted_keys(inputs, scene):
         return "unchanged"
     write_grid(scheme_dataset(inputs, scene, counters), path)
     return "written"
@@ -304,6 +303,19 @@ def write_grid_if_changed(inputs: SchemeGridInputs, scene: Scene, path: Path, *,
 def _outcome(inputs: SchemeGridInputs, status: str, path: Path | None, seconds: float, reason: str,
              work: GridCounters | None = None) -> GridOutcome:
     return GridOutcome(inputs.label, inputs.dip_deg, inputs.ore_width_m, status, path, seconds, reason, work)
+
+
+def _grid_file(inputs: SchemeGridInputs, grids_dir: Path | str, name: str | None) -> Path:
+    return Path(grids_dir) / grid_path(".", inputs.dip_deg, inputs.ore_width_m, name).relative_to("grids")
+
+
+def _written(inputs: SchemeGridInputs, scene: Scene, path: Path) -> str:
+    return f"{scene.z_count} x {scene.x_count} grid ({inputs.length_unit}) written to {path.name}"
+
+
+def _wanted_keys(inputs: SchemeGridInputs, scene: Scene) -> tuple[str, str, str]:
+    """What ``stored_keys`` of an up-to-date file returns."""
+    return inputs.parameters_sha256(), scene.key(), grid_code_version()
 
 
 def _without_fit(inputs: SchemeGridInputs, t0: float) -> GridOutcome:
@@ -362,8 +374,8 @@ def write_grids(bind: Engine | Session, scheme_ids: Iterable[int], grids_dir: Pa
             decided.append(_without_fit(inputs, t0))
             continue
         scene = scene_for(inputs, scene_file, scene_overrides)
-        path = Path(grids_dir) / grid_path(".", inputs.dip_deg, inputs.ore_width_m, name).relative_to("grids")
-        if not force and stored_keys(path) == (inputs.parameters_sha256(), scene.key(), grid_code_version()):
+        path = _grid_file(inputs, grids_dir, name)
+        if not force and stored_keys(path) == _wanted_keys(inputs, scene):
             decided.append(_outcome(inputs, "unchanged", path, time.perf_counter() - t0,
                                     "fit parameters and scene unchanged", GridCounters()))
         else:
@@ -387,9 +399,7 @@ def write_grids(bind: Engine | Session, scheme_ids: Iterable[int], grids_dir: Pa
                     why = f"cannot write: {exc}" if isinstance(exc, PermissionError) else f"{type(exc).__name__}: {exc}"
                     yield _outcome(inputs, "failed", path, 0.0, why)
                     continue
-                yield _outcome(inputs, "written", path, seconds,
-                               f"{scene.z_count} x {scene.x_count} grid ({inputs.length_unit}) written to {path.name}",
-                               work)
+                yield _outcome(inputs, "written", path, seconds, _written(inputs, scene, path), work)
         finally:  # stopped or abandoned: nothing more is computed
             for future in pending.values():
                 future.cancel()
@@ -409,12 +419,10 @@ def write_scheme_grid(bind: Engine | Session, scheme_id: int, grids_dir: Path | 
     if inputs.params is None:
         return _without_fit(inputs, t0)
     scene = scene_for(inputs, scene_file, scene_overrides)
-    path = Path(grids_dir) / grid_path(".", inputs.dip_deg, inputs.ore_width_m,
-                                       scene_name(scene_file, scene_overrides)).relative_to("grids")
+    path = _grid_file(inputs, grids_dir, scene_name(scene_file, scene_overrides))
     work = GridCounters()
     status = write_grid_if_changed(inputs, scene, path, force=force, counters=work)
-    reason = (f"{scene.z_count} x {scene.x_count} grid ({inputs.length_unit}) written to {path.name}"
-              if status == "written" else "fit parameters and scene unchanged")
+    reason = _written(inputs, scene, path) if status == "written" else "fit parameters and scene unchanged"
     return _outcome(inputs, status, path, time.perf_counter() - t0, reason, work)
 
 

@@ -79,16 +79,20 @@ def healthy(api_url: str, timeout_s: float = 1.0) -> bool:
         return False
 
 
-def _is_server_process(pid: int) -> bool:
-    """Whether ``pid`` is alive and (where /proc tells) still a Prefect server, not a
-    process that got the number after a reboot."""
+def _is_process_of(pid: int, *words: bytes) -> bool:
+    """Whether ``pid`` is alive and (where /proc tells) its command line still holds every
+    one of ``words``: not a process that got the number after a reboot."""
     if not process_alive(pid):
         return False
     try:
         cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
     except OSError:
         return not Path("/proc/self").exists()  # no /proc: the pid alone
-    return b"prefect" in cmdline and b"server" in cmdline
+    return all(w in cmdline for w in words)
+
+
+def _is_server_process(pid: int) -> bool:
+    return _is_process_of(pid, b"prefect", b"server")
 
 
 def read_state() -> ServerState | None:
@@ -171,7 +175,7 @@ def runner_record() -> tuple[int, bool] | None:
         pid = int(state["pid"])
     except (OSError, ValueError, KeyError, TypeError):
         return None
-    if not _is_runner_process(pid):
+    if not _is_process_of(pid, b"pipeline.warmrun"):
         (home() / warmrun.STATE_FILE).unlink(missing_ok=True)
         return None
     return pid, state.get("key") == warmrun.code_key()
@@ -212,24 +216,12 @@ def stop_runner() -> None:
     """Stop the warm runner, if any (its running children are told to stop and record it)."""
     from pipeline import warmrun
 
-    path = home() / warmrun.STATE_FILE
-    try:
-        pid = int(json.loads(path.read_text(encoding="utf-8"))["pid"])
-    except (OSError, ValueError, KeyError, TypeError):
+    record = runner_record()
+    if record is None:
         return
-    if _is_runner_process(pid):
-        _stop_pid(pid, timeout_s=warmrun.STOP_WAIT_S + 5.0)
-    path.unlink(missing_ok=True)
+    _stop_pid(record[0], timeout_s=warmrun.STOP_WAIT_S + 5.0)
+    (home() / warmrun.STATE_FILE).unlink(missing_ok=True)
     (home() / warmrun.SOCKET_FILE).unlink(missing_ok=True)
-
-
-def _is_runner_process(pid: int) -> bool:
-    if not process_alive(pid):
-        return False
-    try:
-        return b"pipeline.warmrun" in Path(f"/proc/{pid}/cmdline").read_bytes()
-    except OSError:
-        return not Path("/proc/self").exists()
 
 
 def _stop_pid(pid: int, timeout_s: float = STOP_TIMEOUT_S) -> None:
