@@ -7,8 +7,15 @@ of the observed information at the start (|eigenvalues|, floored).
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from scipy.optimize import OptimizeResult, minimize
+
+# BFGS warns when one of its line searches fails and it falls back to another; whether the
+# fit converged is what its result and the fit's own checks say (the fit's status), so on
+# the terminal the note only alarmed users. Set once here: catch_warnings is not thread-safe.
+warnings.filterwarnings("ignore", message="The line search algorithm did not converge")
 
 
 def inverse_curvature(hess0) -> np.ndarray | None:
