@@ -1,4 +1,4 @@
-"""Predicted standard errors (``pipeline.design``) against what fits actually do.
+"""Predicted standard errors (``pipeline.model.design``) against what fits actually do.
 
 1. ``--seeds N`` (default 50): for each scheme asked for (Table 1's six, read in dm; default
    55/40), N seeds of three repetitions on the sample data's layout (``simulate.Layout()``:
@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.design.information import ModelPoint, TestPlan, predict
-from pipeline.fits import fit_scheme
-from pipeline.simulate import Layout, pool_tests, simulate_test, table1_schemes
+from pipeline.model.design.information import ModelPoint, TestPlan, predict
+from pipeline.model.fits import fit_scheme
+from pipeline.model.synthetic import Layout, pool_tests, simulate_test, table1_schemes
 
 NAMES = ("alpha", "beta", "alpha1", "beta1", "f", "sigma")
 REPS = 3

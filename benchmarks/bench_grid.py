@@ -5,9 +5,9 @@ Run: python benchmarks/bench_grid.py [--cells 1000] [--repeats 5]
 Without --db the model is Table 1's 55 degree / 40 cm scheme (lengths in dm, z_L 2.5 dm)
 over the sample data's marker domain and draw heights. Prints compute and write times
 (best of --repeats), points per second, the share of cells whose velocities were
-skipped, the naive route (pipeline.theory on every cell) for comparison, and the largest
+skipped, the naive route (pipeline.model.theory on every cell) for comparison, and the largest
 |d ln Q0| of the grid's log_discharge against the plain broadcast formula written in
-pipeline.bench (independent of the grid path), over cells where Q0 is a finite double.
+pipeline.bench.main (independent of the grid path), over cells where Q0 is a finite double.
 Targets on the 2-core reference machine: compute <= 0.5 s, write <= 1 s.
 """
 
@@ -20,12 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.bench import REF_PLAIN, grid_difference, plain_broadcast_log_discharge
-from pipeline.grids import GridCounters, compute_grid
-from pipeline.gridstore import read_all_inputs, scheme_dataset, write_grid
-from pipeline.scene import default_scene
-from pipeline.simulate import table1_schemes
-from pipeline.theory import iez_outline, log_discharge, velocity
+from pipeline.bench.scaling import REF_PLAIN, grid_difference, plain_broadcast_log_discharge
+from pipeline.grids.compute import GridCounters, compute_grid
+from pipeline.grids.dataset import scheme_dataset
+from pipeline.grids.scene import default_scene
+from pipeline.model.synthetic import table1_schemes
+from pipeline.model.theory import iez_outline, log_discharge, velocity
+from pipeline.store.grids import read_all_inputs, write_grid
 
 
 def best_of(repeats: int, fn):
@@ -46,7 +47,7 @@ def main() -> None:
     args = parser.parse_args()
 
     if args.db:
-        from pipeline.db import make_engine
+        from pipeline.store.db import make_engine
 
         inputs = next(i for i in read_all_inputs(make_engine(args.db)) if i.label == args.scheme)
         params, unit, scene = inputs.params, inputs.length_unit, inputs.default_scene()
@@ -82,7 +83,7 @@ def main() -> None:
     print(f"skipped: {work.cells_skipped / n:.1%} of cells had no velocity evaluated "
           f"(cutoff ln Q0 <= {ds.attrs['velocity_cutoff_log_discharge']:.3f}); zone B levels {work.zone_b_levels}"
           f"/{work.levels}; outline pairs {work.outline_pairs}")
-    print(f"naive (pipeline.theory on every cell): {naive_s:.3f} s ({naive_s / compute_s:.1f} x the grid route)")
+    print(f"naive (pipeline.model.theory on every cell): {naive_s:.3f} s ({naive_s / compute_s:.1f} x the grid route)")
     if "log_discharge" in ds:
         with np.errstate(all="ignore"):
             plain = plain_broadcast_log_discharge(scene.x, scene.z, params)

@@ -12,8 +12,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from pipeline.db import make_engine, upgrade_to_head
-from pipeline.ingest import ingest_paths
+from pipeline.store.db import make_engine, upgrade_to_head
+from pipeline.store.ingest import ingest_paths
 
 TOML = """test_id = "{test_id}"
 dip_deg = {dip:.1f}

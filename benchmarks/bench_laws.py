@@ -1,7 +1,7 @@
 """Model-selection benchmark: simulate each flow law, compare all laws, tabulate the choice.
 
 For every law and seed, a scheme of three repetitions is simulated with the sample-data
-layout (sigma = 0.12, ``pipeline.laws.simulate``) from one of the law's parameter sets
+layout (sigma = 0.12, ``pipeline.model.synthetic``) from one of the law's parameter sets
 (two_zone and one_zone from Table 1, in dm; kinematic and ellipse ours), with the scheme's
 z_L given. ``compare_laws`` fits every law; the preferred law (smallest BIC) is counted
 against the generating one. Prints the confusion table, the share of correct choices per
@@ -20,10 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.comparison import compare_laws
-from pipeline.laws import LAW_NAMES, make_law
-from pipeline.laws.simulate import simulate_law_observations
-from pipeline.simulate import table1_schemes
+from pipeline.analysis.comparison import compare_laws
+from pipeline.model.laws import LAW_NAMES, make_law
+from pipeline.model.synthetic import simulate_law_observations, table1_schemes
 
 SCHEMES = table1_schemes()
 PARAMETER_SETS = {  # (theta, dip_deg, z_l [dm]) per case; a seed takes case seed % len

@@ -24,9 +24,15 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.fits import FLOW_PARAMETERS, fit_scheme
-from pipeline.simulate import Layout, SchemeSpec, contaminate_observations, simulated_observations, table1_schemes
-from pipeline.theory import TwoZoneParams
+from pipeline.model.fits import FLOW_PARAMETERS, fit_scheme
+from pipeline.model.synthetic import (
+    Layout,
+    SchemeSpec,
+    contaminate_observations,
+    simulated_observations,
+    table1_schemes,
+)
+from pipeline.model.theory import TwoZoneParams
 
 EXTRA = [
     SchemeSpec(60.0, 300.0, TwoZoneParams(1.2, 1.2, 0.6, 0.8, 2.5, 2.0, 60.0)),

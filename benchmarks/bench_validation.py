@@ -3,7 +3,7 @@
 For each scheme of the recovery benchmark (Table 1's six, read in dm, plus two parameter
 sets not in Table 1) and each seed, three repetitions are simulated from the two-zone
 model (sample-data layout, sigma = 0.12, z_L recorded), the default fit is made, and
-``pipeline.validation.validate_scheme`` leaves each repetition out. When the model is true
+``pipeline.analysis.heldout.validate_scheme`` leaves each repetition out. When the model is true
 the held-out PITs are uniform, so the reference is the uniform distribution itself: the
 share of PITs in [0.05, 0.95] should be 0.90, and the KS test should reject at 1 % in
 about 1 % of seeds. Prints per scheme the coverage (mean, min, max over seeds), the
@@ -22,13 +22,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from pipeline.comparison import compare_laws
-from pipeline.fits import DEFAULT_METHOD, fit_scheme
-from pipeline.simulate import Layout, contaminate_observations, simulated_observations, table1_schemes
-from pipeline.validation import validate_scheme
-
 from bench_recovery import EXTRA, LOST, MISREAD  # the same eight schemes (run as a script: benchmarks/ is on the path)
+
+from pipeline.analysis.comparison import compare_laws
+from pipeline.analysis.heldout import validate_scheme
+from pipeline.model.fits import DEFAULT_METHOD, fit_scheme
+from pipeline.model.synthetic import Layout, contaminate_observations, simulated_observations, table1_schemes
 
 
 def run(seeds: int, schemes=None, laws: bool = False, dirty: bool = False) -> list[dict]:

@@ -1,6 +1,6 @@
 """Alembic environment for drawlab.
 
-Programmatic use (``pipeline.db.upgrade_to_head``) passes an open connection, already
+Programmatic use (``pipeline.store.db.upgrade_to_head``) passes an open connection, already
 in a transaction with SQLite foreign keys off, in ``config.attributes["connection"]``.
 From the alembic CLI (``alembic upgrade head`` with the repo's alembic.ini) the URL is
 ``-x db=URL``, else ``$DRAWLAB_DB``, else ``sqlite:///drawlab.db``.
@@ -28,7 +28,7 @@ def _configure_and_run(connection) -> None:
 
 
 def _cli_url() -> str:
-    from pipeline.db import resolve_url
+    from pipeline.store.db import resolve_url
 
     return resolve_url(context.get_x_argument(as_dictionary=True).get("db"))
 
@@ -51,7 +51,7 @@ def run_migrations_online() -> None:
     if connection is not None:
         _configure_and_run(connection)
         return
-    from pipeline.db import make_engine, migration_connection
+    from pipeline.store.db import make_engine, migration_connection
 
     engine = make_engine(_cli_url())
     try:

@@ -158,7 +158,7 @@ class LawFitRow(Base):
     """One flow law fitted to a scheme's pooled markers, and its place in the comparison.
 
     ``parameters`` is JSON text: {name: {"estimate": value, "se": value}} in ``length_unit``
-    (null where unknown). The comparison is ``pipeline.comparison`` (docs/laws.md).
+    (null where unknown). The comparison is ``pipeline.analysis.comparison`` (docs/laws.md).
     """
 
     __tablename__ = "law_fit"

@@ -149,7 +149,7 @@ ANALYSIS_VIEWS_V2 = (
     ("suspect_marker", SUSPECT_MARKER_V1),
 )
 
-# schema 0004: every flow law fitted to a scheme, ranked (pipeline.comparison, docs/laws.md)
+# schema 0004: every flow law fitted to a scheme, ranked (pipeline.analysis.comparison, docs/laws.md)
 MODEL_COMPARISON_V1 = """
 CREATE VIEW model_comparison AS
 SELECT

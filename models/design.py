@@ -1,7 +1,7 @@
 """Predicted precision of planned layouts (``drawlab design``, docs/design.md).
 
 One row per scheme, layout and parameter: the standard error the default fit is expected
-to reach on that layout (``pipeline.design.information``). ``layout`` is ``as_tested``
+to reach on that layout (``pipeline.model.design.information``). ``layout`` is ``as_tested``
 for the scheme's stored tests, otherwise the layout file's name; re-running the command
 replaces the rows of that scheme and layout. Standard errors are in the parameter's own
 unit (lengths in ``length_unit``); ``step_mass_kg`` is the (mean) mass of one draw step.

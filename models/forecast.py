@@ -1,4 +1,4 @@
-"""Tables of recovery and dilution forecasts (issue 14, ``pipeline.forecast``, docs/forecast.md).
+"""Tables of recovery and dilution forecasts (``pipeline.model.forecast``, docs/forecast.md).
 
 One ``forecast_result`` per scheme and geometry name (re-running replaces it with its
 points), made from the scheme's default pooled fit: a refit deletes the fit row and, by

@@ -25,7 +25,7 @@ from sqlalchemy import (
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
 from models.base import Base
-from pipeline.scheme_names import scheme_label  # one definition, free of SQLAlchemy: re-exported
+from pipeline.core.names import scheme_label  # one definition, free of SQLAlchemy: re-exported
 
 #: Longest accepted ``test_id`` / ``marker_id`` (characters); the reader enforces it.
 ID_MAX_LENGTH = 100

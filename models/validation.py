@@ -1,10 +1,10 @@
-"""Tables and views of the held-out check (``pipeline.validation``, docs/views.md).
+"""Tables and views of the held-out check (``pipeline.analysis.heldout``, docs/views.md).
 
 ``heldout_check``: per scheme and model (two_zone, and the preferred law when it is
 another), the leave-one-repetition-out check: coverage of the 90 % predictive interval,
 mean log predictive probability, the KS test of the PITs. ``marker_residual_row``: per
 marker, the randomized quantile residual of the pooled default fit, and the held-out one.
-Rows belong to a scheme and are replaced with its other results (``pipeline.analysis``).
+Rows belong to a scheme and are replaced with its other results (``pipeline.store.analysis``).
 """
 
 from __future__ import annotations

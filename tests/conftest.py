@@ -19,7 +19,7 @@ import pytest
 from sqlalchemy import create_engine
 from sqlalchemy.engine import make_url
 
-from pipeline.db import make_engine, upgrade_to_head
+from pipeline.store.db import make_engine, upgrade_to_head
 
 PG_URL_ENV = "DRAWLAB_TEST_PG_URL"
 # a warm `drawlab server` of the developer's must not serve the tests' runs

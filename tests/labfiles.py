@@ -131,10 +131,10 @@ def analysed_database(root: Path, schemes, *, extra_paths=(), repetitions: int =
 
     ``extra_paths`` are ingested too (e.g. a missing folder, to record a refusal).
     """
-    from pipeline.analysis import analyse_database
-    from pipeline.db import make_engine, upgrade_to_head
-    from pipeline.ingest import ingest_paths
-    from pipeline.simulate import simulate_batch
+    from pipeline.labfiles.simulated import simulate_batch
+    from pipeline.store.analysis import analyse_database
+    from pipeline.store.db import make_engine, upgrade_to_head
+    from pipeline.store.ingest import ingest_paths
 
     def quiet(_):
         pass

@@ -8,12 +8,12 @@ import pytest
 from sqlalchemy import text
 from sqlalchemy.orm import Session
 
-from pipeline.analysis import analyse_database
-from pipeline.fits import DEFAULT_METHOD, METHODS, MarkerObservations, fit_scheme
-from pipeline.ingest import ingest_paths
-from pipeline.plan import scheme_fit_rows
-from pipeline.simulate import (Layout, simulate_batch, simulate_test, simulated_observations, table1_schemes,
-                               write_test)
+from pipeline.labfiles.simulated import simulate_batch, write_test
+from pipeline.model.fits import DEFAULT_METHOD, METHODS, MarkerObservations, fit_scheme
+from pipeline.model.synthetic import Layout, simulate_test, simulated_observations, table1_schemes
+from pipeline.run.plan import scheme_fit_rows
+from pipeline.store.analysis import analyse_database
+from pipeline.store.ingest import ingest_paths
 
 SCHEMES = [table1_schemes()[0], table1_schemes()[5]]  # 55/40 with z_demarcation, 45/40 without
 

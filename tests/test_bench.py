@@ -6,11 +6,12 @@ import json
 import numpy as np
 import pytest
 
-from pipeline.bench import (REF_50_DIGITS, REF_BISECTION, REF_DIRECT, REF_NUMERICAL, REF_PLAIN, bisect_boundary,
-                            check_accuracy, grid_rows, main, numerical_reference,
-                            plain_broadcast_log_discharge)
-from pipeline.simulate import table1_schemes
-from pipeline.theory import TwoZoneParams, iez_outline, log_apex_discharge, log_discharge
+from pipeline.bench.discharge import REF_50_DIGITS, REF_NUMERICAL, numerical_reference
+from pipeline.bench.main import check_accuracy, main
+from pipeline.bench.outline import REF_BISECTION, REF_DIRECT, bisect_boundary
+from pipeline.bench.scaling import REF_PLAIN, grid_rows, plain_broadcast_log_discharge
+from pipeline.model.synthetic import table1_schemes
+from pipeline.model.theory import TwoZoneParams, iez_outline, log_apex_discharge, log_discharge
 from tests.theory.mp_reference import ln_q0_mp
 
 P_55_40 = table1_schemes()[0].params  # dm

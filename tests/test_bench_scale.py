@@ -7,8 +7,10 @@ import sys
 import time
 
 import pytest
-from pipeline import bench_scale as bs
-from pipeline.bench import CASES, DEFAULT_CASES, main
+
+from pipeline.bench import CASES, DEFAULT_CASES
+from pipeline.bench import scale as bs
+from pipeline.bench.main import main
 from tests.test_cli_errors import assert_one_line_error, run_cli
 
 
@@ -105,8 +107,8 @@ def test_a_one_change_run_that_redraws_another_schemes_figure_misses_its_target(
 
 
 def test_compute_sums_the_last_runs_steps_that_ran_and_keeps_failed_ones_apart(tmp_path):
-    from pipeline.db import make_engine, session_factory, upgrade_to_head
-    from pipeline.runlog import StepOutcome, record_step, start_run
+    from pipeline.store.db import make_engine, session_factory, upgrade_to_head
+    from pipeline.store.runlog import StepOutcome, record_step, start_run
 
     engine = make_engine(f"sqlite:///{tmp_path / 'runs.db'}")
     upgrade_to_head(engine)

@@ -12,12 +12,18 @@ from sqlalchemy import text
 from sqlalchemy.orm import Session
 from typer.testing import CliRunner
 
-from pipeline.catalog import (NOT_ANALYSED, CatalogError, describe_scheme, describe_test, list_schemes,
-                              list_tests)
 from pipeline.cli import app
-from pipeline.db import make_engine
-from pipeline.ingest import ingest_paths
-from pipeline.simulate import table1_schemes
+from pipeline.model.synthetic import table1_schemes
+from pipeline.publish.catalog import (
+    NOT_ANALYSED,
+    CatalogError,
+    describe_scheme,
+    describe_test,
+    list_schemes,
+    list_tests,
+)
+from pipeline.store.db import make_engine
+from pipeline.store.ingest import ingest_paths
 from tests.labfiles import analysed_database, write_test_folder
 
 
@@ -230,7 +236,7 @@ def test_docs_views_md_lists_every_column_of_every_view(session):
 
 
 def test_a_database_older_than_the_labels_is_one_line_and_exit_2(tmp_path):
-    from pipeline.db import downgrade_to, upgrade_to_head
+    from pipeline.store.db import downgrade_to, upgrade_to_head
 
     url = f"sqlite:///{tmp_path / 'old.db'}"
     engine = make_engine(url)

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.db import resolve_url
-from pipeline.errors import UserError
+from pipeline.core.errors import UserError
+from pipeline.store.db import resolve_url
 
 DRAWLAB_EXE = Path(sys.executable).parent / "drawlab"
 REPO = Path(__file__).parents[1]
@@ -112,7 +112,7 @@ def test_dask_without_the_extra_says_how_to_install(tmp_path):
 
 def test_user_error_from_anywhere_below_becomes_one_line(tmp_path):
     python = (
-        "import typer, sys; from pipeline import cli; from pipeline.errors import UserError\n"
+        "import typer, sys; from pipeline import cli; from pipeline.core.errors import UserError\n"
         "@cli.app.command()\ndef boom():\n    raise UserError('markers.csv line 3, field z0: bad\\nvalue')\n"
         "sys.argv = ['drawlab', 'boom']; cli.entry()"
     )

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from pipeline.comparison import LawFit, compare_laws, fit_law, preference_sentence, rank, uses_contamination
-from pipeline.fits import DEFAULT_METHOD, fit_scheme
-from pipeline.laws import LAW_NAMES, make_law
-from pipeline.laws.simulate import simulate_law_observations
+from pipeline.analysis.comparison import LawFit, compare_laws, fit_law, preference_sentence, rank, uses_contamination
+from pipeline.model.fits import DEFAULT_METHOD, fit_scheme
+from pipeline.model.laws import LAW_NAMES, make_law
+from pipeline.model.synthetic import simulate_law_observations
 
 TRUTH = {"two_zone": [1.427, 0.663, 0.42, 1.027, 3.4], "one_zone": [1.427, 0.663], "kinematic": [0.7],
          "ellipse": [0.93]}

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from pipeline.contours import agreement, experimental_iez, level_contours
-from pipeline.simulate import Layout, simulated_observations, table1_schemes
-from pipeline.theory import iez_outline, level_coefficients
+from pipeline.analysis.contours import agreement, experimental_iez, level_contours
+from pipeline.model.synthetic import Layout, simulated_observations, table1_schemes
+from pipeline.model.theory import iez_outline, level_coefficients
 
 SPEC = table1_schemes()[0]
 

@@ -9,10 +9,11 @@ import pytest
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session
 
-from pipeline.cli import _absolute_url, _run_url
-from pipeline.db import display_url, make_engine, resolve_url, upgrade_to_head
-from pipeline.dbdefaults import plain_sqlite_path
-from pipeline.dbread import SessionReader, SqliteReader, open_reader, reader_of, shown_url
+from pipeline.run.launch import absolute_url as _absolute_url
+from pipeline.run.launch import run_url as _run_url
+from pipeline.store.db import display_url, make_engine, resolve_url, upgrade_to_head
+from pipeline.store.defaults import plain_sqlite_path
+from pipeline.store.readonly import SessionReader, SqliteReader, open_reader, reader_of, shown_url
 
 NAMES = ["lab.db", "my lab.db", "lab#1.db", "a=b&c.db", "é.db", "a%b.db", "a+b.db", "x@y:z.sqlite"]
 

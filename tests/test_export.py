@@ -21,13 +21,24 @@ import xarray as xr
 from xarray.testing import assert_identical
 
 from pipeline import __version__
-from pipeline.db import display_url, make_engine, upgrade_to_head
-from pipeline.catalog import recorded_decimals
-from pipeline.export import (GRIDS_FILE, GRIDS_LAYOUT, MANIFEST_FILE, TABLE_SQL, VALUE_RULES, collect_grids,
-                             column_unit, export_all, export_command, read_grid)
-from pipeline.gridstore import write_default_grids
-from pipeline.ingest import ingest_paths
-from pipeline.simulate import simulate_batch, table1_schemes
+from pipeline.labfiles.simulated import simulate_batch
+from pipeline.model.synthetic import table1_schemes
+from pipeline.publish.catalog import recorded_decimals
+from pipeline.publish.export import (
+    GRIDS_FILE,
+    GRIDS_LAYOUT,
+    MANIFEST_FILE,
+    TABLE_SQL,
+    VALUE_RULES,
+    collect_grids,
+    column_unit,
+    export_all,
+    export_command,
+    read_grid,
+)
+from pipeline.store.db import display_url, make_engine, upgrade_to_head
+from pipeline.store.grids import write_default_grids
+from pipeline.store.ingest import ingest_paths
 from tests.labfiles import analysed_database
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -410,7 +421,7 @@ def test_an_analysed_database_exports_every_view_whole_on_both_backends(engine, 
     """Ingest, analysis and export end to end: each file holds its view's rows, the fits its numbers."""
     from sqlalchemy import text
 
-    from pipeline.analysis import analyse_database
+    from pipeline.store.analysis import analyse_database
 
     simulate_batch(tmp_path / "batch", [table1_schemes()[4]], repetitions=2, seed=3)
     ingest_paths(engine, [tmp_path / "batch"], echo=quiet, echo_err=quiet)

@@ -3,7 +3,7 @@ one database at once, and an output folder the process cannot write.
 
 All subprocesses talk to one Prefect API (the test harness, started once for the module).
 Kill points follow what the run is doing, never a fixed delay: the tests stored in its
-database, its output lines, the temporary files (``pipeline.tempfiles``) it begins to write.
+database, its output lines, the temporary files (``pipeline.core.tempfiles``) it begins to write.
 """
 
 from __future__ import annotations
@@ -26,8 +26,9 @@ import pytest
 
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")  # the harness runs in this process
 
-from pipeline.fits import METHODS  # noqa: E402
-from pipeline.simulate import simulate_batch, table1_schemes  # noqa: E402
+from pipeline.labfiles.simulated import simulate_batch
+from pipeline.model.fits import METHODS  # noqa: E402
+from pipeline.model.synthetic import table1_schemes  # noqa: E402
 
 DRAWLAB = str(Path(sys.executable).with_name("drawlab"))
 SCHEMES = [table1_schemes()[1], table1_schemes()[4]]  # 55/32 and 50/40: z_L recorded, quick fits
@@ -439,7 +440,7 @@ def stored_by_url(url: str) -> tuple[int, dict[int, int], list]:
     from sqlalchemy import select, text
 
     from models.tables import PipelineRun
-    from pipeline.db import make_engine
+    from pipeline.store.db import make_engine
 
     engine = make_engine(url)
     try:
@@ -588,8 +589,8 @@ def test_ctrl_c_mid_run_stops_it_records_it_interrupted_and_leaves_only_whole_fi
     assert "Traceback" not in text and "completed" not in text.split("grid    [1/")[-1], text[-3000:]
     if later:
         assert run_status(db) == [(1, "running")]
-        from pipeline.db import make_engine, session_factory
-        from pipeline.runlog import mark_dead_runs
+        from pipeline.store.db import make_engine, session_factory
+        from pipeline.store.runlog import mark_dead_runs
 
         engine = make_engine(f"sqlite:///{db}")
         with session_factory(engine).begin() as session:

@@ -13,9 +13,10 @@ os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 import pytest  # noqa: E402
 from sqlalchemy import text  # noqa: E402
 
-from pipeline import flows  # noqa: E402
-from pipeline.db import make_engine  # noqa: E402
-from pipeline.simulate import simulate_batch, table1_schemes  # noqa: E402
+from pipeline.labfiles.simulated import simulate_batch
+from pipeline.model.synthetic import table1_schemes  # noqa: E402
+from pipeline.run import flows  # noqa: E402
+from pipeline.store.db import make_engine  # noqa: E402
 
 SCHEMES = [table1_schemes()[1], table1_schemes()[4]]  # 55/32 and 50/40
 DRAWLAB = str(Path(sys.executable).with_name("drawlab"))
@@ -82,11 +83,12 @@ def test_a_replaced_test_reruns_only_its_scheme(batch, tmp_path, db_url):
 
 
 def test_a_failing_scheme_does_not_stop_the_others(batch, tmp_path, monkeypatch):
-    import pipeline.analysis as analysis
+    import pipeline.store.analysis as analysis
+    from pipeline.model.fits import METHODS
 
     real = analysis.analyse_scheme
 
-    def broken_for_50_degrees(data, unit="dm", methods=analysis.METHODS, **options):
+    def broken_for_50_degrees(data, unit="dm", methods=METHODS, **options):
         if data.dip_deg == 50.0:
             raise FloatingPointError("injected fault")
         return real(data, unit, methods, **options)
@@ -183,7 +185,7 @@ def test_unchanged_rerun_leaves_grid_files_untouched(batch, tmp_path, db_url):
 
 def _default_fit_of_50_degrees(monkeypatch, change):
     """Make the pooled default fit of the 50-degree scheme come back changed."""
-    import pipeline.analysis as analysis
+    import pipeline.analysis.scheme as analysis
 
     real = analysis.fit_scheme
 
@@ -196,13 +198,13 @@ def _default_fit_of_50_degrees(monkeypatch, change):
 
 
 def test_a_failed_default_fit_is_a_failed_step_and_the_run_completed_with_failures(batch, tmp_path, monkeypatch):
-    from pipeline.fits.result import failed
+    from pipeline.model.fits.result import failed
 
     _default_fit_of_50_degrees(monkeypatch, lambda r: failed(r.method, "injected: no convergence", r.unit, r.dip_deg,
                                                              n_tests=r.n_tests))
     result, db_url = run(batch, tmp_path)
     fits = {s.subject: (s.status, s.reason) for s in result["steps"] if s.step == "fit"}
-    from pipeline.fits import DEFAULT_METHOD
+    from pipeline.model.fits import DEFAULT_METHOD
 
     assert fits["D50-W40"] == ("failed", f"D50-W40: {DEFAULT_METHOD} fit failed: injected: no convergence")
     assert fits["D55-W32"][0] == "ran"
@@ -216,7 +218,7 @@ def test_a_failed_default_fit_is_a_failed_step_and_the_run_completed_with_failur
 def test_a_suspect_default_fit_ran_and_says_it_is_suspect(batch, tmp_path, monkeypatch):
     import dataclasses
 
-    from pipeline.fits import DEFAULT_METHOD
+    from pipeline.model.fits import DEFAULT_METHOD
 
     _default_fit_of_50_degrees(monkeypatch, lambda r: dataclasses.replace(r, status="suspect",
                                                                           message="at a bound: beta1"))
@@ -236,7 +238,7 @@ def _dead_pid() -> int:
 def test_a_run_whose_process_is_gone_is_marked_interrupted_and_its_temporary_files_removed(batch, tmp_path):
     import socket
 
-    from pipeline.tempfiles import temporary_name
+    from pipeline.core.tempfiles import temporary_name
 
     first, db_url = run(batch, tmp_path)
     dead, host = _dead_pid(), socket.gethostname()
@@ -298,7 +300,7 @@ def test_prefect_shows_no_usage_notice_on_a_first_run(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("DO_NOT_TRACK", "CI") and not k.startswith("PREFECT_")}
     env["PREFECT_HOME"] = str(tmp_path / "fresh-home")
     controller, terminal = pty.openpty()
-    proc = subprocess.Popen([sys.executable, "-c", "import pipeline.flows; print('imported')"], stdout=terminal,
+    proc = subprocess.Popen([sys.executable, "-c", "import pipeline.run.flows; print('imported')"], stdout=terminal,
                             stderr=terminal, env=env)
     os.close(terminal)
     chunks = []
@@ -318,7 +320,7 @@ def test_prefect_shows_no_usage_notice_on_a_first_run(tmp_path):
 
 def test_a_task_that_raises_is_a_recorded_failed_step_and_the_run_completed_with_failures(batch, tmp_path,
                                                                                           monkeypatch):
-    import pipeline.gridstore as gridstore
+    import pipeline.store.grids as gridstore
 
     def broken(*_args, **_kw):
         raise RuntimeError("injected: grid writer broke")

@@ -19,18 +19,19 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from sqlalchemy import text, update
 
-import pipeline.grids as grids
-import pipeline.theory.discharge as discharge
+import pipeline.grids.compute as grids
+import pipeline.model.theory.discharge as discharge
 from models.analysis import FitResult as FitRow
-from pipeline.analysis import analyse_database
-from pipeline.db import make_engine
-from pipeline.grids import GridCounters, compute_grid, skip_cutoff
-from pipeline.gridstore import (SceneError, grid_command, grid_path, read_all_inputs, write_default_grids, write_grid,
-                                scene_name, write_scheme_grid)
-from pipeline.ingest import ingest_paths
-from pipeline.scene import VARIABLES, Scene, default_scene
-from pipeline.simulate import simulate_batch, table1_schemes
-from pipeline.theory import TwoZoneParams, iez_outline, log_apex_discharge, log_discharge, velocity
+from pipeline.grids.compute import GridCounters, compute_grid, skip_cutoff
+from pipeline.grids.scene import VARIABLES, Scene, SceneError, default_scene, scene_name
+from pipeline.labfiles.simulated import simulate_batch
+from pipeline.model.synthetic import table1_schemes
+from pipeline.model.theory import TwoZoneParams, iez_outline, log_apex_discharge, log_discharge, velocity
+from pipeline.publish.grids import grid_command
+from pipeline.store.analysis import analyse_database
+from pipeline.store.db import make_engine
+from pipeline.store.grids import grid_path, read_all_inputs, write_default_grids, write_grid, write_scheme_grid
+from pipeline.store.ingest import ingest_paths
 from tests.theory.strategies import TABLE1_55_40, moderate_params, params
 
 BIN = Path(sys.executable).parent
@@ -49,7 +50,7 @@ def theory_grid(p, scene):
         return log_discharge(scene.x[None, :], scene.z[:, None], p)
 
 
-# --- exactness against pipeline.theory ------------------------------------------------
+# --- exactness against pipeline.model.theory ------------------------------------------------
 
 
 @st.composite
@@ -242,7 +243,7 @@ def database(tmp_path_factory):
     simulate_batch(folder / "batch", [table1_schemes()[0]], repetitions=2, seed=7)
     url = f"sqlite:///{folder / 'drawlab.db'}"
     engine = make_engine(url)
-    from pipeline.db import upgrade_to_head
+    from pipeline.store.db import upgrade_to_head
     upgrade_to_head(engine)
     ingest_paths(engine, [folder / "batch"], echo=quiet, echo_err=quiet)
     analyse_database(engine, echo=quiet)
@@ -296,7 +297,7 @@ def test_unchanged_inputs_and_scene_leave_the_file_alone(db, tmp_path, monkeypat
     def no_compute(*args, **kwargs):
         raise AssertionError("computed although nothing changed")
 
-    monkeypatch.setattr("pipeline.gridstore.compute_grid", no_compute)
+    monkeypatch.setattr("pipeline.grids.dataset.compute_grid", no_compute)
     again = write_default_grids(db, out, echo=quiet)[0]
     after = os.stat(first.path)
     assert again.status == "unchanged" and again.work.nothing_computed
@@ -368,7 +369,7 @@ def test_scene_key_is_stable_and_changes_with_every_field():
     a = Scene(-1.0, 1.0, 10, 0.1, 3.0, 5, variables=("iez", "zone"), heights=(2.0, 1.0, 2.0))
     b = Scene(-1, 1, 10, 0.1, 3, 5, variables=["zone", "iez"], heights=[1.0, 2.0])
     assert a == b and a.key() == b.key() and a.variables == ("zone", "iez") and a.heights == (1.0, 2.0)
-    code = ("from pipeline.scene import Scene; print(Scene(-1.0, 1.0, 10, 0.1, 3.0, 5, "
+    code = ("from pipeline.grids.scene import Scene; print(Scene(-1.0, 1.0, 10, 0.1, 3.0, 5, "
             "variables=('zone', 'iez'), heights=(1.0, 2.0)).key())")
     other_process = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert other_process.stdout.strip() == a.key()
@@ -432,7 +433,7 @@ def test_write_grids_computes_in_worker_threads_writes_in_the_caller_and_a_failu
         db, tmp_path, monkeypatch):
     import threading
 
-    import pipeline.gridstore as gridstore
+    import pipeline.store.grids as gridstore
 
     first, second = (i.scheme_id for i in read_all_inputs(db))
     computed_in, written_in = [], []

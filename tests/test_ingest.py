@@ -17,12 +17,11 @@ from hypothesis import HealthCheck, given, settings
 from sqlalchemy import select, text
 
 from models import MARKER_DISCHARGE, TEST_SUMMARY
-from pipeline.db import make_engine
-from pipeline.ingest import ingest_paths
-from pipeline.labformat import RecordError, read_test_folder
+from pipeline.labfiles.reader import RecordError, read_test_folder
+from pipeline.store.db import make_engine
+from pipeline.store.ingest import ingest_paths
 from tests.labfiles import default_markers, write_batch, write_test_folder
 from tests.test_labformat import MUTATION, mutate, valid_files
-
 
 DRAWLAB_EXE = Path(sys.executable).parent / "drawlab"  # the real command line
 

@@ -13,13 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pipeline.labformat import (
-    TEST_FILES,
-    RecordError,
-    content_sha256,
-    find_test_folders,
-    read_test_folder,
-)
+from pipeline.labfiles.reader import TEST_FILES, RecordError, content_sha256, find_test_folders, read_test_folder
 from tests.labfiles import Raw, default_markers, write_test_folder
 
 HEADER = "marker_id,x0,z0,step\n"
@@ -397,7 +391,7 @@ def test_excel_and_locale_mistakes_say_what_to_do(tmp_path, case):
 
 
 def test_docs_format_names_every_key_and_messages_point_at_it():
-    from pipeline import labformat
+    from pipeline.labfiles import reader as labformat
 
     doc = (Path(__file__).parents[1] / labformat.FORMAT_DOC).read_text()
     for key in labformat.TEST_KEYS:
@@ -413,8 +407,8 @@ def test_docs_format_names_every_key_and_messages_point_at_it():
 def test_the_example_in_docs_format_reads(tmp_path):
     import re
 
-    from pipeline.labformat import FORMAT_DOC
-    from pipeline.plausibility import check_test
+    from pipeline.labfiles.plausibility import check_test
+    from pipeline.labfiles.reader import FORMAT_DOC
 
     doc = (Path(__file__).parents[1] / FORMAT_DOC).read_text()
     example = doc.split("## A complete small example")[1]

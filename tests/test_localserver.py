@@ -11,8 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import localserver
-from pipeline.simulate import simulate_batch, table1_schemes
+from pipeline.labfiles.simulated import simulate_batch
+from pipeline.model.synthetic import table1_schemes
+from pipeline.run import localserver
 
 DRAWLAB = str(Path(sys.executable).with_name("drawlab"))
 
@@ -125,8 +126,8 @@ def running_client(*args, cwd: Path) -> subprocess.Popen:
 def test_the_warm_runner_serves_runs_passes_stops_on_and_steps_aside_for_other_code(server_home, tmp_path):
     import signal
 
-    from pipeline import warmrun
-    from pipeline.tempfiles import process_alive
+    from pipeline.core.tempfiles import process_alive
+    from pipeline.run.warm import protocol as warmrun
 
     assert drawlab("server", "start", cwd=tmp_path).returncode == 0
     runner = localserver.runner_pid()
@@ -149,8 +150,8 @@ def test_the_warm_runner_serves_runs_passes_stops_on_and_steps_aside_for_other_c
     with socket.socket(socket.AF_UNIX) as sock, open(os.devnull, "r+") as null:
         sock.connect(str(server_home / warmrun.SOCKET_FILE))
         env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
-        warmrun._send(sock, {"argv": ["run", *args, "--force"], "cwd": str(tmp_path), "env": env}, [null.fileno()] * 3)
-        unstarted = warmrun._recv(sock)[0]["pid"]
+        warmrun.send(sock, {"argv": ["run", *args, "--force"], "cwd": str(tmp_path), "env": env}, [null.fileno()] * 3)
+        unstarted = warmrun.recv(sock)[0]["pid"]
     assert wait_for(lambda: not process_alive(unstarted), 10) and latest_run(tmp_path / "r.db")[0] == 2
 
     bad = tmp_path / "bad"

@@ -14,7 +14,7 @@ from sqlalchemy import inspect, select, text
 from sqlalchemy.exc import IntegrityError
 
 import models
-from pipeline.db import (
+from pipeline.store.db import (
     DEFAULT_DB_URL,
     alembic_config,
     current_revision,
@@ -25,7 +25,7 @@ from pipeline.db import (
     resolve_url,
     upgrade_to_head,
 )
-from pipeline.ingest import ingest_paths
+from pipeline.store.ingest import ingest_paths
 from tests.labfiles import write_batch
 
 TABLES = {"scheme", "test", "marker", "draw_step", "refused_input", "pipeline_run", "run_step",

@@ -16,9 +16,10 @@ import pytest  # noqa: E402
 from sqlalchemy import text  # noqa: E402
 from sqlalchemy.orm import Session  # noqa: E402
 
-from pipeline.db import make_engine  # noqa: E402
-from pipeline.plan import make_plan, make_plan_with, read_verified  # noqa: E402
-from pipeline.simulate import simulate_batch, table1_schemes  # noqa: E402
+from pipeline.labfiles.simulated import simulate_batch
+from pipeline.model.synthetic import table1_schemes  # noqa: E402
+from pipeline.run.plan import make_plan, make_plan_with, read_verified  # noqa: E402
+from pipeline.store.db import make_engine  # noqa: E402
 
 SCHEMES = [table1_schemes()[1], table1_schemes()[4]]  # 55/32 and 50/40
 HEAVY = ("prefect", "matplotlib", "xarray", "netCDF4", "pandas", "scipy", "alembic")
@@ -29,7 +30,7 @@ def done(tmp_path_factory):
     """A batch after one complete run (grids and report), through the real flow."""
     from prefect.testing.utilities import prefect_test_harness
 
-    from pipeline import flows
+    from pipeline.run import flows
 
     root = tmp_path_factory.mktemp("plan") / "work"  # the report names the database: each test works here
     simulate_batch(root / "batch", SCHEMES, repetitions=2, seed=9)
@@ -125,7 +126,7 @@ def test_a_changed_test_plans_its_ingest_then_only_its_scheme(state):
     plan = make_plan(url_of(state), state / "batch", state / "out")
     assert [(s.step, s.subject, s.reason) for s in plan.todo] == [
         ("ingest", "D50-W40-R1", "content changed"), ("report", "all", "after the steps above")]
-    from pipeline.ingest import ingest_paths
+    from pipeline.store.ingest import ingest_paths
 
     engine = make_engine(url_of(state))
     ingest_paths(engine, [toml.parent], replace=True, echo=lambda m: None)
@@ -166,7 +167,7 @@ def test_the_flow_runs_only_the_planned_steps(state):
     """A removed grid: one grid task; the other steps recorded skipped with the plan's reasons."""
     from prefect.testing.utilities import prefect_test_harness
 
-    from pipeline import flows
+    from pipeline.run import flows
 
     (state / "out" / "grids" / "drawlab_grid_dip50_width0.40m.nc").unlink()
     plan = make_plan(url_of(state), state / "batch", state / "out")
@@ -183,25 +184,27 @@ def test_the_flow_runs_only_the_planned_steps(state):
 
 
 def test_the_plan_computes_the_keys_as_the_steps_do(state):
-    from pipeline.analysis import inputs_sha256, scheme_label, scheme_tests
-    from pipeline.gridstore import grid_path
-    from pipeline.plan import default_grid_name, scheme_inputs_sha256
-    from pipeline.plan import scheme_label as plan_label
+    from pipeline.analysis.scheme import inputs_sha256
+    from pipeline.core.names import default_grid_name
+    from pipeline.core.names import scheme_label as plan_label
+    from pipeline.core.provenance import scheme_inputs_sha256
+    from pipeline.store.analysis import scheme_tests
+    from pipeline.store.grids import grid_path
 
     engine = make_engine(url_of(state))
     with Session(engine) as session:
-        for sid, dip, width in session.execute(text("SELECT id, dip_deg, ore_width_m FROM scheme")).all():
+        for sid, dip, width, label in session.execute(text("SELECT id, dip_deg, ore_width_m, label FROM scheme")).all():
             tests = scheme_tests(session, sid)
             assert scheme_inputs_sha256([t.content_sha256 for t in tests], "mm") == inputs_sha256(tests, "mm")
             assert default_grid_name(dip, width) == grid_path("out", dip, width).name
-            assert plan_label(dip, width) == scheme_label(dip, width)
+            assert plan_label(dip, width) == label
     engine.dispose()
     assert json.loads((state / "out" / ".drawlab_verified.json").read_text())["report"]
 
 
 def test_the_schema_check_without_alembic_agrees_with_alembic(state, tmp_path):
-    from pipeline.db import downgrade_to, upgrade_to_head
-    from pipeline.plan import at_head_without_alembic
+    from pipeline.run.plan import at_head_without_alembic
+    from pipeline.store.db import downgrade_to, upgrade_to_head
 
     engine = make_engine(url_of(state))
     assert at_head_without_alembic(engine)
@@ -217,8 +220,8 @@ def test_the_schema_check_without_alembic_agrees_with_alembic(state, tmp_path):
 
 @pytest.mark.parametrize("encoding", ["utf-8-sig", "utf-16"])
 def test_a_test_toml_saved_with_a_bom_has_the_key_ingest_gives_it(tmp_path, encoding):
-    from pipeline.labformat import read_test_folder
-    from pipeline.plan import folder_key
+    from pipeline.labfiles.reader import read_test_folder
+    from pipeline.run.plan import folder_key
     from tests.labfiles import write_test_folder
 
     folder = write_test_folder(tmp_path / "plain")
@@ -247,7 +250,7 @@ def todo_of(plan) -> list[tuple[str, str, str]]:
 def test_no_database_file_or_an_empty_one_plans_alike_both_ways(tmp_path):
     import sqlite3
 
-    from pipeline.db import upgrade_to_head
+    from pipeline.store.db import upgrade_to_head
 
     simulate_batch(tmp_path / "batch", SCHEMES, repetitions=2, seed=9)
     everything = [("ingest", "new test")] * 4 + [("report", "after the steps above")]
@@ -266,8 +269,8 @@ def test_no_database_file_or_an_empty_one_plans_alike_both_ways(tmp_path):
 
 
 def test_after_a_run_both_ways_plan_nothing_and_compute_the_same_keys(state):
-    from pipeline.dbread import SqliteReader
-    from pipeline.plan import grid_verify_key, report_verify_key
+    from pipeline.run.plan import grid_verify_key, report_verify_key
+    from pipeline.store.readonly import SqliteReader
 
     for options in ({}, {"force": True}, {"laws": ("two_zone", "one_zone")}, {"grids": False, "report": False}):
         plan = plan_both_ways(url_of(state), state / "batch", state / "out", **options)
@@ -287,7 +290,7 @@ def test_a_changed_test_plans_alike_both_ways_before_and_after_its_ingest(state)
     toml.write_text(toml.read_text().replace('operator = "drawlab simulate"', 'operator = "someone else"'))
     plan = plan_both_ways(url_of(state), state / "batch", state / "out")
     assert todo_of(plan) == [("ingest", "D50-W40-R1", "content changed"), ("report", "all", "after the steps above")]
-    from pipeline.ingest import ingest_paths
+    from pipeline.store.ingest import ingest_paths
 
     engine = make_engine(url_of(state))
     ingest_paths(engine, [toml.parent], replace=True, echo=lambda m: None)
@@ -320,10 +323,10 @@ def test_a_changed_grid_or_report_file_plans_alike_both_ways(state):
 
 def test_postgresql_plans_through_sqlalchemy_as_sqlite_does(db_url, tmp_path):
     """The same ingested tests on either database: the same plan (PostgreSQL: the SQLAlchemy route)."""
-    from pipeline.db import upgrade_to_head
-    from pipeline.ingest import ingest_paths
-    from pipeline.plan import grid_verify_key, remember_verified, report_verify_key
-    from pipeline.runlog import StepOutcome
+    from pipeline.run.plan import grid_verify_key, remember_verified, report_verify_key
+    from pipeline.store.db import upgrade_to_head
+    from pipeline.store.ingest import ingest_paths
+    from pipeline.store.runlog import StepOutcome
 
     simulate_batch(tmp_path / "batch", SCHEMES, repetitions=1, seed=9)
     engine = make_engine(db_url)

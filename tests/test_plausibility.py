@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.labformat import find_test_folders, read_test_folder
-from pipeline.plausibility import KINDS, check_test
+from pipeline.labfiles.plausibility import KINDS, check_test
+from pipeline.labfiles.reader import find_test_folders, read_test_folder
 from tests.labfiles import write_test_folder
 
 SAMPLE_DATA = Path(__file__).parents[1] / "sample_data"

@@ -12,12 +12,24 @@ from urllib.parse import quote
 import pytest
 from sqlalchemy.exc import OperationalError
 
-from pipeline.db import make_engine, upgrade_to_head
-from pipeline.ingest import ingest_paths
-from pipeline.query import (EXIT_DB_ERROR, EXIT_OK, EXIT_REFUSED, FORMATS, RefusedSQL, check_read_only,
-                            direct_sqlite_file, parse_view_docs, query_command, read_only_engine, read_only_rows,
-                            run_query, run_sqlite_query, split_statements)
-from pipeline.simulate import simulate_batch, table1_schemes
+from pipeline.labfiles.simulated import simulate_batch
+from pipeline.model.synthetic import table1_schemes
+from pipeline.publish.query import (
+    EXIT_DB_ERROR,
+    EXIT_OK,
+    EXIT_REFUSED,
+    RefusedSQL,
+    check_read_only,
+    parse_view_docs,
+    query_command,
+    run_query,
+    run_sqlite_query,
+    split_statements,
+)
+from pipeline.publish.tables import FORMATS
+from pipeline.store.db import make_engine, upgrade_to_head
+from pipeline.store.ingest import ingest_paths
+from pipeline.store.readonly import direct_sqlite_file, read_only_engine, read_only_rows
 
 
 def quiet(_):
@@ -200,7 +212,7 @@ def test_view_docs_parser():
 
 
 def test_a_view_without_its_own_docs_section_uses_the_one_its_name_begins_with():
-    from pipeline.query import _documented_as
+    from pipeline.publish.query import _documented_as
 
     docs = {"scheme_fit": {}, "iez_point": {}}
     assert _documented_as(docs, "scheme_fit_all") == "scheme_fit"

@@ -14,9 +14,15 @@ from html.parser import HTMLParser
 import pytest
 from sqlalchemy import text
 
-from pipeline.db import make_engine, upgrade_to_head
-from pipeline.report import PAPER_LENGTH_UNIT, build_report, report_command, stored_report_key, write_report_if_changed
-from pipeline.simulate import table1_schemes
+from pipeline.model.synthetic import table1_schemes
+from pipeline.publish.report import (
+    PAPER_LENGTH_UNIT,
+    build_report,
+    report_command,
+    stored_report_key,
+    write_report_if_changed,
+)
+from pipeline.store.db import make_engine, upgrade_to_head
 from tests.labfiles import analysed_database
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -272,7 +278,7 @@ def test_the_iez_figure_draws_both_walls_and_names_the_flow_axis():
     import numpy as np
     from matplotlib.figure import Figure
 
-    from pipeline.figures import draw_iez
+    from pipeline.publish.figures import draw_iez
 
     ax = Figure().add_subplot()
     outline = {"z": np.array([1.0, 3.0]), "x_left": np.array([-1.0, -0.5]), "x_right": np.array([1.0, 2.0])}
@@ -351,9 +357,9 @@ def test_long_lists_say_how_many_rows_they_leave_out(db_path, tmp_path):
 
 
 def test_the_report_reads_sqlite_and_postgresql_alike_and_writes_nothing(db_url, tmp_path):
-    from pipeline.analysis import analyse_database
-    from pipeline.ingest import ingest_paths
-    from pipeline.simulate import simulate_batch
+    from pipeline.labfiles.simulated import simulate_batch
+    from pipeline.store.analysis import analyse_database
+    from pipeline.store.ingest import ingest_paths
 
     simulate_batch(tmp_path / "batch", [table1_schemes()[4]], repetitions=2, seed=3)
     engine = make_engine(db_url)
@@ -376,8 +382,8 @@ def test_the_report_reads_sqlite_and_postgresql_alike_and_writes_nothing(db_url,
 def test_a_changed_scheme_redraws_only_its_own_figures_and_the_overview(db_path, tmp_path):
     import dataclasses
 
-    from pipeline.report import read_report_data, write_report
-    from pipeline.report.render import FIGURE_CACHE
+    from pipeline.publish.report import read_report_data, write_report
+    from pipeline.publish.report.render import FIGURE_CACHE
 
     out = tmp_path / "report"
     data = read_report_data(f"sqlite:///{db_path}")

@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import figures
-from pipeline.errors import UserError
-from pipeline.report.figurecache import fg, figure_cache
-from pipeline.report.figurepool import MIN_POOL_FIGURES, WORKERS_ENV, worker_count
-from pipeline.simulate import table1_schemes
+from pipeline.core.errors import UserError
+from pipeline.model.synthetic import table1_schemes
+from pipeline.publish import figures
+from pipeline.publish.report.figurecache import fg, figure_cache
+from pipeline.publish.report.figurepool import MIN_POOL_FIGURES, WORKERS_ENV, worker_count
 from tests.labfiles import analysed_database
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,9 +36,9 @@ def spawned_workers() -> list[int]:
 
 
 def test_the_pool_draws_every_figure_byte_for_byte_as_this_process_does(db_path, tmp_path, monkeypatch):
-    from pipeline.report import read_report_data, write_report
-    from pipeline.report.document import build_document
-    from pipeline.report.render import FIGURE_CACHE
+    from pipeline.publish.report import read_report_data, write_report
+    from pipeline.publish.report.document import build_document
+    from pipeline.publish.report.render import FIGURE_CACHE
 
     data = read_report_data(f"sqlite:///{db_path}")
     monkeypatch.setenv(WORKERS_ENV, "1")
@@ -146,7 +146,7 @@ CHILD = textwrap.dedent("""
     import os, signal, sys, threading
     from pathlib import Path
     from tests.test_report_figurepool import residual_args
-    from pipeline.report.figurecache import fg, figure_cache
+    from pipeline.publish.report.figurecache import fg, figure_cache
 
     mode, folder = sys.argv[1], Path(sys.argv[2])
 
@@ -156,7 +156,7 @@ CHILD = textwrap.dedent("""
                 fg.residual_figure(*residual_args(i))
 
     if mode == "stoprun":  # as drawlab run: the report in a task thread, Ctrl-C stops the tasks
-        from pipeline.stopping import stoppable, stop_tasks, wait_for_tasks
+        from pipeline.core.stopping import stoppable, stop_tasks, wait_for_tasks
 
         def task():
             with stoppable():

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from sqlalchemy import text
 
-from pipeline.report import build_report
-from pipeline.report.document import law_sentence
-from pipeline.simulate import table1_schemes
+from pipeline.model.synthetic import table1_schemes
+from pipeline.publish.report import build_report
+from pipeline.publish.report.document import law_sentence
 from tests.labfiles import analysed_database
 
 
@@ -17,7 +17,7 @@ def section(md: str, title: str) -> str:
 
 
 def test_every_scheme_states_its_preferred_law_and_lists_every_law(tmp_path):
-    from pipeline.db import make_engine
+    from pipeline.store.db import make_engine
 
     db = analysed_database(tmp_path, [table1_schemes()[0]], repetitions=2)
     engine = make_engine(f"sqlite:///{db}")

@@ -16,8 +16,9 @@ from pathlib import Path
 import pytest
 from sqlalchemy import text
 
-from pipeline.db import make_engine
-from pipeline.simulate import simulate_batch, table1_schemes
+from pipeline.labfiles.simulated import simulate_batch
+from pipeline.model.synthetic import table1_schemes
+from pipeline.store.db import make_engine
 
 BIN = Path(sys.executable).parent
 

@@ -6,8 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.simulate import Layout, SchemeSpec, simulate_batch, simulate_test, table1_schemes
-from pipeline.theory import TwoZoneParams
+from pipeline.labfiles.simulated import simulate_batch
+from pipeline.model.synthetic import Layout, SchemeSpec, simulate_test, table1_schemes
+from pipeline.model.theory import TwoZoneParams
 
 ROOT = Path(__file__).resolve().parents[1]
 DRAWLAB = str(Path(sys.executable).with_name("drawlab"))

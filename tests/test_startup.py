@@ -46,8 +46,8 @@ def test_query_on_a_sqlite_file_loads_no_sqlalchemy_either(tmp_path):
 
 def test_run_plan_on_a_sqlite_file_loads_no_sqlalchemy_prefect_or_numpy(tmp_path):
     """``drawlab run --plan`` reads a SQLite file through sqlite3 alone (the tests stored, fits to do)."""
-    from pipeline.db import close_engine, make_engine, upgrade_to_head
-    from pipeline.ingest import ingest_paths
+    from pipeline.store.db import close_engine, make_engine, upgrade_to_head
+    from pipeline.store.ingest import ingest_paths
     from tests.labfiles import write_test_folder
 
     write_test_folder(tmp_path / "batch")

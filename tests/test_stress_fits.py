@@ -1,5 +1,5 @@
 """Stress: fits on degenerate data never raise, always say what happened, and never let a
-NaN or inf reach the database; ``pipeline.theory`` properties over the stress box that
+NaN or inf reach the database; ``pipeline.model.theory`` properties over the stress box that
 tests/theory/test_stress.py does not cover.
 
 Lengths of the fits are in dm (the default fit unit), marker files in mm; ln discharge in
@@ -18,15 +18,25 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from sqlalchemy import text
 
-from pipeline.analysis import analyse_database
-from pipeline.fits import FLOW_PARAMETERS, METHODS, FitResult, MarkerObservations, fit_scheme
-from pipeline.fits.result import PLAUSIBLE, STATUSES
-from pipeline.ingest import ingest_paths
-from pipeline.simulate import Layout, SchemeSpec, simulate_test, simulated_observations, table1_schemes, write_test
-from pipeline.theory import (apex, drawn_funnel, iez_outline, level_coefficients, log_apex_discharge,
-                             log_density, log_discharge, trace_slope, velocity)
-from pipeline.theory.discharge import combine
-from pipeline.theory.sensitivity import log_discharge_gradient
+from pipeline.labfiles.simulated import write_test
+from pipeline.model.fits import FLOW_PARAMETERS, METHODS, FitResult, MarkerObservations, fit_scheme
+from pipeline.model.fits.result import PLAUSIBLE, STATUSES
+from pipeline.model.synthetic import Layout, SchemeSpec, simulate_test, simulated_observations, table1_schemes
+from pipeline.model.theory import (
+    apex,
+    drawn_funnel,
+    iez_outline,
+    level_coefficients,
+    log_apex_discharge,
+    log_density,
+    log_discharge,
+    trace_slope,
+    velocity,
+)
+from pipeline.model.theory.discharge import combine
+from pipeline.model.theory.sensitivity import log_discharge_gradient
+from pipeline.store.analysis import analyse_database
+from pipeline.store.ingest import ingest_paths
 from tests.theory.strategies import params, stress_point
 
 SPEC = table1_schemes()[1]  # 55 / 32, z_L 2.2 dm
@@ -248,7 +258,7 @@ def test_degenerate_tests_through_ingest_and_analysis_store_no_nan_or_inf(sqlite
         assert {(width_of[case], m) for m in METHODS} <= failed, case
 
 
-# --- pipeline.theory over the stress box (beyond tests/theory/test_stress.py) ------------------
+# --- pipeline.model.theory over the stress box (beyond tests/theory/test_stress.py) ------------------
 
 levels_st = st.lists(st.floats(1e-9, 1e3), min_size=1, max_size=12)
 offsets_st = st.lists(st.floats(-1e3, 1e3), min_size=1, max_size=12)

@@ -6,7 +6,7 @@ import re
 
 import pytest
 
-from pipeline.cli import _summary_table
+from pipeline.publish.tables import summary_table as _summary_table
 
 COLUMNS = 12  # scheme, this run, status, z_L, alpha, beta, r_A, alpha1, beta1, f, r_B, sigma
 
@@ -16,11 +16,12 @@ def mm_fits(tmp_path_factory):
     """The default fits of 55°/16 cm analysed with lengths in mm (beta1 in the thousands)."""
     from sqlalchemy.orm import Session
 
-    from pipeline.analysis import analyse_database
-    from pipeline.db import make_engine, upgrade_to_head
-    from pipeline.ingest import ingest_paths
-    from pipeline.plan import scheme_fit_rows
-    from pipeline.simulate import simulate_batch, table1_schemes
+    from pipeline.labfiles.simulated import simulate_batch
+    from pipeline.model.synthetic import table1_schemes
+    from pipeline.run.plan import scheme_fit_rows
+    from pipeline.store.analysis import analyse_database
+    from pipeline.store.db import make_engine, upgrade_to_head
+    from pipeline.store.ingest import ingest_paths
 
     root = tmp_path_factory.mktemp("summary")
     simulate_batch(root / "batch", [table1_schemes()[3]], repetitions=2, seed=5)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from pipeline.tempfiles import leftovers, replacing, write_atomic
+from pipeline.core.tempfiles import leftovers, replacing, write_atomic
 
 
 def test_a_block_that_fails_leaves_the_old_file_and_no_temporary(tmp_path):

@@ -7,10 +7,17 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.design.advice import (candidate_grid, candidate_information, factor, greedy_design, largest_step,
-                                    repetitions_needed, target_weights)
-from pipeline.design.information import ModelPoint, TestPlan, information, precision
-from pipeline.simulate import Layout, table1_schemes
+from pipeline.model.design.advice import (
+    candidate_grid,
+    candidate_information,
+    factor,
+    greedy_design,
+    largest_step,
+    repetitions_needed,
+    target_weights,
+)
+from pipeline.model.design.information import ModelPoint, TestPlan, information, precision
+from pipeline.model.synthetic import Layout, table1_schemes
 
 SPEC = table1_schemes()[0]
 PT = ModelPoint(SPEC.params, 0.12)

@@ -11,9 +11,9 @@ from sqlalchemy import inspect, text
 from typer.testing import CliRunner
 
 from pipeline.cli import app
-from pipeline.db import downgrade_to, make_engine, upgrade_to_head
-from pipeline.simulate import table1_schemes
-from pipeline.ingest import ingest_paths
+from pipeline.model.synthetic import table1_schemes
+from pipeline.store.db import downgrade_to, make_engine, upgrade_to_head
+from pipeline.store.ingest import ingest_paths
 from tests.labfiles import analysed_database, write_test_folder
 
 COLUMNS = ["dip_deg", "ore_width_m", "scheme", "layout", "parameter", "predicted_se", "predicted_rel_se",
@@ -80,7 +80,7 @@ def test_design_stores_predictions_for_as_tested_the_layout_and_the_greedy_desig
     assert code == 0, err
     assert len(rows(db_path, "SELECT * FROM design_prediction")) == len(got)
     # the report shows them beside each other
-    from pipeline.report import build_report
+    from pipeline.publish.report import build_report
 
     _, md = build_report(f"sqlite:///{db_path}", tmp_path / "report")
     section = md.read_text().split("### Experiment design: predicted precision per layout", 1)[1].split("\n#", 1)[0]
@@ -98,7 +98,7 @@ def test_a_bad_layout_is_one_line_naming_file_and_key(db_path, tmp_path, body, e
     bad.write_text(body)
     result = CliRunner().invoke(app, ["design", "--scheme", "D55-W40", "--layout", str(bad), "--db", str(db_path),
                                       "--out", str(tmp_path)], standalone_mode=False, catch_exceptions=True)
-    from pipeline.errors import UserError
+    from pipeline.core.errors import UserError
 
     assert isinstance(result.exception, UserError)
     message = str(result.exception)
@@ -162,8 +162,8 @@ def test_stored_predictions_round_trip_on_both_backends(db_url):
     from sqlalchemy.orm import Session
 
     from models import Scheme
-    from pipeline.design.information import Precision
-    from pipeline.design.store import store_prediction
+    from pipeline.model.design.information import Precision
+    from pipeline.store.design import store_prediction
 
     engine = make_engine(db_url)
     upgrade_to_head(engine)
@@ -194,7 +194,7 @@ def test_stored_predictions_make_the_next_run_rewrite_the_report(db_path, tmp_pa
 
     from sqlalchemy.orm import Session
 
-    from pipeline.plan import report_verify_key
+    from pipeline.run.plan import report_verify_key
 
     url = f"sqlite:///{db_path}"
     engine = make_engine(url)
@@ -213,7 +213,7 @@ def test_stored_predictions_make_the_next_run_rewrite_the_report(db_path, tmp_pa
 def test_a_refit_of_the_scheme_removes_its_predictions(db_path, tmp_path):
     import shutil
 
-    from pipeline.analysis import analyse_one
+    from pipeline.store.analysis import analyse_one
 
     copy = tmp_path / "copy.db"
     shutil.copy(db_path, copy)

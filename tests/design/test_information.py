@@ -8,11 +8,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.design.information import ModelPoint, TestPlan, information, marker_information, predict
-from pipeline.fits import fit_scheme
-from pipeline.simulate import Layout, pool_tests, simulate_test, table1_schemes
-from pipeline.stats.robust import contaminated_loglik
-from pipeline.theory import log_discharge
+from pipeline.model.design.information import ModelPoint, TestPlan, information, marker_information, predict
+from pipeline.model.fits import fit_scheme
+from pipeline.model.stats.contaminated import contaminated_loglik
+from pipeline.model.synthetic import Layout, pool_tests, simulate_test, table1_schemes
+from pipeline.model.theory import log_discharge
 
 SPEC = table1_schemes()[0]  # 55/40, lengths in dm
 LAYOUT = Layout(step_mass_cv=0.0)  # equal steps: the design's own draw
@@ -30,7 +30,7 @@ def point(p_m=0.0, p_l=0.0, sigma=0.12):
 
 def reference_information(x, z, ln_cum, pt: ModelPoint) -> np.ndarray:
     """Sum over markers and outcomes of p_k s_k s_k^T, with each outcome's score from the
-    fit's own likelihood code (stats.robust, analytic in mu) and d mu / d ln theta by
+    fit's own likelihood code (stats.contaminated, analytic in mu) and d mu / d ln theta by
     central differences of ln Q0."""
     names = pt.names
     k = ln_cum.size

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.design.layout import LayoutError, parse_layout
+from pipeline.model.design.layout import LayoutError, parse_layout
 
 BASE = 'length_unit = "mm"\nmarkers_per_level = 5\nmarker_spacing = 20\n'
 

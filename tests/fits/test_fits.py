@@ -6,10 +6,10 @@ import warnings
 import numpy as np
 import pytest
 
-from pipeline.fits import FLOW_PARAMETERS, fit_scheme
-from pipeline.fits.observations import MarkerObservations
-from pipeline.simulate import Layout, SchemeSpec, simulated_observations, table1_schemes
-from pipeline.theory import TwoZoneParams
+from pipeline.model.fits import FLOW_PARAMETERS, fit_scheme
+from pipeline.model.fits.observations import MarkerObservations
+from pipeline.model.synthetic import Layout, SchemeSpec, simulated_observations, table1_schemes
+from pipeline.model.theory import TwoZoneParams
 
 SPEC = table1_schemes()[1]  # 55 degrees, 32 cm
 OFF_TABLE = SchemeSpec(60.0, 300.0, TwoZoneParams(1.2, 1.2, 0.6, 0.8, 2.5, 2.0, 60.0))
@@ -110,7 +110,7 @@ def test_an_estimated_z_l_widens_the_other_intervals_and_has_its_own(pooled, met
 
 def test_the_paper_fit_model_at_a_huge_step_warns_nothing():
     """LM may try ln alpha = 800: exp overflows to inf inside the fit, silently."""
-    from pipeline.fits.paper import _model
+    from pipeline.model.fits.paper import _model
 
     obs = simulated_observations(SPEC, Layout(), [1])
     with warnings.catch_warnings():

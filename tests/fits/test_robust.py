@@ -6,11 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.fits import FLOW_PARAMETERS, fit_scheme
-from pipeline.fits.censored import fit_censored
-from pipeline.fits.robust import SUSPECT_PROBABILITY, fit_robust
-from pipeline.fits.status import run_checks, status_of
-from pipeline.simulate import Layout, contaminate_observations, simulated_observations, table1_schemes
+from pipeline.model.fits import FLOW_PARAMETERS, fit_scheme
+from pipeline.model.fits.censored import fit_censored
+from pipeline.model.fits.robust import SUSPECT_PROBABILITY, fit_robust
+from pipeline.model.fits.status import run_checks, status_of
+from pipeline.model.synthetic import Layout, contaminate_observations, simulated_observations, table1_schemes
 
 SPEC = table1_schemes()[1]  # 55 degrees, 32 cm, z_L 2.2 dm
 Z_L = SPEC.params.z_l

@@ -2,7 +2,7 @@
 
 Cells of ``cell`` [L] over a box; a cell belongs to IEZ(Q) when ln Q0 at its centre is at
 most ln Q, to the ore when matplotlib's point-in-polygon test says its centre is inside.
-Nothing here uses pipeline.forecast.
+Nothing here uses pipeline.model.forecast.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.path import Path as MPath
 
-from pipeline.theory import log_discharge
+from pipeline.model.theory import log_discharge
 
 
 class CellCount:

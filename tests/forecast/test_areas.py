@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.forecast.areas import iez_area_of_height, iez_areas, log_draw_height
-from pipeline.forecast.curve import DRAW_TOP, forecast
-from pipeline.forecast.defaults import default_geometry
-from pipeline.theory import TwoZoneParams, iez_outline, log_apex_discharge, log_discharge
+from pipeline.model.forecast.areas import iez_area_of_height, iez_areas, log_draw_height
+from pipeline.model.forecast.curve import DRAW_TOP, forecast
+from pipeline.model.forecast.defaults import default_geometry
+from pipeline.model.theory import TwoZoneParams, iez_outline, log_apex_discharge, log_discharge
 from tests.forecast.cellcount import CellCount
 
 CELL = 0.005  # dm: 0.5 mm

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 
-from pipeline.bench import main
-from pipeline.bench_forecast import REF_BRUTE, REF_CELLS
+from pipeline.bench.forecast import REF_BRUTE, REF_CELLS
+from pipeline.bench.main import main
 
 
 def test_forecast_case_rows(tmp_path):

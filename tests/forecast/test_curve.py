@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.forecast.areas import iez_areas, log_draw_height
-from pipeline.forecast.curve import first_crossing, forecast, sample_params
-from pipeline.forecast.defaults import default_geometry
-from pipeline.theory import TwoZoneParams
+from pipeline.model.forecast.areas import iez_areas, log_draw_height
+from pipeline.model.forecast.curve import first_crossing, forecast, sample_params
+from pipeline.model.forecast.defaults import default_geometry
+from pipeline.model.theory import TwoZoneParams
 
 PAPER = TwoZoneParams(alpha=1.427, beta=0.663, alpha1=0.420, beta1=1.027, f=3.40, z_l=2.5, dip_deg=55)
 COV = np.diag([0.02, 0.05, 0.15, 0.15, 0.05]) ** 2
@@ -98,7 +98,7 @@ def test_the_forecast_modules_are_pure():
     import subprocess
     import sys
 
-    code = ("import sys, pipeline.forecast.curve, pipeline.forecast.defaults; "
+    code = ("import sys, pipeline.model.forecast.curve, pipeline.model.forecast.defaults; "
             "bad = [m for m in ('sqlalchemy', 'prefect', 'xarray', 'matplotlib') if m in sys.modules]; "
             "print(','.join(bad))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

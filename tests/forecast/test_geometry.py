@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.forecast.defaults import default_geometry, default_geometry_text
-from pipeline.forecast.geometry import GeometryError, load_geometry, parse_geometry
+from pipeline.model.forecast.defaults import default_geometry, default_geometry_text
+from pipeline.model.forecast.geometry import GeometryError, load_geometry, parse_geometry
 
 GOOD = 'length_unit = "cm"\nore = [[-20, 0], [20, 0], [60, 60], [20, 60], [-20, 0]]\n'
 

@@ -6,9 +6,9 @@ from pathlib import Path
 
 from sqlalchemy.orm import Session
 
-from pipeline.plan import report_verify_key
-from pipeline.report.data import read_report_data
-from pipeline.report.render import report_key, write_report
+from pipeline.publish.report.data import read_report_data
+from pipeline.publish.report.render import report_key, write_report
+from pipeline.run.plan import report_verify_key
 from tests.forecast.test_store import add_fitted_scheme, run
 
 

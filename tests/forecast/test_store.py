@@ -6,7 +6,6 @@ import math
 import os
 import subprocess
 import sys
-
 from pathlib import Path
 
 import numpy as np
@@ -19,12 +18,18 @@ from typer.testing import CliRunner
 from models import Scheme
 from models.analysis import FitResult as FitRow
 from pipeline.cli import app
-from pipeline.fits.result import Z95
-from pipeline.forecast.defaults import default_geometry
-from pipeline.forecast_store import (ForecastInputs, compute, forecast_dataset, forecast_path, log_covariance,
-                                     read_forecast_inputs, write_forecast_file)
-from pipeline.ingest import ingest_paths
-from pipeline.theory import TwoZoneParams
+from pipeline.model.fits.result import Z95
+from pipeline.model.forecast.defaults import default_geometry
+from pipeline.model.forecast.scheme import ForecastInputs, compute
+from pipeline.model.theory import TwoZoneParams
+from pipeline.store.forecasts import (
+    forecast_dataset,
+    forecast_path,
+    log_covariance,
+    read_forecast_inputs,
+    write_forecast_file,
+)
+from pipeline.store.ingest import ingest_paths
 from tests.labfiles import write_test_folder
 
 DRAWLAB_EXE = Path(sys.executable).parent / "drawlab"
@@ -178,9 +183,9 @@ def test_unknown_scheme_and_a_scheme_without_fit_are_refused(sqlite_engine, tmp_
 def test_the_recomputed_information_reproduces_the_fits_own_standard_errors(tmp_path):
     """A robust fit with z_L given: the observed information recomputed from the markers at the
     stored estimates gives back the standard errors the fit stored (its intervals)."""
-    from pipeline.db import make_engine
-    from pipeline.forecast_store import fit_correlation, observed_log_covariance
-    from pipeline.simulate import table1_schemes
+    from pipeline.model.synthetic import table1_schemes
+    from pipeline.store.db import make_engine
+    from pipeline.store.forecasts import fit_correlation, observed_log_covariance
     from tests.labfiles import analysed_database
 
     path = analysed_database(tmp_path, [table1_schemes()[0]])

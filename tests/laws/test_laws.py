@@ -7,10 +7,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad
 
-from pipeline.laws import LAW_NAMES, NESTED_IN, make_law
-from pipeline.laws import ellipse, one_zone
-from pipeline.laws.simulate import simulate_law_observations
-from pipeline.theory import TwoZoneParams, log_discharge
+from pipeline.model.laws import LAW_NAMES, NESTED_IN, ellipse, make_law, one_zone
+from pipeline.model.synthetic import simulate_law_observations
+from pipeline.model.theory import TwoZoneParams, log_discharge
 
 fl = st.floats
 POINTS = dict(x=fl(-3.0, 3.0), z=fl(0.05, 6.0))

@@ -6,12 +6,13 @@ import math
 import pytest
 from sqlalchemy import text
 
-from pipeline.analysis import analyse_database
-from pipeline.comparison import uses_contamination
-from pipeline.db import current_revision, downgrade_to, head_revision, upgrade_to_head
-from pipeline.ingest import ingest_paths
-from pipeline.laws import LAW_NAMES
-from pipeline.simulate import simulate_batch, table1_schemes
+from pipeline.analysis.comparison import uses_contamination
+from pipeline.labfiles.simulated import simulate_batch
+from pipeline.model.laws import LAW_NAMES
+from pipeline.model.synthetic import table1_schemes
+from pipeline.store.analysis import analyse_database
+from pipeline.store.db import current_revision, downgrade_to, head_revision, upgrade_to_head
+from pipeline.store.ingest import ingest_paths
 
 SCHEMES = [table1_schemes()[0], table1_schemes()[5]]  # 55/40 with z_demarcation, 45/40 without
 COLUMNS = ["dip_deg", "ore_width_m", "scheme", "model", "n_parameters", "loglik", "aic", "bic", "delta_aic",

@@ -4,7 +4,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import norm
 
-from pipeline.stats.censored import censored_normal_loglik, log_interval_probability
+from pipeline.model.stats.censored import censored_normal_loglik, log_interval_probability
 
 
 @given(a=st.floats(-40, 40), width=st.floats(1e-6, 80))

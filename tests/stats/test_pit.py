@@ -1,4 +1,4 @@
-"""Randomized PITs of censored marker records (pipeline.stats.pit)."""
+"""Randomized PITs of censored marker records (pipeline.model.stats.pit)."""
 
 import numpy as np
 import pytest
@@ -6,10 +6,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import kstest, norm
 
-from pipeline.simulate import Layout, contaminate_observations, simulated_observations, table1_schemes
-from pipeline.stats.pit import pit_summary, randomized_pit, record_cdf_bounds
-from pipeline.theory import log_discharge
-from pipeline.validation import Predictor, marker_pits, uniforms_for
+from pipeline.analysis.heldout import Predictor, marker_pits, uniforms_for
+from pipeline.model.stats.pit import pit_summary, randomized_pit, record_cdf_bounds
+from pipeline.model.synthetic import Layout, contaminate_observations, simulated_observations, table1_schemes
+from pipeline.model.theory import log_discharge
 
 SPEC = table1_schemes()[0]
 

@@ -2,7 +2,7 @@
 
 import mpmath as mp
 
-from pipeline.theory import TwoZoneParams
+from pipeline.model.theory import TwoZoneParams
 
 
 def ln_q0_mp(x0: float, z0: float, p: TwoZoneParams, digits: int = 50) -> float:

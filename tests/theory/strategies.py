@@ -2,7 +2,7 @@
 
 from hypothesis import strategies as st
 
-from pipeline.theory import TwoZoneParams
+from pipeline.model.theory import TwoZoneParams
 
 
 def params(alpha=(0.05, 3.0), beta=(1e-3, 1e3), f=(0.1, 10.0), z_l=(1e-3, 1e2), dip=(30.0, 90.0)):

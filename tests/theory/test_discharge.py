@@ -3,7 +3,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pipeline.theory import TwoZoneParams, log_discharge, log_discharge_reference
+from pipeline.model.theory import TwoZoneParams, log_discharge, log_discharge_reference
 from tests.theory.mp_reference import ln_q0_mp
 from tests.theory.strategies import TABLE1_55_40, moderate_params, params
 

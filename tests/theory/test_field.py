@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad, solve_ivp
 
-from pipeline.theory import TwoZoneParams, density, velocity
+from pipeline.model.theory import TwoZoneParams, density, velocity
 from tests.theory.strategies import moderate_params
 
 DIPS = [45.0, 55.0, 90.0]

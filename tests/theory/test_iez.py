@@ -2,7 +2,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.theory import apex, iez_outline, log_apex_discharge, log_discharge
+from pipeline.model.theory import apex, iez_outline, log_apex_discharge, log_discharge
 from tests.theory.strategies import TABLE1_55_40, moderate_params
 
 

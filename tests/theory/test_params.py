@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.theory import TwoZoneParams, log_discharge
+from pipeline.model.theory import TwoZoneParams, log_discharge
 from tests.theory.strategies import TABLE1_55_40
 
 GOOD = dict(alpha=1.4, beta=0.66, alpha1=0.42, beta1=1.03, f=3.4, z_l=2.5, dip_deg=55.0)

@@ -4,8 +4,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.theory import log_discharge
-from pipeline.theory.sensitivity import PARAMETER_ORDER, log_discharge_gradient
+from pipeline.model.theory import log_discharge
+from pipeline.model.theory.sensitivity import PARAMETER_ORDER, log_discharge_gradient
 from tests.theory.strategies import moderate_params
 
 

@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.theory import density, drawn_funnel, iez_outline, log_discharge, trace_x, velocity
+from pipeline.model.theory import density, drawn_funnel, iez_outline, log_discharge, trace_x, velocity
 from tests.theory.strategies import params, stress_point
 
 coords = stress_point

@@ -2,7 +2,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.theory import drawn_funnel, log_discharge, trace_slope, trace_x
+from pipeline.model.theory import drawn_funnel, log_discharge, trace_slope, trace_x
 from tests.theory.strategies import TABLE1_55_40, moderate_params
 
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline import figures as fg
-from pipeline.report import build_report
-from pipeline.report.document import preferred_outlines
-from pipeline.simulate import table1_schemes
+from pipeline.model.synthetic import table1_schemes
+from pipeline.publish import figures as fg
+from pipeline.publish.report import build_report
+from pipeline.analysis.outlines import preferred_outlines
 from tests.labfiles import analysed_database
 
 

@@ -3,10 +3,11 @@
 import pytest
 from sqlalchemy import text
 
-from pipeline.analysis import analyse_database
-from pipeline.db import current_revision, downgrade_to, upgrade_to_head
-from pipeline.ingest import ingest_paths
-from pipeline.simulate import simulate_batch, table1_schemes
+from pipeline.labfiles.simulated import simulate_batch
+from pipeline.model.synthetic import table1_schemes
+from pipeline.store.analysis import analyse_database
+from pipeline.store.db import current_revision, downgrade_to, upgrade_to_head
+from pipeline.store.ingest import ingest_paths
 
 VALIDATION_COLUMNS = ["dip_deg", "ore_width_m", "scheme", "model", "n_folds", "n_markers", "heldout_coverage_90",
                       "heldout_log_score", "ks_statistic", "ks_p_value", "status", "message"]

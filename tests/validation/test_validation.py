@@ -1,15 +1,14 @@
-"""The held-out check (pipeline.validation): folds, PITs, the preferred law's check."""
+"""The held-out check (pipeline.analysis.heldout): folds, PITs, the preferred law's check."""
 
 import dataclasses
 
 import numpy as np
 
-from pipeline.comparison import compare_laws
-from pipeline.fits import DEFAULT_METHOD, fit_scheme
-from pipeline.laws import make_law
-from pipeline.laws.simulate import simulate_law_observations
-from pipeline.simulate import Layout, simulated_observations, table1_schemes
-from pipeline.validation import leave_one_out, two_zone_folds, uniforms_for, validate_scheme
+from pipeline.analysis.comparison import compare_laws
+from pipeline.analysis.heldout import leave_one_out, two_zone_folds, uniforms_for, validate_scheme
+from pipeline.model.fits import DEFAULT_METHOD, fit_scheme
+from pipeline.model.laws import make_law
+from pipeline.model.synthetic import Layout, simulate_law_observations, simulated_observations, table1_schemes
 
 SPEC = table1_schemes()[1]
 

@@ -1,0 +1,180 @@
+"""One scheme's analysis, pure: fits, flow laws, held-out check, experimental and theoretical IEZ.
+
+``analyse_scheme`` takes a scheme's pooled observations (``SchemeData``) and returns every
+fit (each method pooled and per repetition), the ranked flow laws
+(``pipeline.analysis.comparison``), the held-out check of two_zone and the preferred law
+(``pipeline.analysis.heldout``), the experimental IEZ (``pipeline.analysis.contours``),
+the fitted outlines and their agreement. ``pipeline.store.analysis`` loads its input and
+stores its result. Parameters and positions are in the fit's length unit.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline.analysis.comparison import LawFit, compare_laws
+from pipeline.analysis.contours import agreement, experimental_iez, level_contours
+from pipeline.analysis.heldout import SchemeValidation, validate_scheme
+from pipeline.core.names import LAW_NAMES, scheme_label
+from pipeline.core.provenance import combined_sha256, scheme_inputs_sha256
+from pipeline.core.units import LENGTH_UNITS_M
+from pipeline.model.fits import DEFAULT_METHOD, METHODS, FitResult, MarkerObservations, fit_scheme
+from pipeline.model.fits.result import CONTAMINATION
+from pipeline.model.theory import iez_outline, log_apex_discharge
+
+
+@dataclass(frozen=True)
+class TestInfo:
+    pk: int
+    test_id: str
+    repetition: int
+    content_sha256: str
+    z_demarcation_m: float | None
+
+
+@dataclass(frozen=True)
+class SchemeData:
+    """A scheme's tests and pooled observations, as loaded from the database."""
+
+    scheme_id: int
+    dip_deg: float
+    ore_width_m: float
+    tests: tuple[TestInfo, ...]
+    observations: MarkerObservations  # test_index = position in ``tests``
+
+    @property
+    def label(self) -> str:
+        return scheme_label(self.dip_deg, self.ore_width_m)
+
+    def inputs_sha256(self, unit: str, laws: tuple[str, ...] | None = None) -> str:
+        return inputs_sha256(self.tests, unit, laws)
+
+    def seed_key(self) -> str:
+        """What seeds the held-out PITs' draws: the tests' contents alone, so reruns are identical."""
+        return combined_sha256("pit", *sorted(t.content_sha256 for t in self.tests))
+
+    def fold_z_l(self, unit: str, pooled_z_l: float) -> Callable[[int], float]:
+        """z_L [unit] of the fold leaving test index i out: the mean recorded z_demarcation of
+        the other tests, or ``pooled_z_l`` when none of them records one."""
+        def z_l(i: int) -> float:
+            given = [t.z_demarcation_m for j, t in enumerate(self.tests) if j != i and t.z_demarcation_m is not None]
+            return round(float(np.mean(given)) / LENGTH_UNITS_M[unit], 9) if given else float(pooled_z_l)
+        return z_l
+
+    def z_l_given(self, unit: str) -> float | None:
+        """Mean of the tests' recorded z_demarcation [unit], None when no test records one."""
+        given = [t.z_demarcation_m for t in self.tests if t.z_demarcation_m is not None]
+        # rounded: m -> unit conversion should not turn 2.2 into 2.1999999999999997
+        return round(float(np.mean(given)) / LENGTH_UNITS_M[unit], 9) if given else None
+
+
+@dataclass
+class IEZSet:
+    """Boundary points (arrays in the fit unit) from one source."""
+
+    source: str
+    method: str | None
+    test_index: int | None  # None: pooled
+    height: np.ndarray
+    z: np.ndarray
+    x_left: np.ndarray
+    x_right: np.ndarray
+    ln_q_f: np.ndarray
+
+
+@dataclass
+class SchemeAnalysis:
+    fits: list[tuple[int | None, FitResult]] = field(default_factory=list)  # (test index or None, fit)
+    iez: list[IEZSet] = field(default_factory=list)
+    agreement: list[tuple[str, object]] = field(default_factory=list)  # (method, contours.Agreement)
+    notes: list[str] = field(default_factory=list)
+    laws: list[LawFit] = field(default_factory=list)  # every flow law, ranked (pooled markers)
+    validation: SchemeValidation | None = None  # held-out checks and the pooled fit's residuals
+    fit_seconds: float = 0.0
+    comparison_seconds: float = 0.0  # the flow laws other than the default fit
+    validation_seconds: float = 0.0  # the held-out folds and residuals
+    contour_seconds: float = 0.0  # contours, theoretical IEZ and agreement
+
+    def pooled(self, method: str) -> FitResult | None:
+        return next((f for i, f in self.fits if i is None and f.method == method), None)
+
+
+def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS, laws: tuple[str, ...] | None = None
+                   ) -> SchemeAnalysis:
+    """Fit every method pooled and per repetition; the flow laws (``laws``, None: all; two_zone
+    always) and their held-out checks; contours; theoretical IEZ; agreement."""
+    t0 = time.perf_counter()
+    obs = data.observations
+    out = SchemeAnalysis()
+    z_l = data.z_l_given(unit)
+    for method in methods:
+        pooled = fit_scheme(obs, method, z_l)
+        out.fits.append((None, pooled))
+        # a repetition holds too few markers to tell contamination: it uses the pooled estimates
+        fixed = tuple(pooled.estimate[k] for k in CONTAMINATION) if CONTAMINATION[0] in pooled.estimate else None
+        if fixed is not None and not all(math.isfinite(v) for v in fixed):
+            fixed = None
+        for i, test in enumerate(data.tests):
+            own = test.z_demarcation_m / LENGTH_UNITS_M[unit] if test.z_demarcation_m is not None else None
+            rep = fit_scheme(obs.subset(obs.test_index == i), method, own if own is not None else pooled.z_l,
+                             contamination=fixed)
+            if own is None:
+                rep.z_l_source = "estimated" if pooled.z_l_source == "estimated" else "given"
+            out.fits.append((i, rep))
+
+    t_laws = time.perf_counter()
+    out.fit_seconds = t_laws - t0
+    # the default fit is the two-zone law of the comparison: reused, not refitted
+    out.laws = compare_laws(obs, z_l, LAW_NAMES if laws is None else laws, two_zone_fit=out.pooled(DEFAULT_METHOD))
+    out.comparison_seconds = time.perf_counter() - t_laws
+    default = out.pooled(DEFAULT_METHOD)
+    if default is not None:
+        out.validation = validate_scheme(obs, default, out.laws, data.fold_z_l(unit, default.z_l), data.seed_key(),
+                                         [t.test_id for t in data.tests])
+        out.validation_seconds = out.validation.seconds
+
+    reference = out.pooled(DEFAULT_METHOD) if DEFAULT_METHOD in methods else out.pooled(methods[0])
+    if reference is None or not reference.usable:
+        reference = next((f for i, f in out.fits if i is None and f.usable), None)
+    if reference is None:
+        out.notes.append("no usable fit: no contours")
+        return out
+    sigma, z_l_fit = reference.estimate["sigma"], reference.z_l
+    for index in [None, *range(len(data.tests))]:
+        part = obs if index is None else obs.subset(obs.test_index == index)
+        pts = experimental_iez(level_contours(part, z_l_fit, sigma))
+        out.iez.append(IEZSet("experimental", None, index, pts.height, pts.z, pts.x_left, pts.x_right, pts.ln_q_f))
+
+    exp = out.iez[0]
+    heights = np.unique(exp.height)
+    levels = obs.levels()
+    for method in methods:
+        fit = out.pooled(method)
+        if fit is None or not fit.usable:
+            continue
+        p = fit.params()
+        hh, zz = np.meshgrid(heights, levels, indexing="ij")
+        keep = zz <= hh
+        left, right = iez_outline(hh[keep], zz[keep], p)
+        ok = np.isfinite(left)
+        h_k, z_k = hh[keep][ok], zz[keep][ok]
+        out.iez.append(IEZSet("theoretical", method, None, h_k, z_k, left[ok], right[ok],
+                              log_apex_discharge(h_k, p)))
+        for h in heights:
+            sel_e = exp.height == h
+            zs = exp.z[sel_e]
+            t_left, t_right = iez_outline(h, zs, p)
+            out.agreement.append((method, agreement(h, zs, exp.x_left[sel_e], exp.x_right[sel_e], t_left, t_right)))
+    out.contour_seconds = (time.perf_counter() - t0 - out.fit_seconds - out.comparison_seconds
+                           - out.validation_seconds)
+    return out
+
+
+def inputs_sha256(tests: tuple[TestInfo, ...], unit: str, laws: tuple[str, ...] | None = None) -> str:
+    """What a scheme's results are made from: its tests' contents, the fit unit, the laws compared, the code."""
+    return scheme_inputs_sha256((t.content_sha256 for t in tests), unit, laws)

@@ -1,0 +1,56 @@
+"""`drawlab forecast` and `drawlab design`: what the fitted model says about ore and experiments."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from pipeline.cli.options import DbOption
+
+
+def design(
+    scheme: Annotated[str, typer.Option("--scheme", help="The scheme, e.g. D55-W40 (drawlab schemes lists them).")],
+    layout: Annotated[
+        Optional[list[Path]], typer.Option("--layout", help="A layout file (TOML, docs/design.md); repeatable.")
+    ] = None,
+    target: Annotated[
+        Optional[list[str]], typer.Option("--target", help="NAME=REL_SE, e.g. alpha1=0.10 for 10 %; repeatable.")
+    ] = None,
+    budget_markers: Annotated[
+        Optional[int], typer.Option("--budget-markers", help="Markers a test of the greedy design may hold.")
+    ] = None,
+    db: DbOption = None,
+    out: Annotated[Path, typer.Option("--out", help="The figure goes to OUT/design/.")] = Path("out"),
+) -> None:
+    """Predicted standard errors of the default fit for the layout as tested and proposed layouts.
+
+    From the expected information of the default fit's likelihood at the scheme's fitted
+    parameters (or a layout's [parameters]). Also a greedy choice of marker positions
+    (D-optimal, or A-optimal on the --target parameters), the repetitions and the largest
+    step mass that reach the targets. Rows in the view design_prediction; figure
+    OUT/design/design_SCHEME.png. See docs/design.md.
+    """
+    from pipeline.publish.design import design_command
+
+    raise typer.Exit(design_command(scheme, list(layout or ()), list(target or ()), budget_markers, db, out,
+                                    echo=typer.echo))
+
+
+def forecast(
+    scheme: Annotated[str, typer.Option("--scheme", help="Scheme label such as D55-W40.")],
+    geometry: Annotated[
+        Optional[Path], typer.Option("--geometry", help="Ore geometry TOML (docs/forecast.md); default: the scheme's band.")
+    ] = None,
+    db: DbOption = None,
+    out: Annotated[Path, typer.Option("--out", help="The netCDF goes to OUT/forecast/.")] = Path("out"),
+    draws: Annotated[int, typer.Option("--draws", help="Points of the curves.")] = 400,
+    samples: Annotated[int, typer.Option("--samples", help="Parameter samples for the 5/50/95 % bands (0: none).")] = 200,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the parameter samples.")] = 0,
+) -> None:
+    """Ore recovery and dilution against the drawn quantity, from the scheme's default fit (docs/forecast.md)."""
+    from pipeline.publish.forecast import forecast_command
+
+    raise typer.Exit(forecast_command(scheme, geometry, db, out, draws=draws, samples=samples, seed=seed,
+                                      echo=typer.echo))

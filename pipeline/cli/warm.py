@@ -1,0 +1,33 @@
+"""The warm runner's process (started by `drawlab server start`): the CLI, imported once.
+
+``pipeline.run.warm.runner.serve`` does the work; this module gives it what only the top
+layer knows: what a run imports (``preload``) and the `drawlab` console script each forked
+child becomes (``pipeline.cli.app.entry``).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+
+def preload() -> None:
+    """Import what a run imports, once (before any fork), in a run's order: ``pipeline.run.flows``
+    first, as it sets Prefect's environment before Prefect is imported."""
+    import pipeline.cli  # noqa: F401
+    import pipeline.run.flows
+
+    pipeline.run.flows.import_engines()
+    import alembic.command  # noqa: F401
+
+    import pipeline.publish.figures  # noqa: F401
+    import pipeline.publish.report.render  # noqa: F401
+    import pipeline.store.analysis  # noqa: F401
+    import pipeline.store.grids  # noqa: F401
+
+
+if __name__ == "__main__":
+    from pipeline.cli.app import entry
+    from pipeline.run.warm.runner import serve
+
+    serve(Path(sys.argv[1]), sys.argv[2], preload=preload, entry=entry)

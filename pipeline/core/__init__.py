@@ -1,0 +1,1 @@
+"""The floor every layer stands on: names, units, errors, provenance, temporary files, Ctrl-C."""

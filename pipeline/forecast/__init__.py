@@ -1,7 +1,0 @@
-"""Ore recovery and dilution forecasts from a fitted two-zone model (issue 14).
-
-Pure modules (numpy/scipy): ``geometry`` (the ore section file, validated), ``areas``
-(areas of the IEZ of a drawn quantity and of its ore part, by levels), ``curve``
-(recovery, dilution, waste fraction, dilution entry, stop point, bands), ``defaults``
-(each scheme's documented default geometry). See docs/forecast.md.
-"""

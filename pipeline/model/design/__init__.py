@@ -1,0 +1,1 @@
+"""Experiment design: the expected information of the default fit, predicted standard errors, layout files, and proposals for the next experiment (pure)."""

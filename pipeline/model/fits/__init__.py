@@ -1,0 +1,89 @@
+"""Fits of the two-zone model to marker observations, per scheme or per test.
+
+``paper`` reproduces the paper's Levenberg-Marquardt route; ``censored`` is maximum
+likelihood that respects what a draw step tells (an interval) and what an undrawn marker
+tells (a lower bound); ``robust`` (the default) adds the lab's errors to it: a misread
+step and a lost marker, each with a probability fitted per scheme. ``fit_scheme`` runs
+one method with z_L given or estimated.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+
+from pipeline.core.units import LENGTH_UNITS_M
+from pipeline.model.fits.censored import fit_censored
+from pipeline.model.fits.demarcation import coarse_guess, estimate_z_l
+from pipeline.model.fits.observations import MarkerObservations
+from pipeline.model.fits.paper import fit_paper
+from pipeline.model.fits.result import FLOW_PARAMETERS, FitResult, failed
+from pipeline.model.fits.robust import fit_robust
+
+METHODS = ("censored", "paper", "robust")
+DEFAULT_METHOD = "robust"  # bench_recovery.py: as accurate as censored on clean records, far better on real ones
+
+
+def _paper(obs, z_l, start=None):
+    return fit_paper(obs, z_l)
+
+
+def _censored(obs, z_l, start=None):
+    if start is None:  # the paper's estimates are a good starting point
+        first = fit_paper(obs, z_l)
+        start = first.estimate if first.ok else None
+    return fit_censored(obs, z_l, start=start)
+
+
+def _robust(obs, z_l, start=None, fixed=None):
+    if start is not None:
+        return fit_robust(obs, z_l, start=start, fixed=fixed)
+    # the paper's estimates start it (undrawn markers, which lost ones hide among, play no
+    # part there); should that fit fail, or fail a check a better start could pass, the
+    # censored fit's estimates are tried too
+    first = fit_paper(obs, z_l)
+    res = fit_robust(obs, z_l, start=first.estimate if first.usable else None, fixed=fixed)
+    if not res.usable or set(res.checks_failed) - {"bounds", "scatter"}:  # the data's doing, not the start's
+        # the censored fit as _censored would make it, from the paper fit already made
+        censored = fit_censored(obs, z_l, start=first.estimate if first.ok else None)
+        other = fit_robust(obs, z_l, start=censored.estimate, fixed=fixed)
+        if other.usable and (not res.usable or other.objective < res.objective - 1e-6 or
+                             (other.ok and other.objective <= res.objective + 1e-6)):
+            other.seconds += res.seconds
+            res = other
+    return res
+
+
+FITTERS = {"paper": _paper, "censored": _censored, "robust": _robust}
+
+
+def fit_scheme(obs: MarkerObservations, method: str, z_l: float | None = None, *,
+               contamination: tuple[float, float] | None = None) -> FitResult:
+    """Fit ``method`` to pooled observations; z_L [U] as given, or estimated when None/NaN.
+
+    ``contamination`` = (p_misread, p_lost) holds the robust fit's contamination fixed
+    (ignored by the other methods). Never raises for bad data: a failed fit comes back
+    with ``status = "failed"``.
+    """
+    if method not in FITTERS:
+        raise ValueError(f"unknown fit method {method!r}; known: {', '.join(METHODS)}")
+    fitter = FITTERS[method]
+    if method == "robust" and contamination is not None:
+        fitter = partial(_robust, fixed=tuple(contamination))
+    try:
+        if z_l is None or not math.isfinite(z_l):
+            # the robust profile walks outwards from where the paper fit puts z_L: a
+            # neighbour's start then comes from the right side of the profile
+            guess = coarse_guess(obs, _paper) if method == "robust" else None
+            return estimate_z_l(obs, fitter, guess)[0]
+        return fitter(obs, float(z_l))
+    except Exception as exc:  # a numerical failure is a result to store, not a crash
+        res = failed(method, f"{type(exc).__name__}: {exc}", obs.unit, obs.dip_deg,
+                     n_tests=obs.n_tests, n_markers=int(obs.x.size), n_drawn=int(obs.drawn.sum()))
+        res.z_l = math.nan if z_l is None else float(z_l)
+        res.z_l_source = "given" if z_l is not None and math.isfinite(z_l) else "estimated"
+        return res
+
+
+__all__ = ["DEFAULT_METHOD", "FLOW_PARAMETERS", "FitResult", "LENGTH_UNITS_M", "METHODS",
+           "MarkerObservations", "fit_censored", "fit_paper", "fit_robust", "fit_scheme"]

@@ -1,0 +1,342 @@
+"""Report figures (matplotlib, Agg canvas, no pyplot state): each function returns PNG bytes.
+
+Lengths are drawn in the fit's length unit ``unit`` (dm by default), discharges as
+ln(Q0) with Q0 in unit**2 (area per unit model thickness). One palette throughout:
+draw heights from a sequential map, "ours" in blue, the paper in grey, z_L and the flow
+axes in red.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections.abc import Sequence
+
+import matplotlib
+import matplotlib.lines
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import Normalize
+from matplotlib.figure import Figure
+
+OURS = "#1f5fa8"
+PAPER = "#6b6b6b"
+AXIS = "#c0392b"
+GRID = "#e6e6e6"
+HEIGHT_CMAP = matplotlib.colormaps["viridis"]
+PARAMETERS = ("alpha", "beta", "alpha1", "beta1", "f")
+SYMBOLS = {"alpha": "α", "beta": "β", "alpha1": "α₁", "beta1": "β₁", "f": "f", "z_l": "z_L", "sigma": "σ"}
+DPI = 110
+
+STYLE = {
+    "font.size": 9.5, "axes.titlesize": 10.5, "axes.titleweight": "bold", "axes.labelsize": 9.5,
+    "axes.spines.top": False, "axes.spines.right": False, "axes.grid": True, "grid.color": GRID,
+    "grid.linewidth": 0.8, "axes.axisbelow": True, "legend.frameon": False, "legend.fontsize": 8.5,
+    "font.family": "DejaVu Sans",
+}
+
+
+def parameter_unit(name: str, unit: str) -> str:
+    """The unit of a model parameter when lengths are in ``unit`` ('' for pure numbers)."""
+    return {"z_l": unit, "beta": f"{unit}^(2−α)", "beta1": f"{unit}^(2−α₁)"}.get(name, "")
+
+
+def new_figure(width_in: float, height_in: float) -> Figure:
+    fig = Figure(figsize=(width_in, height_in), dpi=DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def png_bytes(fig: Figure) -> bytes:
+    """The figure as PNG (no time stamp in the metadata, so equal input gives equal bytes)."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=DPI, metadata={"Software": None}, facecolor="white")
+    return buffer.getvalue()
+
+
+def height_colours(heights: Sequence[float]) -> dict[float, tuple]:
+    """One colour per draw height, light to dark (the last one is never too pale)."""
+    norm = Normalize(vmin=min(heights), vmax=max(heights) if len(heights) > 1 else max(heights) + 1)
+    return {h: HEIGHT_CMAP(0.1 + 0.75 * norm(h)) for h in heights}
+
+
+def pick_heights(heights: Sequence[float], count: int = 4) -> list[float]:
+    """Up to ``count`` draw heights spread over the range, always with the highest."""
+    heights = sorted(set(heights))
+    if len(heights) <= count:
+        return heights
+    index = np.unique(np.round(np.linspace(len(heights) - 1, 0, count + 1)[:-1]).astype(int))
+    return [heights[i] for i in sorted(index)]
+
+
+def _outline(points: dict, apex: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """A closed IEZ outline: drawpoint, left boundary upwards, apex, right boundary down."""
+    z, left, right = (np.asarray(points[k], float) for k in ("z", "x_left", "x_right"))
+    order = np.argsort(z)
+    z, left, right = z[order], left[order], right[order]
+    xs = np.concatenate([[0.0], left, [apex[0]], right[::-1], [0.0]])
+    zs = np.concatenate([[0.0], z, [apex[1]], z[::-1], [0.0]])
+    return xs, zs
+
+
+def ore_body_walls(z: np.ndarray, dip_deg: float, z_l: float, ore_width: float) -> dict[str, np.ndarray]:
+    """The ore body's walls in the IEZ figure's frame: x of the hanging wall and the footwall at heights z.
+
+    Both walls dip at ``dip_deg`` and are parallel to the upper flow axis
+    u(z) = (z − z_L) cot(dip), which the experiments found parallel to the upper (hanging)
+    wall; the ore body between them is ``ore_width`` wide horizontally. The lab files do
+    not say where the walls sit relative to the drawpoint, so they are drawn centred on the
+    upper flow axis: hanging wall at u − W/2 (the side the body leans away from), footwall
+    at u + W/2. Lengths in one unit [L]; z, the result, z_l and ore_width all in it.
+    """
+    cot = 0.0 if dip_deg >= 90 else 1.0 / math.tan(math.radians(dip_deg))
+    u = (np.asarray(z, float) - z_l) * cot
+    return {"hanging": u - 0.5 * ore_width, "footwall": u + 0.5 * ore_width}
+
+
+def _iez_extent(z_l: float, cot: float, experimental: dict, theoretical: dict,
+                ore_width: float | None, alternative=None) -> tuple[float, float, float]:
+    """Top and x range of the IEZ figure: every outline, point and wall fits in, the drawpoint centred
+    as far as the content allows."""
+    top = 1.1 * max([*experimental, *theoretical, z_l])
+    more = list(alternative[1].values()) if alternative else []
+    xs = [np.concatenate([d["x_left"], d["x_right"]]) for d in [*experimental.values(), *theoretical.values(), *more]]
+    xs = np.concatenate([*xs, [-0.5 * z_l, 0.5 * z_l]])
+    if ore_width:
+        xs = np.concatenate([xs, [-0.5 * ore_width, (top - z_l) * cot + 0.5 * ore_width]])
+    lo, hi = float(np.nanmin(xs)), float(np.nanmax(xs))
+    margin = 0.06 * (hi - lo)
+    return top, lo - margin, hi + margin
+
+
+WALL = "#7a7a7a"
+
+
+def draw_iez(ax, title: str, dip_deg: float, z_l: float, unit: str, experimental: dict[float, dict],
+             theoretical: dict[float, dict], ore_width: float | None = None,
+             alternative: tuple[str, dict[float, dict]] | None = None) -> None:
+    """Fig. 4 of the paper, our way, on ``ax``: experimental IEZ points, theoretical outlines, axes, walls.
+
+    ``experimental``/``theoretical``: {draw height: {"z", "x_left", "x_right": arrays}}, all
+    lengths in ``unit`` (theoretical ones dense enough to draw as a line). z_L is a
+    horizontal line; the lower flow axis is x = 0 below it and the upper flow axis
+    u(z) = (z − z_L) cot(dip) above it. ``ore_width`` [unit]: when given, the hanging wall
+    and the footwall of the ore body are drawn above z_L (``ore_body_walls``). ``alternative``
+    = (law name, outlines like ``theoretical``): the preferred flow law's IEZ when it is not
+    two_zone, dashed in the same colours (vertical axis: apex at x = 0). Equal aspect.
+    """
+    heights = sorted(set(experimental) | set(theoretical))
+    colours = height_colours(heights) if heights else {}
+    cot = 0.0 if dip_deg >= 90 else 1.0 / math.tan(math.radians(dip_deg))
+    top, x_lo, x_hi = _iez_extent(z_l, cot, experimental, theoretical, ore_width, alternative)
+    for h in heights:
+        colour = colours[h]
+        apex_x = (h - z_l) * cot if h > z_l else 0.0
+        if h in theoretical and len(theoretical[h]["z"]):
+            xs, zs = _outline(theoretical[h], (apex_x, h))
+            ax.plot(xs, zs, color=colour, lw=2.0, label=f"H = {h:g} {unit}", zorder=2)
+        if alternative and h in alternative[1] and len(alternative[1][h]["z"]):
+            xs, zs = _outline(alternative[1][h], (0.0, h))
+            ax.plot(xs, zs, color=colour, lw=1.4, ls=(0, (4, 2)), zorder=2)
+        if h in experimental and len(experimental[h]["z"]):
+            pts = experimental[h]
+            ax.scatter(np.concatenate([pts["x_left"], pts["x_right"]]), np.concatenate([pts["z"], pts["z"]]),
+                       s=26, color=colour, edgecolor="white", linewidth=0.7, zorder=3)
+    zl_line = ax.axhline(z_l, color=AXIS, lw=1.1, ls="--", zorder=1)
+    low_axis, = ax.plot([0, 0], [0, z_l], color=AXIS, lw=1.0, ls=":", zorder=1)
+    z_axis = np.array([z_l, top])
+    up_axis, = ax.plot((z_axis - z_l) * cot, z_axis, color=AXIS, lw=1.5, ls="-.", zorder=1)
+    extra = []
+    if ore_width:
+        walls = ore_body_walls(z_axis, dip_deg, z_l, ore_width)
+        hanging, = ax.plot(walls["hanging"], z_axis, color=WALL, lw=3.0, solid_capstyle="butt", zorder=1,
+                           label="_hanging wall")
+        footwall, = ax.plot(walls["footwall"], z_axis, color=WALL, lw=3.0, ls=(0, (6, 2)), zorder=1,
+                            label="_footwall")
+        ax.fill_betweenx(z_axis, walls["hanging"], walls["footwall"], color=WALL, alpha=0.07, lw=0, zorder=0)
+        extra = [(hanging, "hanging wall (upper inclined wall)"),
+                 (footwall, f"footwall; ore body {ore_width:g} {unit} wide horizontally")]
+    ax.set_xlim(x_lo, x_hi)
+    ax.set_ylim(0, top)
+    ax.set_aspect("equal", adjustable="box")
+    ax.annotate("z_L", xy=(1.0, z_l), xycoords=("axes fraction", "data"), xytext=(4, 0),
+                textcoords="offset points", color=AXIS, ha="left", va="center", fontsize=9, fontweight="bold")
+    ax.annotate("upper flow axis", xy=((top - z_l) * cot, top), xytext=(-6, -4), textcoords="offset points",
+                rotation=dip_deg if cot else 90.0, rotation_mode="anchor", color=AXIS, fontsize=8,
+                ha="right", va="bottom", zorder=4)
+    ax.scatter([0], [0], marker="v", s=70, color="black", zorder=4, clip_on=False)
+    ax.set_xlabel(f"x, horizontal distance from the drawpoint axis [{unit}]")
+    ax.set_ylabel(f"z, height above the drawpoint [{unit}]")
+    ax.set_title(f"{title}: isolated extraction zone (dip {dip_deg:g}°)")
+    handles, labels = ax.get_legend_handles_labels()
+    dot = matplotlib.lines.Line2D([], [], ls="", marker="o", color="0.35", markeredgecolor="white")
+    line = matplotlib.lines.Line2D([], [], color="0.35", lw=2.0)
+    if alternative:
+        dashed = matplotlib.lines.Line2D([], [], color="0.35", lw=1.4, ls=(0, (4, 2)))
+        extra.insert(0, (dashed, f"preferred law: {alternative[0]} (fit, same heights)"))
+    extra = [(dot, "experimental (pooled)"), (line, "theoretical (two-zone fit)"),
+             (zl_line, f"demarcation level z_L = {z_l:.3g} {unit}"), (low_axis, "lower flow axis x = 0"),
+             (up_axis, f"upper flow axis u(z) = (z − z_L)·cot {dip_deg:g}°"), *extra]
+    ax.legend([*handles, *(h for h, _ in extra)], [*labels, *(t for _, t in extra)],
+              loc="upper center", bbox_to_anchor=(0.5, -0.09), ncols=2, fontsize=7.5)  # below: hides no wall
+
+
+def iez_figure(title: str, dip_deg: float, z_l: float, unit: str, experimental: dict[float, dict],
+               theoretical: dict[float, dict], ore_width: float | None = None,
+               alternative: tuple[str, dict[float, dict]] | None = None) -> bytes:
+    """``draw_iez`` on a new figure, as PNG bytes."""
+    cot = 0.0 if dip_deg >= 90 else 1.0 / math.tan(math.radians(dip_deg))
+    top, x_lo, x_hi = _iez_extent(z_l, cot, experimental, theoretical, ore_width, alternative)
+    with matplotlib.rc_context(STYLE):
+        fig = new_figure(float(np.clip(5.6 * (x_hi - x_lo) / top + 1.0, 5.6, 9.5)), 7.6)
+        draw_iez(fig.add_subplot(), title, dip_deg, z_l, unit, experimental, theoretical, ore_width, alternative)
+        return png_bytes(fig)
+
+
+def residual_figure(title: str, unit: str, level: np.ndarray, residual: np.ndarray, drawn: np.ndarray,
+                    heldout: np.ndarray | None = None) -> bytes:
+    """Randomized quantile residuals of the pooled fit (view marker_residual), every marker.
+
+    Left: residual Φ⁻¹(PIT) per marker level z [unit], drawn and undrawn markers alike,
+    with the mean per level and the band ±2 of N(0, 1), the residuals' distribution when
+    the model is right. Right: their normal quantile plot against N(0, 1) (and the
+    held-out residuals' when given).
+    """
+    from scipy.special import ndtri
+
+    ok = np.isfinite(residual)
+    level, residual, drawn = level[ok], residual[ok], drawn[ok]
+    levels = np.unique(np.round(level, 9))
+    with matplotlib.rc_context(STYLE):
+        fig = new_figure(9.6, 4.0)
+        left, right = fig.subplots(1, 2, width_ratios=[1.25, 1])
+        left.axhspan(-2, 2, color=OURS, alpha=0.08, label="±2 (N(0, 1))")
+        left.axhline(0, color="black", lw=1)
+        rng = np.random.default_rng(0)
+        width = 0.18 * (np.min(np.diff(levels)) if levels.size > 1 else 1.0)
+        jitter = level + rng.uniform(-width, width, level.size)
+        left.scatter(jitter[drawn], residual[drawn], color=OURS, s=6, alpha=0.45, linewidths=0, label="drawn")
+        left.scatter(jitter[~drawn], residual[~drawn], color=PAPER, s=6, alpha=0.45, linewidths=0, label="undrawn")
+        means = [np.mean(residual[np.isclose(level, z)]) for z in levels]
+        left.plot(levels, means, color=AXIS, marker="o", ms=4, lw=1.4, label="mean per level")
+        left.set_xlabel(f"marker level z [{unit}]")
+        left.set_ylabel("randomized quantile residual Φ⁻¹(PIT)")
+        left.set_title("residuals by level")
+        left.legend(loc="upper right", ncols=2)
+        for values, colour, label in ((residual, OURS, "pooled fit"), (heldout, AXIS, "held out")):
+            if values is None:
+                continue
+            v = np.sort(values[np.isfinite(values)])
+            if v.size:
+                q = ndtri((np.arange(1, v.size + 1) - 0.5) / v.size)
+                right.plot(q, v, color=colour, lw=1.6, label=label)
+        right.plot([-4, 4], [-4, 4], color="black", lw=1, ls="--", label="N(0, 1)")
+        right.set_xlim(-4, 4)
+        right.set_xlabel("N(0, 1) quantile")
+        right.set_ylabel("residual quantile")
+        right.set_title("normal quantile plot")
+        right.legend(loc="upper left")
+        fig.suptitle(f"{title}: randomized quantile residuals ({residual.size} markers)", fontweight="bold")
+        return png_bytes(fig)
+
+
+def repeatability_figure(title: str, unit: str, repetitions: list[dict], pooled: dict | None,
+                         paper: dict | None, names: Sequence[str] = PARAMETERS) -> bytes:
+    """Per-repetition estimates with 95 % intervals beside the pooled fit (and the paper's value).
+
+    ``repetitions``: dicts with "repetition" and, per parameter, the value and its
+    "<name>_ci_low"/"<name>_ci_high"; ``pooled`` the same for the pooled fit.
+    """
+    with matplotlib.rc_context(STYLE):
+        fig = new_figure(2.0 * len(names) + 0.6, 3.1)
+        axes = fig.subplots(1, len(names))
+        for ax, name in zip(np.atleast_1d(axes), names):
+            labels = [f"R{r['repetition']}" for r in repetitions] + ["pooled"]
+            for i, row in enumerate([*repetitions, pooled]):
+                if row is None or row.get(name) is None:
+                    continue
+                value = row[name]
+                lo, hi = row.get(f"{name}_ci_low"), row.get(f"{name}_ci_high")
+                err = None if lo is None or hi is None else [[value - lo], [hi - value]]
+                is_pooled = i == len(repetitions)
+                ax.errorbar([i], [value], yerr=err, fmt="D" if is_pooled else "o", ms=6 if is_pooled else 5,
+                            color=OURS if is_pooled else "0.25", capsize=3, lw=1.3)
+                if is_pooled and err is not None:
+                    ax.axhspan(lo, hi, color=OURS, alpha=0.10, zorder=0)
+            if paper and paper.get(name) is not None:
+                ax.axhline(paper[name], color=PAPER, ls="--", lw=1.1, label="paper")
+            ax.set_xticks(range(len(labels)), labels)
+            ax.set_xlim(-0.6, len(labels) - 0.4)
+            symbol, p_unit = SYMBOLS.get(name, name), parameter_unit(name, unit)
+            ax.set_title(symbol + (f" [{p_unit}]" if p_unit else ""))
+            ax.margins(y=0.25)
+        first = np.atleast_1d(axes)[0]
+        if paper:
+            first.legend(loc="best")
+        fig.suptitle(f"{title}: repeatability, per-repetition fits (95 % intervals) and the pooled fit",
+                     fontweight="bold")
+        return png_bytes(fig)
+
+
+def overview_figure(schemes: list[str], ours: list[dict], paper: list[dict | None], unit: str,
+                    names: Sequence[str] = PARAMETERS) -> bytes:
+    """Every scheme's pooled estimates with 95 % intervals beside the paper's Table 1 values."""
+    with matplotlib.rc_context(STYLE):
+        fig = new_figure(2.3 * len(names), 3.3)
+        axes = np.atleast_1d(fig.subplots(1, len(names), sharey=True))
+        positions = np.arange(len(schemes))
+        for ax, name in zip(axes, names):
+            for y, row, ref in zip(positions, ours, paper):
+                value = row.get(name)
+                if value is not None:
+                    lo, hi = row.get(f"{name}_ci_low"), row.get(f"{name}_ci_high")
+                    xerr = None if lo is None or hi is None else [[value - lo], [hi - value]]
+                    ax.errorbar([value], [y], xerr=xerr, fmt="o", color=OURS, ms=5, capsize=3, lw=1.3)
+                if ref and ref.get(name) is not None:
+                    ax.scatter([ref[name]], [y], marker="*", s=70, color=PAPER, zorder=3)
+            p_unit = parameter_unit(name, unit)
+            ax.set_title(SYMBOLS.get(name, name) + (f" [{p_unit}]" if p_unit else ""))
+            ax.margins(x=0.15)
+        axes[0].set_yticks(positions, schemes)
+        axes[0].invert_yaxis()
+        axes[0].scatter([], [], marker="o", color=OURS, label="drawlab, pooled (95 % CI)")
+        axes[0].scatter([], [], marker="*", s=70, color=PAPER, label="paper, Table 1")
+        fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncols=2)
+        fig.suptitle("Fitted parameters of every scheme beside the paper's Table 1", fontweight="bold")
+        return png_bytes(fig)
+
+
+def forecast_figure(title: str, series: list[tuple[str, dict, float | None]]) -> bytes:
+    """Recovery and dilution forecasts of several schemes on one geometry.
+
+    ``series``: (scheme label, curve arrays as in ``report.data.FORECAST_CURVE_COLUMNS``,
+    drawn mass at the dilution entry [kg] or None). Panels: recovery and dilution against
+    the drawn mass with their 5-95 % bands, the recovery-dilution curve, and the model's
+    mass balance area(IEZ)/Q.
+    """
+    colours = matplotlib.colormaps["tab10"]
+    with matplotlib.rc_context(STYLE):
+        fig = new_figure(10.0, 6.4)
+        (ax_r, ax_d), (ax_rd, ax_mb) = fig.subplots(2, 2)
+        for i, (label, c, entry_kg) in enumerate(series):
+            colour = colours(i % 10)
+            m = c["drawn_mass_kg"]
+            for ax, name in ((ax_r, "recovery"), (ax_d, "dilution")):
+                ax.plot(m, c[name], color=colour, lw=1.5, label=label)
+                lo, hi = c[f"{name}_p05"], c[f"{name}_p95"]
+                if np.isfinite(lo).any():
+                    ax.fill_between(m, lo, hi, color=colour, alpha=0.18, lw=0)
+            if entry_kg is not None and entry_kg > 0:
+                ax_r.axvline(entry_kg, color=colour, lw=0.8, ls=":")
+            ax_rd.plot(c["dilution"], c["recovery"], color=colour, lw=1.5, label=label)
+            ax_mb.plot(m, c["iez_area"] / c["drawn"], color=colour, lw=1.5, label=label)
+        ax_r.set(title="Recovery R (band: 5–95 % of parameter samples)", xlabel="drawn mass [kg]", ylabel="R")
+        ax_d.set(title="Dilution D", xlabel="drawn mass [kg]", ylabel="D")
+        ax_rd.set(title="Recovery against dilution", xlabel="dilution D", ylabel="recovery R")
+        ax_mb.set(title="Mass balance: area(IEZ) / drawn Q (1 in zone A)", xlabel="drawn mass [kg]",
+                  ylabel="area / Q")
+        for ax in (ax_r, ax_d, ax_rd):
+            ax.set_ylim(bottom=0)
+        ax_r.legend(loc="lower right")
+        fig.suptitle(title, fontweight="bold")
+        return png_bytes(fig)
