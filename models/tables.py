@@ -80,6 +80,9 @@ class Test(Base):
     date: Mapped[dt.date] = mapped_column(Date)
     z_demarcation_m: Mapped[float | None] = mapped_column(Float)  # m
     drawpoint_width_m: Mapped[float | None] = mapped_column(Float)  # m
+    # the ore body's walls at the drawpoint's level (x of each wall line, m; each rises at the dip)
+    footwall_x0_m: Mapped[float | None] = mapped_column(Float)
+    hanging_wall_x0_m: Mapped[float | None] = mapped_column(Float)
     operator: Mapped[str | None] = mapped_column(Text)
     notes: Mapped[str | None] = mapped_column(Text)
     content_sha256: Mapped[str] = mapped_column(String(64))  # of the three files

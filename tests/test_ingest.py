@@ -405,3 +405,10 @@ def test_dips_equal_to_the_labels_precision_join_one_scheme_with_a_warning(engin
                                           ("D45.5-W40-R1", "D45.5-W40")]
     assert warning_rows(engine) == [("D45-W40-R2", "scheme_joined", "test.toml", None, "dip_deg")]
     assert any("join scheme D45-W40, stored as dip 45.0 deg" in line for line in out)
+
+
+def test_the_walls_of_a_test_are_stored_in_metres(engine, tmp_path):
+    folder = write_test_folder(tmp_path, "WALLS", length_unit="mm", footwall_x0=20.0, hanging_wall_x0=-225.0)
+    ingest_paths(engine, [folder], echo=lambda _m: None, echo_err=lambda _m: None)
+    with engine.connect() as c:
+        assert c.execute(text("SELECT footwall_x0_m, hanging_wall_x0_m FROM test")).one() == (0.02, -0.225)

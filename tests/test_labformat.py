@@ -141,6 +141,9 @@ BAD_CASES = {
     "model box inverted": ({"model_x_min": 100.0, "model_x_max": -100.0}, T, 17, "model_x_max", "above model_x_min"),
     "model height zero": ({"model_height": 0.0}, T, 16, "model_height", "above 0"),
     "model_x_min as text": ({"model_x_min": "left"}, T, 16, "model_x_min", "not a number"),
+    "walls inverted": ({"footwall_x0": 20.0, "hanging_wall_x0": 30.0}, T, 17, "hanging_wall_x0",
+                       "below footwall_x0"),
+    "footwall as text": ({"footwall_x0": "right"}, T, 16, "footwall_x0", "not a number"),
     "toml syntax": ({"toml_text": 'test_id = "X"\ndip_deg = 55.0\nore_width = = 3\n'}, T, 3, None, "not valid TOML"),
     "toml table value": ({"dip_deg": Raw("{ value = 55 }")}, T, 2, "dip_deg", "not a number"),
     "toml nul escape": ({"notes": Raw('"a\\u0000b"')}, T, 15, "notes", "NUL"),
@@ -446,3 +449,11 @@ def test_locale_variants_read_as_the_plain_file(tmp_path, variant):
     np.testing.assert_array_equal(record.x0_m, plain.x0_m)
     np.testing.assert_array_equal(record.z0_m, plain.z0_m)
     np.testing.assert_array_equal(record.draw_mass_kg, plain.draw_mass_kg)
+
+
+def test_the_wall_keys_are_read_in_metres_and_are_optional(tmp_path):
+    walls = read_test_folder(write_test_folder(tmp_path, "W", length_unit="mm", footwall_x0=20.0,
+                                               hanging_wall_x0=-225.0))
+    assert walls.footwall_x0_m == 0.02 and walls.hanging_wall_x0_m == -0.225
+    plain = read_test_folder(write_test_folder(tmp_path, "P"))
+    assert plain.footwall_x0_m is None and plain.hanging_wall_x0_m is None

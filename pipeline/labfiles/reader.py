@@ -117,6 +117,9 @@ class TestRecord:
     model_x_min_m: float | None = None
     model_x_max_m: float | None = None
     model_height_m: float | None = None
+    # the ore body's walls: x of each wall line at the drawpoint's level, m; each rises at dip_deg
+    footwall_x0_m: float | None = None
+    hanging_wall_x0_m: float | None = None
     marker_lines: list[int] | None = None  # line of each marker in markers.csv
     draw_lines: list[int] | None = None  # line of each step (in step order) in draws.csv
 
@@ -291,6 +294,8 @@ _OPTIONAL_KEYS = (
     "model_x_min",
     "model_x_max",
     "model_height",
+    "footwall_x0",
+    "hanging_wall_x0",
     "operator",
     "notes",
 )
@@ -433,6 +438,11 @@ def _parse_test_toml(path: Path, data: bytes) -> dict[str, Any]:
     if x_min is not None and x_max is not None and not x_min < x_max:
         reason = f"must be above model_x_min ({doc['model_x_min']}), found {doc['model_x_max']}"
         raise fields.fail("model_x_max", reason)
+    footwall = fields.signed_length_m("footwall_x0", per_m)
+    hanging = fields.signed_length_m("hanging_wall_x0", per_m)
+    if footwall is not None and hanging is not None and not hanging < footwall:
+        raise fields.fail("hanging_wall_x0", f"must lie below footwall_x0 ({doc['footwall_x0']}): the footwall is "
+                          f"on the +x side of the ore body, found {doc['hanging_wall_x0']}")
     return {
         "test_id": test_id,
         "dip_deg": dip,
@@ -450,6 +460,8 @@ def _parse_test_toml(path: Path, data: bytes) -> dict[str, Any]:
         "model_x_min_m": x_min,
         "model_x_max_m": x_max,
         "model_height_m": fields.length_m("model_height", per_m),
+        "footwall_x0_m": footwall,
+        "hanging_wall_x0_m": hanging,
         "operator": fields.text("operator"),
         "notes": fields.text("notes"),
     }

@@ -267,6 +267,8 @@ def _test_fields(record: TestRecord, scheme_id: int, source_path: str) -> dict[s
         "date": record.date,
         "z_demarcation_m": record.z_demarcation_m,
         "drawpoint_width_m": record.drawpoint_width_m,
+        "footwall_x0_m": record.footwall_x0_m,
+        "hanging_wall_x0_m": record.hanging_wall_x0_m,
         "operator": record.operator,
         "notes": record.notes,
         "content_sha256": record.content_sha256,
