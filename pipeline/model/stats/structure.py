@@ -1,0 +1,501 @@
+"""Lack of fit: structure in the randomized quantile residuals that a correct model would not leave.
+
+Under a correct model every marker's randomized quantile residual r = Phi^-1(PIT)
+(``stats.pit``; the pooled fit's, ``analysis.heldout``) is an independent N(0, 1) draw,
+whatever its position. The named check ``residuals`` tests three departures from that
+which a symmetric two-zone law cannot produce but a wall, a shifted or truncated zone can:
+
+(a) asymmetry about the flow axis, per marker level: the residuals left of the axis
+    (offset s = x - u(z) < 0, u the axis of ``theory``: 0 in zone A, (z - z_L) cot(dip)
+    above) against those right of it, by a two-sided Mann-Whitney rank-sum test per level.
+    Ranks, not means: one drawn marker the model calls impossible has r = -6 and would
+    carry a mean test alone; a flank of records that come out late (or stay undrawn) moves
+    many ranks. The levels are one family, Holm-adjusted (it controls the family-wise
+    error for any dependence, and names the levels that fail); the family's p-value is the
+    smallest adjusted one (= number of levels x smallest raw p).
+(b) spatial clustering of the suspect markers (the robust fit's posterior >= 0.5 of
+    misread or lost): record errors are made by hand and land at random among the
+    markers where they could be detected; a misfit the contamination terms absorb puts
+    its "errors" side by side. Statistic T: the number of pairs of suspects within
+    ``CLUSTER_RADIUS`` = 1.5 grid spacings, distances measured in units of the row spacing
+    (x) and the level spacing (z), so a marker's neighbours are its own and the adjacent
+    level's three nearest positions, in any repetition (a misfit repeats at the same
+    positions in every repetition; a record error does not). Null: the same number of
+    suspects per test redrawn at random among that test's detectable markers (a
+    permutation test stratified by test, so a sloppy test's many errors stay in it);
+    p = (1 + #{T* >= T}) / (1 + B). With fewer than 2 suspects it does not apply.
+(c) a trend with height: Spearman's rank correlation of r on z, two-sided (ranks for the
+    reason of (a)). The fit absorbs much of a pure height trend (alpha, alpha1 set the
+    growth with z), so this family is the weakest; it is kept because a zone whose width
+    or delay is wrong at low or high levels leaves exactly that.
+
+Level: ``RESIDUAL_LEVEL`` = 1 % family-wise per scheme, Bonferroni over the three
+families (each tested at 1/3 %). The check passes when no family is significant;
+a family without the data to test it is "not applicable" and passes.
+
+Which markers enter (functions of the fitted model only, never of a marker's outcome, so
+a selected residual is still exactly N(0, 1) under the null):
+
+- informative (tests a and c): no single record outcome (one draw step, or undrawn) has
+  predictive probability above ``INFORMATIVE_MODAL_MAX`` = 0.99. A marker far outside the
+  zone (certainly undrawn) or deep inside the first step has a residual that is almost
+  pure randomization noise; keeping it only dilutes the tests (about three markers in
+  four of the sample layout are such).
+- detectable (test b): where a record error could have been detected. A lost marker is
+  called lost only where the model predicts it drawn (posterior >= 0.5 needs a drawn
+  probability D >= 1 / (1 + p_l) > 0.5); a misread only among markers recorded drawn.
+  Detectable = D >= ``DETECTABLE_DRAWN`` (0.5) or recorded drawn; every suspect is
+  detectable by definition (added if the rule misses it). "Recorded drawn" depends on
+  the outcome, but only through the record that the null hypothesis (random record
+  errors) leaves exchangeable.
+
+Misfit markers (issue 23, item 4): when (b) fails, the suspects in connected groups of at
+least ``CLUSTER_MIN_SIZE`` = 3 neighbouring suspects (of 2 when no group is that large)
+are the cluster; their indices are ``ResidualCheck.misfit_markers`` and
+``relabel_suspects`` gives them ``kind = "misfit"``. Scattered suspects keep their kind.
+
+Lengths are in the fit unit U (dm unless the run says otherwise); residuals are pure
+numbers. Pure numpy/scipy; the convenience ``check_fit_residuals`` takes a
+``MarkerObservations`` and a ``FitResult`` by duck typing (no import of ``fits``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+from scipy.special import ndtr
+from scipy.stats import mannwhitneyu, spearmanr
+
+from pipeline.model.theory import log_discharge
+
+RESIDUAL_LEVEL = 0.01  # family-wise false-alarm rate of the whole check, per scheme
+N_FAMILIES = 3  # (a) asymmetry, (b) clustering, (c) trend: Bonferroni, each at RESIDUAL_LEVEL / 3
+INFORMATIVE_MODAL_MAX = 0.99  # a marker whose likeliest outcome is more certain carries no information
+DETECTABLE_DRAWN = 0.5  # predicted drawn at least this likely: a lost record could be detected
+CLUSTER_RADIUS = 1.5  # neighbours: within this many grid spacings (row spacing in x, level spacing in z)
+CLUSTER_MIN_SIZE = 3  # a connected group of at least this many suspects is a cluster
+N_PERMUTATIONS = 999
+MIN_PER_FLANK = 3  # a level is tested when each flank has this many informative markers
+MIN_TREND = 10  # informative markers (on 2 levels or more) for the trend test
+AXIS_TOLERANCE = 0.25  # |offset| below this many row spacings: on the axis, neither flank
+
+PASS, FAIL, NOT_APPLICABLE = "pass", "fail", "not applicable"
+
+
+@dataclass(frozen=True)
+class StructureTest:
+    """One family of the check. ``p_value`` is the family's (adjusted within it); it fails
+    when ``p_value <= threshold`` (= RESIDUAL_LEVEL / N_FAMILIES)."""
+
+    name: str  # "asymmetry", "clustering" or "trend"
+    verdict: str  # "pass", "fail" or "not applicable"
+    statistic: float  # asymmetry: signed z of the most significant level (> 0: left higher);
+    # clustering: neighbouring suspect pairs T; trend: Spearman's rho of r on z
+    p_value: float
+    threshold: float
+    message: str  # one line, naming where when it fails
+
+    @property
+    def passed(self) -> bool:
+        return self.verdict != FAIL
+
+
+@dataclass(frozen=True)
+class LevelAsymmetry:
+    """The rank-sum test of one marker level [z in U]."""
+
+    z: float
+    n_left: int
+    n_right: int
+    statistic: float  # z-score of the left flank's rank sum (> 0: left residuals higher)
+    p_value: float  # raw, two-sided
+    p_holm: float  # Holm-adjusted over the tested levels
+    median_left: float
+    median_right: float
+
+    @property
+    def higher(self) -> str:
+        """The flank whose residuals are higher (its records came out later than predicted)."""
+        return "left" if self.statistic > 0 else "right"
+
+
+@dataclass(frozen=True)
+class Cluster:
+    """A connected group of neighbouring suspects (indices into the inputs)."""
+
+    members: tuple[int, ...]
+    flank: str  # "left", "right" or "both" (of the flow axis; majority of 2/3, else both)
+    z_low: float  # [U]
+    z_high: float
+    tests: tuple[int, ...]  # test indices holding members
+
+
+@dataclass(frozen=True)
+class ResidualCheck:
+    """The named check ``residuals`` of one scheme."""
+
+    passed: bool
+    level: float  # RESIDUAL_LEVEL
+    message: str
+    asymmetry: StructureTest
+    clustering: StructureTest
+    trend: StructureTest
+    levels: tuple[LevelAsymmetry, ...] = ()
+    clusters: tuple[Cluster, ...] = ()  # when clustering fails: the flagged groups
+    misfit_markers: tuple[int, ...] = ()  # their members: suspects to call "misfit"
+    n_markers: int = 0
+    n_informative: int = 0
+    n_suspects: int = 0
+    n_detectable: int = 0
+    unit: str = "dm"
+
+    @property
+    def tests(self) -> tuple[StructureTest, StructureTest, StructureTest]:
+        return self.asymmetry, self.clustering, self.trend
+
+    @property
+    def applicable(self) -> bool:
+        return any(t.verdict != NOT_APPLICABLE for t in self.tests)
+
+
+# --- inputs from a fitted model ------------------------------------------------------------
+
+def axis_offset(x, z, z_l: float, dip_deg: float):
+    """x - u(z) [U]: the horizontal offset from the flow axis, u = 0 for z <= z_L (zone A)
+    and (z - z_L) cot(dip) above (zone B), as ``theory`` defines it."""
+    x, z = np.asarray(x, float), np.asarray(z, float)
+    cot = 0.0 if dip_deg == 90.0 else 1.0 / math.tan(math.radians(dip_deg))
+    return x - np.where(z > z_l, (z - z_l) * cot, 0.0)
+
+
+def drawn_probability(mu, sigma: float, ln_total):
+    """D = Phi((ln total - mu) / sigma): the predicted probability that a marker is drawn
+    (mu, ln_total [ln U**2])."""
+    with np.errstate(invalid="ignore"):
+        return np.nan_to_num(ndtr((np.asarray(ln_total, float) - np.asarray(mu, float)) / sigma))
+
+
+def modal_probability(mu, sigma: float, ln_cum, test_index):
+    """Per marker: the predictive probability of its likeliest record outcome (a draw
+    step, or undrawn), from the model alone. ``ln_cum``: per test, ln cumulative discharge
+    after each step [ln U**2]. NaN mu (outside the model): 1."""
+    mu = np.asarray(mu, float)
+    test_index = np.asarray(test_index, int)
+    out = np.ones(mu.size)
+    for t in np.unique(test_index):
+        sel = np.flatnonzero(test_index == t)
+        cum = np.asarray(ln_cum[t], float)
+        if cum.size == 0:
+            continue
+        with np.errstate(invalid="ignore"):
+            cdf = ndtr((cum[None, :] - mu[sel, None]) / sigma)
+            steps = np.diff(cdf, axis=1, prepend=0.0).max(axis=1)
+            undrawn = ndtr((mu[sel] - cum[-1]) / sigma)
+        out[sel] = np.where(np.isnan(mu[sel]), 1.0, np.fmax(steps, undrawn))
+    return np.nan_to_num(out, nan=1.0)
+
+
+def informative_markers(mu, sigma: float, ln_cum, test_index, modal_max: float = INFORMATIVE_MODAL_MAX):
+    """Markers whose likeliest outcome has predictive probability <= ``modal_max``."""
+    return modal_probability(mu, sigma, ln_cum, test_index) <= modal_max
+
+
+def detectable_markers(drawn_prob, drawn, suspect=None, threshold: float = DETECTABLE_DRAWN):
+    """Where a record error could have been detected: predicted drawn (D >= threshold),
+    or recorded drawn; suspects always."""
+    out = (np.asarray(drawn_prob, float) >= threshold) | np.asarray(drawn, bool)
+    return out if suspect is None else out | np.asarray(suspect, bool)
+
+
+def suspect_mask(test_index, marker_id, suspects, kinds=("misread", "lost")) -> np.ndarray:
+    """Per marker: is it one of ``suspects`` (objects with test_index, marker_id, kind,
+    e.g. ``fits.result.SuspectMarker``) of the given kinds."""
+    keys = {(int(s.test_index), str(s.marker_id)) for s in suspects if s.kind in kinds}
+    return np.array([(int(t), str(m)) in keys for t, m in zip(test_index, marker_id)], bool)
+
+
+def grid_spacing(x, z, test_index) -> tuple[float, float]:
+    """(row spacing, level spacing) [U]: the median gap between neighbouring markers of a
+    level of one test, and between neighbouring levels. A missing one takes the other's
+    value (one level: the row spacing), 1.0 when neither exists."""
+    x, z = np.asarray(x, float), np.round(np.asarray(z, float), 9)
+    t = np.asarray(test_index)
+    dx = dz = math.nan
+    if x.size > 1:
+        order = np.lexsort((x, z, t))
+        xs, zs, ts = x[order], z[order], t[order]
+        gaps = np.diff(xs)[(zs[1:] == zs[:-1]) & (ts[1:] == ts[:-1])]
+        gaps = gaps[gaps > 1e-9]
+        dx = float(np.median(gaps)) if gaps.size else math.nan
+    levels = np.unique(z[np.isfinite(z)])
+    if levels.size > 1:
+        dz = float(np.median(np.diff(levels)))
+    dx = dx if math.isfinite(dx) else dz
+    dz = dz if math.isfinite(dz) else dx
+    return (dx, dz) if math.isfinite(dx) else (1.0, 1.0)
+
+
+# --- the three families ----------------------------------------------------------------------
+
+def holm(p) -> np.ndarray:
+    """Holm's step-down adjusted p-values (family-wise error under any dependence)."""
+    p = np.asarray(p, float)
+    m = p.size
+    if m == 0:
+        return p.copy()
+    order = np.argsort(p)
+    adjusted = np.minimum(1.0, np.maximum.accumulate((m - np.arange(m)) * p[order]))
+    out = np.empty(m)
+    out[order] = adjusted
+    return out
+
+
+def _range(values, unit) -> str:
+    lo, hi = float(np.min(values)), float(np.max(values))
+    return f"{lo:.3g} {unit}" if lo == hi else f"{lo:.3g}-{hi:.3g} {unit}"
+
+
+def _ranges(values, step: float, unit: str) -> str:
+    """Sorted levels as runs of neighbours: '0.5-1.5 dm, 3 dm'."""
+    v = np.sort(np.asarray(values, float))
+    breaks = np.flatnonzero(np.diff(v) > 1.5 * step) + 1
+    return ", ".join(_range(run, unit).removesuffix(f" {unit}") for run in np.split(v, breaks)) + f" {unit}"
+
+
+def _asymmetry(level_id, level_z, r, offset, use, tol, threshold, unit, dz):
+    rows = []
+    for k, zk in enumerate(level_z):
+        sel = use & (level_id == k)
+        left, right = r[sel & (offset < -tol)], r[sel & (offset > tol)]
+        if left.size < MIN_PER_FLANK or right.size < MIN_PER_FLANK:
+            continue
+        u = mannwhitneyu(left, right, alternative="two-sided").pvalue
+        # signed z-score of the left rank sum (normal approximation, for direction and size)
+        ranks = np.argsort(np.argsort(np.concatenate([left, right]))) + 1.0
+        n1, n2 = left.size, right.size
+        zscore = (ranks[:n1].sum() - n1 * (n1 + n2 + 1) / 2) / math.sqrt(n1 * n2 * (n1 + n2 + 1) / 12)
+        rows.append((float(zk), n1, n2, float(zscore), float(u), float(np.median(left)), float(np.median(right))))
+    if not rows:
+        return StructureTest("asymmetry", NOT_APPLICABLE, math.nan, math.nan, threshold,
+                             f"asymmetry: not applicable (no level with {MIN_PER_FLANK} informative markers "
+                             "on each flank)"), ()
+    p_holm = [float(p) for p in holm([row[4] for row in rows])]
+    levels = tuple(LevelAsymmetry(zk, n1, n2, zs, p, ph, ml, mr)
+                   for (zk, n1, n2, zs, p, ml, mr), ph in zip(rows, p_holm))
+    best = int(np.argmin(p_holm))
+    family_p = float(p_holm[best])
+    m = len(levels)
+    if family_p > threshold:
+        return StructureTest("asymmetry", PASS, levels[best].statistic, family_p, threshold,
+                             f"asymmetry: none (smallest p = {family_p:.2g}, Holm over {m} levels)"), levels
+    parts = []
+    for flank, other in (("left", "right"), ("right", "left")):
+        hit = [lv for lv in levels if lv.p_holm <= threshold and lv.higher == flank]
+        if hit:
+            p = min(lv.p_holm for lv in hit)
+            parts.append(f"{flank} flank at levels {_ranges([lv.z for lv in hit], dz, unit)}: residuals higher "
+                         f"than the {other}'s, its records later than predicted (p = {p:.2g}, Holm over {m} levels)")
+    return StructureTest("asymmetry", FAIL, levels[best].statistic, family_p, threshold,
+                         "asymmetry: " + "; ".join(parts)), levels
+
+
+def _trend(z, r, use, threshold, unit):
+    n = int(use.sum())
+    if n < MIN_TREND or np.unique(np.round(z[use], 9)).size < 2:
+        return StructureTest("trend", NOT_APPLICABLE, math.nan, math.nan, threshold,
+                             f"trend: not applicable ({n} informative markers; needs {MIN_TREND} on 2 levels)")
+    res = spearmanr(z[use], r[use])
+    rho, p = float(res.statistic), float(res.pvalue)
+    if not math.isfinite(p):
+        return StructureTest("trend", NOT_APPLICABLE, math.nan, math.nan, threshold,
+                             "trend: not applicable (constant residuals or heights)")
+    if p > threshold:
+        return StructureTest("trend", PASS, rho, p, threshold, f"trend with height: none (rho = {rho:.2g}, "
+                             f"p = {p:.2g})")
+    zu, ru = z[use], r[use]
+    low = zu <= np.median(zu)
+    if low.all() or not low.any():
+        low = zu < np.median(zu)
+    where = (f"median {np.median(ru[low]):+.2f} at {_range(zu[low], unit)}, {np.median(ru[~low]):+.2f} at "
+             f"{_range(zu[~low], unit)}") if low.any() and (~low).any() else ""
+    return StructureTest("trend", FAIL, rho, p, threshold,
+                         f"trend with height: residuals {'rise' if rho > 0 else 'fall'} with height "
+                         f"(Spearman rho = {rho:.2g}, p = {p:.2g}): {where}")
+
+
+def _neighbour_pairs(points, radius):
+    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray") if len(points) > 1 else np.zeros((0, 2), int)
+    return pairs.reshape(-1, 2)
+
+
+def _clustering(x, z, test_index, offset, suspect, detectable, rng, n_permutations, threshold, unit,
+                spacing, radius):
+    n_s = int(suspect.sum())
+    det = np.flatnonzero(detectable | suspect)
+    name = "clustering"
+    if n_s < 2:
+        return StructureTest(name, NOT_APPLICABLE, math.nan, math.nan, threshold,
+                             f"clustering of suspect markers: not applicable ({n_s} suspect)"), ()
+    dx, dz = spacing
+    points = np.column_stack([x[det] / dx, z[det] / dz])
+    pairs = _neighbour_pairs(points, radius + 1e-9)
+    is_s = suspect[det]
+    observed = int(np.count_nonzero(is_s[pairs[:, 0]] & is_s[pairs[:, 1]]))
+    where = f"among {det.size} detectable markers"
+    # the permutation null, stratified by test: each test's suspects redrawn among its detectable markers
+    t_det = test_index[det]
+    strata = [(np.flatnonzero(t_det == t), int(is_s[t_det == t].sum())) for t in np.unique(t_det)]
+    free = any(0 < k < idx.size for idx, k in strata)
+    if observed == 0 or not free:
+        p = 1.0
+    else:
+        adjacency = coo_matrix((np.ones(len(pairs), bool), (pairs[:, 0], pairs[:, 1])),
+                               shape=(det.size, det.size)).tocsr()
+        adjacency = (adjacency + adjacency.T).astype(bool).toarray()
+        chosen = []
+        for idx, k in strata:
+            if k == 0:
+                continue
+            keys = rng.random((n_permutations, idx.size))
+            chosen.append(idx[np.argpartition(keys, k - 1, axis=1)[:, :k]] if k < idx.size
+                          else np.broadcast_to(idx, (n_permutations, idx.size)))
+        sel = np.concatenate(chosen, axis=1)  # B x n_s positions among the detectable markers
+        null = adjacency[sel[:, :, None], sel[:, None, :]].sum(axis=(1, 2)) // 2
+        p = (1.0 + np.count_nonzero(null >= observed)) / (1.0 + n_permutations)
+    stat = float(observed)
+    if p > threshold:
+        return StructureTest(name, PASS, stat, p, threshold,
+                             f"suspect markers scattered: {observed} neighbouring pairs of {n_s} suspects "
+                             f"(p = {p:.2g}, {n_permutations} permutations {where})"), ()
+    # the clusters: connected groups of neighbouring suspects
+    s_local = np.flatnonzero(is_s)
+    s_pairs = pairs[is_s[pairs[:, 0]] & is_s[pairs[:, 1]]]
+    remap = np.full(det.size, -1)
+    remap[s_local] = np.arange(s_local.size)
+    graph = coo_matrix((np.ones(len(s_pairs)), (remap[s_pairs[:, 0]], remap[s_pairs[:, 1]])),
+                       shape=(s_local.size, s_local.size))
+    _, label = connected_components(graph, directed=False)
+    sizes = np.bincount(label)
+    big = np.flatnonzero(sizes >= CLUSTER_MIN_SIZE)
+    if big.size == 0:
+        big = np.flatnonzero(sizes >= 2)
+    clusters = []
+    for c in big[np.argsort(-sizes[big], kind="stable")]:
+        members = det[s_local[label == c]]
+        side = np.sign(offset[members])
+        flank = "left" if np.mean(side < 0) >= 2 / 3 else "right" if np.mean(side > 0) >= 2 / 3 else "both"
+        clusters.append(Cluster(tuple(int(i) for i in members), flank, float(z[members].min()),
+                                float(z[members].max()), tuple(int(t) for t in np.unique(test_index[members]))))
+    desc = "; ".join(f"{len(c.members)} suspects on the {c.flank + ' flank' if c.flank != 'both' else 'axis'} "
+                     f"at {_range([c.z_low, c.z_high], unit)}" for c in clusters)
+    return StructureTest(name, FAIL, stat, p, threshold,
+                         f"suspect markers clustered ({desc}): a misfit, not record errors "
+                         f"({observed} neighbouring pairs of {n_s} suspects, p = {p:.2g}, "
+                         f"{n_permutations} permutations {where})"), tuple(clusters)
+
+
+def check_residuals(x, z, test_index, residual, offset, informative, suspect, detectable, *,
+                    rng: np.random.Generator | int | None = 0, n_permutations: int = N_PERMUTATIONS,
+                    level: float = RESIDUAL_LEVEL, spacing: tuple[float, float] | None = None,
+                    radius: float = CLUSTER_RADIUS, unit: str = "dm") -> ResidualCheck:
+    """The check ``residuals`` on per-marker arrays (all of one length n; any may be empty).
+
+    Parameters
+    ----------
+    x, z : marker position [U]; markers of one level share z.
+    test_index : the marker's test (repetition); the permutations are stratified by it.
+    residual : randomized quantile residual, N(0, 1) under the model [-]; NaN: left out.
+    offset : x - u(z), the offset from the flow axis [U] (``axis_offset``); < 0 is "left".
+    informative : markers entering the asymmetry and trend tests (``informative_markers``).
+    suspect : the fit's misread/lost suspects (``suspect_mask``).
+    detectable : where a record error could have been detected (``detectable_markers``).
+    rng : the permutations' generator (or its seed); n_permutations : B.
+    level : family-wise false-alarm rate; each of the N_FAMILIES families is tested at level/3.
+    spacing : (row spacing, level spacing) [U] for the neighbour radius; None: ``grid_spacing``.
+    unit : the length unit's name, for the messages.
+
+    Never raises for degenerate inputs: a family without data is "not applicable" and passes.
+    """
+    x, z, offset, r = (np.asarray(v, float).ravel() for v in (x, z, offset, residual))
+    test_index = np.asarray(test_index, int).ravel()
+    n = x.size
+    informative, suspect, detectable = (np.asarray(v, bool).ravel() if np.size(v) else np.zeros(n, bool)
+                                        for v in (informative, suspect, detectable))
+    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    threshold = level / N_FAMILIES
+    spacing = grid_spacing(x, z, test_index) if spacing is None else spacing
+    use = informative & ~np.isnan(r) & np.isfinite(z) & np.isfinite(offset)
+    level_z, level_id = np.unique(np.round(z, 9), return_inverse=True)
+    asym, levels = _asymmetry(level_id, level_z, r, offset, use, AXIS_TOLERANCE * spacing[0], threshold, unit,
+                              spacing[1])
+    clus, clusters = _clustering(x, z, test_index, offset, suspect, detectable, rng, n_permutations, threshold,
+                                 unit, spacing, radius)
+    trend = _trend(z, r, use, threshold, unit)
+    tests = (asym, clus, trend)
+    passed = all(t.passed for t in tests)
+    if passed:
+        applicable = [t for t in tests if t.verdict != NOT_APPLICABLE]
+        message = (f"no structure at {level * 100:g} % ({', '.join(f'{t.name} p = {t.p_value:.2g}' for t in applicable)};"
+                   f" each family at {threshold:.2g})" if applicable
+                   else "not applicable: " + "; ".join(t.message for t in tests))
+    else:
+        message = "; ".join(t.message for t in tests if not t.passed)
+    misfit = tuple(sorted({i for c in clusters for i in c.members}))
+    return ResidualCheck(passed, level, message, asym, clus, trend, levels, clusters, misfit, n, int(use.sum()),
+                         int(suspect.sum()), int((detectable | suspect).sum()), unit)
+
+
+# --- from a fit -------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class StructureInputs:
+    """The per-marker inputs of ``check_residuals`` derived from a fit (arrays of length n)."""
+
+    offset: np.ndarray  # [U]
+    drawn_probability: np.ndarray
+    informative: np.ndarray
+    suspect: np.ndarray
+    detectable: np.ndarray
+
+
+def structure_inputs(obs, fit) -> StructureInputs:
+    """From ``obs`` (a ``MarkerObservations``) and its usable pooled ``fit`` (a ``FitResult``;
+    its ``suspects`` are the misread/lost markers)."""
+    params = fit.params()
+    sigma = float(fit.estimate["sigma"])
+    with np.errstate(all="ignore"):
+        mu = np.asarray(log_discharge(obs.x, obs.z, params), float)
+    d = drawn_probability(mu, sigma, obs.ln_total())
+    suspect = suspect_mask(obs.test_index, obs.marker_id, fit.suspects)
+    return StructureInputs(axis_offset(obs.x, obs.z, params.z_l, params.dip_deg), d,
+                           informative_markers(mu, sigma, obs.ln_cum, obs.test_index), suspect,
+                           detectable_markers(d, obs.drawn, suspect))
+
+
+def check_fit_residuals(obs, fit, residual, *, rng: np.random.Generator | int | None = 0,
+                        n_permutations: int = N_PERMUTATIONS, level: float = RESIDUAL_LEVEL) -> ResidualCheck:
+    """The check ``residuals`` of a pooled fit: ``residual`` is its randomized quantile
+    residual per marker of ``obs`` (``analysis.heldout.SchemeValidation.residual``)."""
+    inputs = structure_inputs(obs, fit)
+    return check_residuals(obs.x, obs.z, obs.test_index, residual, inputs.offset, inputs.informative,
+                           inputs.suspect, inputs.detectable, rng=rng, n_permutations=n_permutations,
+                           level=level, unit=obs.unit)
+
+
+def relabel_suspects(obs, suspects, check: ResidualCheck) -> list:
+    """``suspects`` (SuspectMarker-like, frozen dataclasses) with kind = "misfit" for those
+    in a cluster the check flagged; the others unchanged, order kept."""
+    flagged = {(int(obs.test_index[i]), str(obs.marker_id[i])) for i in check.misfit_markers}
+    return [replace(s, kind="misfit") if (int(s.test_index), str(s.marker_id)) in flagged else s for s in suspects]
+
+
+__all__ = ["CLUSTER_MIN_SIZE", "CLUSTER_RADIUS", "DETECTABLE_DRAWN", "INFORMATIVE_MODAL_MAX", "N_FAMILIES",
+           "N_PERMUTATIONS", "RESIDUAL_LEVEL", "Cluster", "LevelAsymmetry", "ResidualCheck", "StructureInputs",
+           "StructureTest", "axis_offset", "check_fit_residuals", "check_residuals", "detectable_markers",
+           "drawn_probability", "grid_spacing", "holm", "informative_markers", "modal_probability",
+           "relabel_suspects", "structure_inputs", "suspect_mask"]
