@@ -6,11 +6,13 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.special import ndtr
 from scipy.stats import binom
 
 from pipeline.analysis.heldout import marker_pits, predictor_of_fit, uniforms_for
 from pipeline.model.fits import fit_scheme
 from pipeline.model.fits.result import SuspectMarker
+from pipeline.model.stats.contaminated import marker_posteriors
 from pipeline.model.stats.structure import (
     FAIL,
     NOT_APPLICABLE,
@@ -20,6 +22,7 @@ from pipeline.model.stats.structure import (
     check_fit_residuals,
     check_residuals,
     detectable_markers,
+    detection_weights,
     grid_spacing,
     holm,
     informative_markers,
@@ -174,6 +177,41 @@ def test_clustering_permutes_only_among_the_detectable_markers():
         case["detectable"] = np.ones(region.size, bool)  # against the whole grid they are
         whole += run(case, rng=seed).clustering.verdict == FAIL
     assert fails <= 2 and whole >= 27, (fails, whole)
+
+
+def test_the_null_draws_suspects_where_errors_are_detected():
+    """Suspects drawn from a detection map that favours a region are not a cluster when
+    the map is the null's weights; the same suspects against uniform weights are."""
+    weighted = uniform = 0
+    for seed in range(40):
+        case = null_case(seed, keep=1.0, n_suspects=(0, 1))
+        rng = np.random.default_rng(seed)
+        w = np.where((np.abs(case["x"]) <= 0.6) & (case["z"] <= 2.0), 1.0, 0.01)
+        case["suspect"] = np.zeros(w.size, bool)
+        case["suspect"][rng.choice(w.size, 20, replace=False, p=w / w.sum())] = True
+        weighted += run({**case, "detectable": w}, rng=seed).clustering.verdict == FAIL
+        uniform += run({**case, "detectable": np.ones(w.size)}, rng=seed).clustering.verdict == FAIL
+    assert weighted <= 2 and uniform >= 30, (weighted, uniform)
+
+
+def test_detection_weights_agree_with_the_posteriors_of_the_robust_fit():
+    cum = np.log(np.arange(1.0, 21.0))  # twenty steps of 1 U**2
+    rng = np.random.default_rng(3)
+    mu = np.concatenate([rng.uniform(-1.0, 3.5, 40), [np.log(200.0)]])  # the last far beyond the draw
+    sigma, p_m, p_l = 0.15, 0.03, 0.06
+    w = detection_weights(mu, sigma, [cum], np.zeros(mu.size, int), p_m, p_l)
+    n, k = mu.size, cum.size
+    # a misread recorded in each step k in turn: the share called misread by marker_posteriors
+    steps = np.arange(1, k + 1)
+    lo = np.where(steps > 1, cum[np.maximum(steps - 2, 0)], -np.inf)
+    post_m, _ = marker_posteriors(np.repeat(mu, k), sigma, np.tile(lo, n), np.tile(cum, n), np.full(n * k, cum[-1]),
+                                  np.full(n * k, float(k)), p_m, p_l)
+    share = (post_m.reshape(n, k) >= 0.5).mean(axis=1)
+    _, post_l = marker_posteriors(mu, sigma, np.full(n, cum[-1]), np.full(n, np.inf), np.full(n, cum[-1]),
+                                  np.full(n, float(k)), p_m, p_l)
+    d = ndtr((cum[-1] - mu) / sigma)
+    np.testing.assert_allclose(w, d * (p_m * share + p_l * (post_l >= 0.5)), rtol=1e-12, atol=1e-15)
+    assert w[-1] < 1e-12 and w.max() > p_l  # far beyond the draw no error is seen; inside, lost ones are
 
 
 # --- degenerate inputs -------------------------------------------------------------------------

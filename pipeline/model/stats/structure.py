@@ -15,44 +15,57 @@ which a symmetric two-zone law cannot produce but a wall, a shifted or truncated
     smallest adjusted one (= number of levels x smallest raw p).
 (b) spatial clustering of the suspect markers (the robust fit's posterior >= 0.5 of
     misread or lost): record errors are made by hand and land at random among the
-    markers where they could be detected; a misfit the contamination terms absorb puts
-    its "errors" side by side. Statistic T: the number of pairs of suspects within
-    ``CLUSTER_RADIUS`` = 1.5 grid spacings, distances measured in units of the row spacing
-    (x) and the level spacing (z), so a marker's neighbours are its own and the adjacent
-    level's three nearest positions, in any repetition (a misfit repeats at the same
-    positions in every repetition; a record error does not). Null: the same number of
-    suspects per test redrawn at random among that test's detectable markers (a
-    permutation test stratified by test, so a sloppy test's many errors stay in it);
-    p = (1 + #{T* >= T}) / (1 + B). With fewer than 2 suspects it does not apply.
+    markers; a misfit that the contamination terms absorb puts its "errors" side by side,
+    and at the same positions in every repetition. Statistic T: the number of pairs of
+    suspects within ``CLUSTER_RADIUS`` = 1 grid spacing, distances in units of the row
+    spacing (x) and the level spacing (z): a marker's neighbours are the same position in
+    the other repetitions and the four nearest positions (left, right, above, below) in
+    any repetition. 1.0 rather than 1.5 (which adds the diagonals): with 2 % misread and
+    5 % lost records a scheme has ~35 scattered suspects, and the wider neighbourhood lets
+    them chain together; benchmarks/bench_residuals.py found 1.0 detects a truncating wall
+    more often with and without such errors, at the same false-alarm rate. Null: each
+    test's suspects redrawn among its markers, each with probability proportional to the
+    chance that an error there would have been detected (``detection_weights``; weighted
+    sampling without replacement, B = 999 draws, stratified by test so a sloppy test's
+    errors stay in it); p = (1 + #{T* >= T}) / (1 + B). With fewer than 2 suspects it does
+    not apply.
 (c) a trend with height: Spearman's rank correlation of r on z, two-sided (ranks for the
     reason of (a)). The fit absorbs much of a pure height trend (alpha, alpha1 set the
     growth with z), so this family is the weakest; it is kept because a zone whose width
     or delay is wrong at low or high levels leaves exactly that.
 
 Level: ``RESIDUAL_LEVEL`` = 1 % family-wise per scheme, Bonferroni over the three
-families (each tested at 1/3 %). The check passes when no family is significant;
-a family without the data to test it is "not applicable" and passes.
+families (each tested at 1/3 %). The check passes when no family is significant; a
+family without the data to test it is "not applicable" and passes.
 
 Which markers enter (functions of the fitted model only, never of a marker's outcome, so
-a selected residual is still exactly N(0, 1) under the null):
+a selected residual is still exactly N(0, 1), and a suspect's chance is the same under the
+null):
 
 - informative (tests a and c): no single record outcome (one draw step, or undrawn) has
   predictive probability above ``INFORMATIVE_MODAL_MAX`` = 0.99. A marker far outside the
   zone (certainly undrawn) or deep inside the first step has a residual that is almost
-  pure randomization noise; keeping it only dilutes the tests (about three markers in
-  four of the sample layout are such).
-- detectable (test b): where a record error could have been detected. A lost marker is
-  called lost only where the model predicts it drawn (posterior >= 0.5 needs a drawn
-  probability D >= 1 / (1 + p_l) > 0.5); a misread only among markers recorded drawn.
-  Detectable = D >= ``DETECTABLE_DRAWN`` (0.5) or recorded drawn; every suspect is
-  detectable by definition (added if the rule misses it). "Recorded drawn" depends on
-  the outcome, but only through the record that the null hypothesis (random record
-  errors) leaves exchangeable.
+  pure randomization noise; keeping it only dilutes the tests (about two markers in three
+  of the sample layout are such).
+- detectable (test b), as a weight: the probability, under the fit, that the marker is
+  drawn, its record goes wrong (misread p_m, lost p_l) and the robust fit would call it
+  suspect. A lost marker is called lost only where the model predicts it drawn
+  (posterior >= 0.5 needs D >= 1 / (1 + p_l)); a misread only when the step it is
+  recorded in is unlikely enough, which happens for more of the K steps where the
+  predictive distribution is narrow. Uniform weights over the markers where an error
+  could be seen at all would put too many of the null's suspects at the zone's edges
+  and high levels, where errors are rarely seen, and call scattered errors clustered.
+  Without fitted contamination (all weights 0) the weights fall back to a mask
+  (``detectable_markers``: predicted drawn D >= 0.5, or recorded drawn). Suspects always
+  count as detectable.
 
-Misfit markers (issue 23, item 4): when (b) fails, the suspects in connected groups of at
-least ``CLUSTER_MIN_SIZE`` = 3 neighbouring suspects (of 2 when no group is that large)
-are the cluster; their indices are ``ResidualCheck.misfit_markers`` and
-``relabel_suspects`` gives them ``kind = "misfit"``. Scattered suspects keep their kind.
+Misfit markers (issue 23, item 4): when (b) fails, a suspect is in the cluster when it
+has more suspect neighbours than the null gives its position in all but
+``LOCAL_LEVEL`` = 5 % of the draws (the local count against the same B draws). That
+rule, applied only after the global test has failed, keeps a scattered error that
+happens to touch another out of the cluster, and does not let chains of scattered
+errors join it. Their indices are ``ResidualCheck.misfit_markers``; ``relabel_suspects``
+gives them ``kind = "misfit"``; the others keep their kind.
 
 Lengths are in the fit unit U (dm unless the run says otherwise); residuals are pure
 numbers. Pure numpy/scipy; the convenience ``check_fit_residuals`` takes a
@@ -77,8 +90,8 @@ RESIDUAL_LEVEL = 0.01  # family-wise false-alarm rate of the whole check, per sc
 N_FAMILIES = 3  # (a) asymmetry, (b) clustering, (c) trend: Bonferroni, each at RESIDUAL_LEVEL / 3
 INFORMATIVE_MODAL_MAX = 0.99  # a marker whose likeliest outcome is more certain carries no information
 DETECTABLE_DRAWN = 0.5  # predicted drawn at least this likely: a lost record could be detected
-CLUSTER_RADIUS = 1.5  # neighbours: within this many grid spacings (row spacing in x, level spacing in z)
-CLUSTER_MIN_SIZE = 3  # a connected group of at least this many suspects is a cluster
+CLUSTER_RADIUS = 1.0  # neighbours: within this many grid spacings (row spacing in x, level spacing in z)
+LOCAL_LEVEL = 0.05  # a suspect with more suspect neighbours than all but this share of the draws: in the cluster
 N_PERMUTATIONS = 999
 MIN_PER_FLANK = 3  # a level is tested when each flank has this many informative markers
 MIN_TREND = 10  # informative markers (on 2 levels or more) for the trend test
@@ -151,7 +164,7 @@ class ResidualCheck:
     n_markers: int = 0
     n_informative: int = 0
     n_suspects: int = 0
-    n_detectable: int = 0
+    n_detectable: int = 0  # effective number: (sum w)^2 / sum w^2 of the detection weights
     unit: str = "dm"
 
     @property
@@ -180,6 +193,13 @@ def drawn_probability(mu, sigma: float, ln_total):
         return np.nan_to_num(ndtr((np.asarray(ln_total, float) - np.asarray(mu, float)) / sigma))
 
 
+def _outcome_probabilities(mu, sigma: float, cum):
+    """Per marker of one test: P(drawn in step k) for each of its K steps (n x K) and D."""
+    with np.errstate(invalid="ignore"):
+        cdf = ndtr((cum[None, :] - mu[:, None]) / sigma)
+    return np.diff(cdf, axis=1, prepend=0.0), cdf[:, -1]
+
+
 def modal_probability(mu, sigma: float, ln_cum, test_index):
     """Per marker: the predictive probability of its likeliest record outcome (a draw
     step, or undrawn), from the model alone. ``ln_cum``: per test, ln cumulative discharge
@@ -192,11 +212,10 @@ def modal_probability(mu, sigma: float, ln_cum, test_index):
         cum = np.asarray(ln_cum[t], float)
         if cum.size == 0:
             continue
+        steps, _ = _outcome_probabilities(mu[sel], sigma, cum)
         with np.errstate(invalid="ignore"):
-            cdf = ndtr((cum[None, :] - mu[sel, None]) / sigma)
-            steps = np.diff(cdf, axis=1, prepend=0.0).max(axis=1)
             undrawn = ndtr((mu[sel] - cum[-1]) / sigma)
-        out[sel] = np.where(np.isnan(mu[sel]), 1.0, np.fmax(steps, undrawn))
+        out[sel] = np.where(np.isnan(mu[sel]), 1.0, np.fmax(steps.max(axis=1), undrawn))
     return np.nan_to_num(out, nan=1.0)
 
 
@@ -205,9 +224,38 @@ def informative_markers(mu, sigma: float, ln_cum, test_index, modal_max: float =
     return modal_probability(mu, sigma, ln_cum, test_index) <= modal_max
 
 
+def detection_weights(mu, sigma: float, ln_cum, test_index, p_misread: float, p_lost: float,
+                      probability: float = 0.5):
+    """Per marker: the probability, under the fitted model, that it is drawn, its record
+    goes wrong and the robust fit would call it suspect (posterior >= ``probability``, the
+    fit's SUSPECT_PROBABILITY; ``stats.contaminated.marker_posteriors``).
+
+    With P_k its step probabilities, D = sum P_k, K steps, q = probability / (1 - probability):
+    a misread records a step k uniform over the K, and is called one when
+    p_m D / K >= q (1 - p_m) P_k; a lost marker is called lost when p_l D >= q (1 - D).
+    weight = D [p_m * (share of the K steps where a misread is called) + p_l * (lost called)].
+    A function of the model only, never of the record. All zero (no contamination fitted):
+    use ``detectable_markers`` instead."""
+    mu = np.asarray(mu, float)
+    test_index = np.asarray(test_index, int)
+    q = probability / (1.0 - probability)
+    out = np.zeros(mu.size)
+    for t in np.unique(test_index):
+        sel = np.flatnonzero(test_index == t)
+        cum = np.asarray(ln_cum[t], float)
+        if cum.size == 0:
+            continue
+        steps, d = _outcome_probabilities(mu[sel], sigma, cum)
+        misread = np.mean(p_misread * d[:, None] / cum.size >= q * (1.0 - p_misread) * steps, axis=1)
+        lost = p_lost * d >= q * (1.0 - d)
+        out[sel] = d * (p_misread * misread + p_lost * lost)
+    return np.nan_to_num(out)
+
+
 def detectable_markers(drawn_prob, drawn, suspect=None, threshold: float = DETECTABLE_DRAWN):
-    """Where a record error could have been detected: predicted drawn (D >= threshold),
-    or recorded drawn; suspects always."""
+    """Where a record error could have been detected, as a mask: predicted drawn
+    (D >= threshold), or recorded drawn; suspects always. The fallback of
+    ``detection_weights`` (uniform over the mask)."""
     out = (np.asarray(drawn_prob, float) >= threshold) | np.asarray(drawn, bool)
     return out if suspect is None else out | np.asarray(suspect, bool)
 
@@ -333,70 +381,91 @@ def _neighbour_pairs(points, radius):
     return pairs.reshape(-1, 2)
 
 
-def _clustering(x, z, test_index, offset, suspect, detectable, rng, n_permutations, threshold, unit,
+def _weighted_draws(rng, weights, k: int, n_draws: int):
+    """n_draws samples of k of len(weights) items without replacement, with probability
+    proportional to weight at each draw (Efraimidis & Spirakis 2006: the k largest keys
+    ln(U) / w), as an (n_draws x k) index array."""
+    with np.errstate(divide="ignore", over="ignore"):
+        keys = np.log(rng.random((n_draws, weights.size))) / weights
+    if k >= weights.size:
+        return np.broadcast_to(np.arange(weights.size), (n_draws, weights.size))
+    return np.argpartition(-keys, k - 1, axis=1)[:, :k]
+
+
+def _clustering(x, z, test_index, offset, suspect, weights, rng, n_permutations, threshold, unit,
                 spacing, radius):
     n_s = int(suspect.sum())
-    det = np.flatnonzero(detectable | suspect)
     name = "clustering"
     if n_s < 2:
         return StructureTest(name, NOT_APPLICABLE, math.nan, math.nan, threshold,
                              f"clustering of suspect markers: not applicable ({n_s} suspect)"), ()
+    det = np.flatnonzero((weights > 0) | suspect)
+    w = weights[det]
+    # a suspect was detected, so its weight is positive; floor it at the smallest positive one
+    w = np.where(w > 0, w, w[w > 0].min() if np.any(w > 0) else 1.0)
     dx, dz = spacing
-    points = np.column_stack([x[det] / dx, z[det] / dz])
-    pairs = _neighbour_pairs(points, radius + 1e-9)
+    pairs = _neighbour_pairs(np.column_stack([x[det] / dx, z[det] / dz]), radius + 1e-9)
     is_s = suspect[det]
     observed = int(np.count_nonzero(is_s[pairs[:, 0]] & is_s[pairs[:, 1]]))
-    where = f"among {det.size} detectable markers"
-    # the permutation null, stratified by test: each test's suspects redrawn among its detectable markers
+    # where errors could be seen: the effective number of detectable markers, (sum w)^2 / sum w^2
+    where = f"among {np.sum(w) ** 2 / np.sum(w ** 2):.0f} detectable markers (effective number)"
+    # the null: each test's suspects redrawn among its detectable markers, as likely as an
+    # error there would be detected (stratified by test: a sloppy test's errors stay in it)
     t_det = test_index[det]
     strata = [(np.flatnonzero(t_det == t), int(is_s[t_det == t].sum())) for t in np.unique(t_det)]
     free = any(0 < k < idx.size for idx, k in strata)
-    if observed == 0 or not free:
-        p = 1.0
-    else:
-        adjacency = coo_matrix((np.ones(len(pairs), bool), (pairs[:, 0], pairs[:, 1])),
-                               shape=(det.size, det.size)).tocsr()
-        adjacency = (adjacency + adjacency.T).astype(bool).toarray()
-        chosen = []
-        for idx, k in strata:
-            if k == 0:
-                continue
-            keys = rng.random((n_permutations, idx.size))
-            chosen.append(idx[np.argpartition(keys, k - 1, axis=1)[:, :k]] if k < idx.size
-                          else np.broadcast_to(idx, (n_permutations, idx.size)))
-        sel = np.concatenate(chosen, axis=1)  # B x n_s positions among the detectable markers
-        null = adjacency[sel[:, :, None], sel[:, None, :]].sum(axis=(1, 2)) // 2
-        p = (1.0 + np.count_nonzero(null >= observed)) / (1.0 + n_permutations)
-    stat = float(observed)
+    if not free:  # every detectable marker of a test is suspect, or none: one possible draw
+        return StructureTest(name, PASS, float(observed), 1.0, threshold,
+                             f"suspect markers: {n_s} of {det.size} detectable, nothing to permute (p = 1)"), ()
+    if observed == 0:  # every draw has T* >= 0
+        return StructureTest(name, PASS, 0.0, 1.0, threshold,
+                             f"suspect markers scattered: no two of {n_s} suspects are neighbours (p = 1)"), ()
+    adjacency = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(det.size, det.size)).tocsr()
+    adjacency = adjacency + adjacency.T
+    sel = np.concatenate([idx[_weighted_draws(rng, w[idx], k, n_permutations)] for idx, k in strata if k], axis=1)
+    chosen = np.zeros((n_permutations, det.size))
+    np.put_along_axis(chosen, sel, 1.0, axis=1)
+    around = np.asarray(adjacency @ chosen.T).T  # per draw and marker: drawn suspects among its neighbours
+    null = (around * chosen).sum(axis=1) / 2
+    p = (1.0 + np.count_nonzero(null >= observed - 1e-9)) / (1.0 + n_permutations)
     if p > threshold:
-        return StructureTest(name, PASS, stat, p, threshold,
+        return StructureTest(name, PASS, float(observed), p, threshold,
                              f"suspect markers scattered: {observed} neighbouring pairs of {n_s} suspects "
-                             f"(p = {p:.2g}, {n_permutations} permutations {where})"), ()
-    # the clusters: connected groups of neighbouring suspects
+                             f"(p = {p:.2g}, {n_permutations} draws {where})"), ()
+    # which suspects are the cluster: those with more suspect neighbours than the null gives
+    # that position in all but LOCAL_LEVEL of the draws (a scattered error next to a few
+    # others is not; chains of scattered errors do not join a cluster)
     s_local = np.flatnonzero(is_s)
-    s_pairs = pairs[is_s[pairs[:, 0]] & is_s[pairs[:, 1]]]
-    remap = np.full(det.size, -1)
-    remap[s_local] = np.arange(s_local.size)
-    graph = coo_matrix((np.ones(len(s_pairs)), (remap[s_pairs[:, 0]], remap[s_pairs[:, 1]])),
-                       shape=(s_local.size, s_local.size))
-    _, label = connected_components(graph, directed=False)
-    sizes = np.bincount(label)
-    big = np.flatnonzero(sizes >= CLUSTER_MIN_SIZE)
-    if big.size == 0:
-        big = np.flatnonzero(sizes >= 2)
+    k_obs = np.asarray(adjacency[s_local] @ is_s.astype(float)).ravel()
+    local_p = (1.0 + np.count_nonzero(around[:, s_local] >= k_obs[None, :] - 1e-9, axis=0)) / (1.0 + n_permutations)
+    core = s_local[local_p <= LOCAL_LEVEL]
     clusters = []
-    for c in big[np.argsort(-sizes[big], kind="stable")]:
-        members = det[s_local[label == c]]
-        side = np.sign(offset[members])
-        flank = "left" if np.mean(side < 0) >= 2 / 3 else "right" if np.mean(side > 0) >= 2 / 3 else "both"
-        clusters.append(Cluster(tuple(int(i) for i in members), flank, float(z[members].min()),
-                                float(z[members].max()), tuple(int(t) for t in np.unique(test_index[members]))))
-    desc = "; ".join(f"{len(c.members)} suspects on the {c.flank + ' flank' if c.flank != 'both' else 'axis'} "
-                     f"at {_range([c.z_low, c.z_high], unit)}" for c in clusters)
-    return StructureTest(name, FAIL, stat, p, threshold,
+    if core.size:
+        inner = adjacency[core][:, core]
+        _, label = connected_components(inner, directed=False)
+        for c in np.argsort(-np.bincount(label), kind="stable"):
+            members = det[core[label == c]]
+            side = np.sign(offset[members])
+            flank = "left" if np.mean(side < 0) >= 2 / 3 else "right" if np.mean(side > 0) >= 2 / 3 else "both"
+            clusters.append(Cluster(tuple(int(i) for i in np.sort(members)), flank, float(z[members].min()),
+                                    float(z[members].max()), tuple(int(t) for t in np.unique(test_index[members]))))
+    by_flank = {}
+    for c in clusters:
+        by_flank.setdefault(c.flank, []).append(c)
+    desc = "; ".join(f"{sum(len(c.members) for c in cs)} suspects on the "
+                     f"{flank + ' flank' if flank != 'both' else 'axis'} at "
+                     f"{_range([v for c in cs for v in (c.z_low, c.z_high)], unit)}"
+                     for flank, cs in by_flank.items()) or "no suspect stands out alone"
+    return StructureTest(name, FAIL, float(observed), p, threshold,
                          f"suspect markers clustered ({desc}): a misfit, not record errors "
                          f"({observed} neighbouring pairs of {n_s} suspects, p = {p:.2g}, "
-                         f"{n_permutations} permutations {where})"), tuple(clusters)
+                         f"{n_permutations} draws {where})"), tuple(clusters)
+
+
+def _effective_number(weights) -> int:
+    """(sum w)^2 / sum w^2: how many markers equally weighted would weigh as much."""
+    total = float(np.sum(weights ** 2))
+    return round(float(np.sum(weights)) ** 2 / total) if total > 0 else 0
 
 
 def check_residuals(x, z, test_index, residual, offset, informative, suspect, detectable, *,
@@ -413,7 +482,9 @@ def check_residuals(x, z, test_index, residual, offset, informative, suspect, de
     offset : x - u(z), the offset from the flow axis [U] (``axis_offset``); < 0 is "left".
     informative : markers entering the asymmetry and trend tests (``informative_markers``).
     suspect : the fit's misread/lost suspects (``suspect_mask``).
-    detectable : where a record error could have been detected (``detectable_markers``).
+    detectable : where a record error could have been detected: weights >= 0, the chance
+        that an error there would be called (``detection_weights``), or a mask
+        (``detectable_markers``: uniform over it). The null redraws suspects in proportion.
     rng : the permutations' generator (or its seed); n_permutations : B.
     level : family-wise false-alarm rate; each of the N_FAMILIES families is tested at level/3.
     spacing : (row spacing, level spacing) [U] for the neighbour radius; None: ``grid_spacing``.
@@ -424,8 +495,10 @@ def check_residuals(x, z, test_index, residual, offset, informative, suspect, de
     x, z, offset, r = (np.asarray(v, float).ravel() for v in (x, z, offset, residual))
     test_index = np.asarray(test_index, int).ravel()
     n = x.size
-    informative, suspect, detectable = (np.asarray(v, bool).ravel() if np.size(v) else np.zeros(n, bool)
-                                        for v in (informative, suspect, detectable))
+    informative, suspect = (np.asarray(v, bool).ravel() if np.size(v) else np.zeros(n, bool)
+                            for v in (informative, suspect))
+    weights = np.asarray(detectable, float).ravel() if np.size(detectable) else np.zeros(n)
+    weights = np.where(np.isfinite(weights) & (weights > 0), weights, 0.0)
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     threshold = level / N_FAMILIES
     spacing = grid_spacing(x, z, test_index) if spacing is None else spacing
@@ -433,7 +506,7 @@ def check_residuals(x, z, test_index, residual, offset, informative, suspect, de
     level_z, level_id = np.unique(np.round(z, 9), return_inverse=True)
     asym, levels = _asymmetry(level_id, level_z, r, offset, use, AXIS_TOLERANCE * spacing[0], threshold, unit,
                               spacing[1])
-    clus, clusters = _clustering(x, z, test_index, offset, suspect, detectable, rng, n_permutations, threshold,
+    clus, clusters = _clustering(x, z, test_index, offset, suspect, weights, rng, n_permutations, threshold,
                                  unit, spacing, radius)
     trend = _trend(z, r, use, threshold, unit)
     tests = (asym, clus, trend)
@@ -447,7 +520,7 @@ def check_residuals(x, z, test_index, residual, offset, informative, suspect, de
         message = "; ".join(t.message for t in tests if not t.passed)
     misfit = tuple(sorted({i for c in clusters for i in c.members}))
     return ResidualCheck(passed, level, message, asym, clus, trend, levels, clusters, misfit, n, int(use.sum()),
-                         int(suspect.sum()), int((detectable | suspect).sum()), unit)
+                         int(suspect.sum()), _effective_number(weights), unit)
 
 
 # --- from a fit -------------------------------------------------------------------------------
@@ -456,25 +529,34 @@ def check_residuals(x, z, test_index, residual, offset, informative, suspect, de
 class StructureInputs:
     """The per-marker inputs of ``check_residuals`` derived from a fit (arrays of length n)."""
 
-    offset: np.ndarray  # [U]
-    drawn_probability: np.ndarray
-    informative: np.ndarray
-    suspect: np.ndarray
-    detectable: np.ndarray
+    offset: np.ndarray  # x - u(z) [U]
+    drawn_probability: np.ndarray  # D under the fit
+    informative: np.ndarray  # bool
+    suspect: np.ndarray  # bool: misread or lost
+    detection_weight: np.ndarray  # >= 0: the null's weights of where a suspect could be
+
+    @property
+    def detectable(self) -> np.ndarray:
+        return self.detection_weight > 0
 
 
 def structure_inputs(obs, fit) -> StructureInputs:
-    """From ``obs`` (a ``MarkerObservations``) and its usable pooled ``fit`` (a ``FitResult``;
-    its ``suspects`` are the misread/lost markers)."""
+    """From ``obs`` (a ``MarkerObservations``) and its usable pooled ``fit`` (a ``FitResult``
+    of the robust method: its ``suspects`` are the misread/lost markers, its estimates
+    p_misread and p_lost weight where they could have been detected)."""
     params = fit.params()
     sigma = float(fit.estimate["sigma"])
     with np.errstate(all="ignore"):
         mu = np.asarray(log_discharge(obs.x, obs.z, params), float)
     d = drawn_probability(mu, sigma, obs.ln_total())
     suspect = suspect_mask(obs.test_index, obs.marker_id, fit.suspects)
+    p_m, p_l = (float(fit.estimate.get(k, 0.0) or 0.0) for k in ("p_misread", "p_lost"))
+    p_m, p_l = (v if math.isfinite(v) else 0.0 for v in (p_m, p_l))
+    weight = detection_weights(mu, sigma, obs.ln_cum, obs.test_index, p_m, p_l)
+    if not np.any(weight > 0):  # no contamination fitted: uniform over where an error could be seen
+        weight = detectable_markers(d, obs.drawn, suspect).astype(float)
     return StructureInputs(axis_offset(obs.x, obs.z, params.z_l, params.dip_deg), d,
-                           informative_markers(mu, sigma, obs.ln_cum, obs.test_index), suspect,
-                           detectable_markers(d, obs.drawn, suspect))
+                           informative_markers(mu, sigma, obs.ln_cum, obs.test_index), suspect, weight)
 
 
 def check_fit_residuals(obs, fit, residual, *, rng: np.random.Generator | int | None = 0,
@@ -483,7 +565,7 @@ def check_fit_residuals(obs, fit, residual, *, rng: np.random.Generator | int | 
     residual per marker of ``obs`` (``analysis.heldout.SchemeValidation.residual``)."""
     inputs = structure_inputs(obs, fit)
     return check_residuals(obs.x, obs.z, obs.test_index, residual, inputs.offset, inputs.informative,
-                           inputs.suspect, inputs.detectable, rng=rng, n_permutations=n_permutations,
+                           inputs.suspect, inputs.detection_weight, rng=rng, n_permutations=n_permutations,
                            level=level, unit=obs.unit)
 
 
@@ -494,8 +576,8 @@ def relabel_suspects(obs, suspects, check: ResidualCheck) -> list:
     return [replace(s, kind="misfit") if (int(s.test_index), str(s.marker_id)) in flagged else s for s in suspects]
 
 
-__all__ = ["CLUSTER_MIN_SIZE", "CLUSTER_RADIUS", "DETECTABLE_DRAWN", "INFORMATIVE_MODAL_MAX", "N_FAMILIES",
+__all__ = ["CLUSTER_RADIUS", "DETECTABLE_DRAWN", "INFORMATIVE_MODAL_MAX", "LOCAL_LEVEL", "N_FAMILIES",
            "N_PERMUTATIONS", "RESIDUAL_LEVEL", "Cluster", "LevelAsymmetry", "ResidualCheck", "StructureInputs",
-           "StructureTest", "axis_offset", "check_fit_residuals", "check_residuals", "detectable_markers",
+           "StructureTest", "axis_offset", "check_fit_residuals", "check_residuals", "detectable_markers", "detection_weights",
            "drawn_probability", "grid_spacing", "holm", "informative_markers", "modal_probability",
            "relabel_suspects", "structure_inputs", "suspect_mask"]
