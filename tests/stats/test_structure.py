@@ -33,11 +33,13 @@ from pipeline.model.stats.structure import (
 )
 from pipeline.model.synthetic import (
     Layout,
+    contaminate_observations,
     pool_tests,
     simulate_test,
     simulated_observations,
     table1_schemes,
 )
+from pipeline.model.theory import log_discharge
 
 DX, DZ = 0.15, 0.5  # row and level spacing [dm], as the sample layout
 
@@ -155,7 +157,7 @@ def test_scattered_random_suspects_are_not_a_cluster():
     fails = 0
     for seed in range(n):
         case = null_case(seed, keep=1.0, n_suspects=(20, 21))
-        res = run(case, rng=seed)
+        res = run(case, rng=seed, n_permutations=499)
         fails += res.clustering.verdict == FAIL
         if res.clustering.verdict != FAIL:
             assert res.misfit_markers == () and res.clusters == ()
@@ -189,9 +191,41 @@ def test_the_null_draws_suspects_where_errors_are_detected():
         w = np.where((np.abs(case["x"]) <= 0.6) & (case["z"] <= 2.0), 1.0, 0.01)
         case["suspect"] = np.zeros(w.size, bool)
         case["suspect"][rng.choice(w.size, 20, replace=False, p=w / w.sum())] = True
-        weighted += run({**case, "detectable": w}, rng=seed).clustering.verdict == FAIL
-        uniform += run({**case, "detectable": np.ones(w.size)}, rng=seed).clustering.verdict == FAIL
+        weighted += run({**case, "detectable": w}, rng=seed, n_permutations=499).clustering.verdict == FAIL
+        uniform += run({**case, "detectable": np.ones(w.size)}, rng=seed, n_permutations=499).clustering.verdict == FAIL
     assert weighted <= 2 and uniform >= 30, (weighted, uniform)
+
+
+def test_the_null_keeps_each_tests_suspects_in_that_test():
+    """A sloppy repetition with many scattered errors, on a grid of its own: its suspects
+    are dense only because they are its own; redrawn across both tests they would look clustered."""
+    fails = 0
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        x, z, t = grid(n_tests=2, n_levels=8, per_side=10)
+        x = np.where(t == 1, x + 10.0, x)  # the second test's markers far from the first's
+        suspect = np.zeros(x.size, bool)
+        suspect[rng.choice(np.flatnonzero(t == 0), 30, replace=False)] = True
+        suspect[rng.choice(np.flatnonzero(t == 1), 2, replace=False)] = True
+        case = {"x": x, "z": z, "test_index": t, "residual": rng.standard_normal(x.size), "offset": x,
+                "informative": np.ones(x.size, bool), "suspect": suspect, "detectable": np.ones(x.size)}
+        fails += run(case, rng=seed).clustering.verdict == FAIL
+    assert fails <= 2, fails
+
+
+def test_only_informative_markers_enter_the_asymmetry_and_trend_tests():
+    """Structure planted in markers the model calls uninformative (and NaN residuals) is not seen."""
+    for seed in range(5):
+        case = planted(seed)
+        rng = np.random.default_rng(seed)
+        off = rng.random(case["x"].size) < 0.5
+        case["informative"] = ~off
+        case["residual"] = np.where(off, 2.0 * (case["offset"] > 0) + case["z"], case["residual"])
+        case["residual"][np.flatnonzero(~off)[:200]] = np.nan
+        res = run(case, rng=seed)
+        assert res.asymmetry.verdict == PASS and res.trend.verdict == PASS, res.message
+        assert res.n_informative == int((~off).sum()) - 200
+        assert not run({**case, "informative": np.ones(off.size, bool)}, rng=seed).passed  # seen when they enter
 
 
 def test_detection_weights_agree_with_the_posteriors_of_the_robust_fit():
@@ -403,3 +437,22 @@ def test_a_wall_truncating_one_flank_fails_and_its_lost_markers_become_misfits()
     relabelled = relabel_suspects(obs, fit.suspects, res)
     misfit = [s for s in relabelled if s.kind == "misfit"]
     assert len(misfit) >= 10 and all(s.recorded_step == 0 for s in misfit)
+
+
+def test_scattered_record_errors_stay_record_errors():
+    """2 % misread and 5 % lost records: the check passes, no suspect becomes a misfit, and
+    the null weighs the markers by where the fit's p_misread and p_lost could be seen."""
+    clean = simulated_observations(SPEC, Layout(), [301, 302, 303])
+    obs = contaminate_observations(clean, 0.02, 0.05, seed=4)
+    fit, residual = pooled_residuals(obs, "dirty")
+    res = check_fit_residuals(obs, fit, residual, rng=1)
+    assert res.passed and res.clustering.verdict == PASS and res.misfit_markers == (), res.message
+    altered = obs.step != clean.step
+    suspect = suspect_mask(obs.test_index, obs.marker_id, relabel_suspects(obs, fit.suspects, res))
+    assert (suspect & altered).sum() >= 0.7 * altered.sum() and (suspect & altered).sum() >= 0.9 * suspect.sum()
+    inputs = structure_inputs(obs, fit)
+    mu = log_discharge(obs.x, obs.z, fit.params())
+    expected = detection_weights(mu, fit.estimate["sigma"], obs.ln_cum, obs.test_index, fit.estimate["p_misread"],
+                                 fit.estimate["p_lost"])
+    np.testing.assert_allclose(inputs.detection_weight, expected)
+    assert inputs.detection_weight[suspect].min() > 0
