@@ -24,6 +24,14 @@ suspects of a flagged cluster as misfits, and for the wall cases how many walled
 became suspects and how many of those the rule calls misfits.
 
     python benchmarks/bench_residuals.py --seeds 200 [--jobs 2] [--json out/bench_residuals.json]
+
+Measured with --seeds 200 --jobs 2 (16 min on 2 cores shared with other work; 2200 fits):
+the check failed on 1 of 800 clean scheme fits (0.125 %, 95 % CI 0.003-0.69 %; per scheme
+0-0.5 %) and on 3 of 400 dirty ones (0.75 %, 0.15-2.2 %); it caught wall 0.4 dm in 100 %,
+wall 0.6 dm in 97.5 %, late +0.15 in 91.5 %, late +0.10 in 25.5 % of seeds, and wall 0.4 +
+dirty in 94.3 % (8 of 200 robust fits failed there). Recall/precision of misread/lost:
+dirty 82.1 %/96.7 % before and 82.0 %/96.7 % after the cluster rule; wall 0.4 + dirty
+84.1 %/61.0 % before, 81.2 %/87.1 % after; 99.9 % of the wall's suspects became misfits.
 """
 
 from __future__ import annotations
