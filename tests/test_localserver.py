@@ -150,7 +150,9 @@ def test_the_warm_runner_serves_runs_passes_stops_on_and_steps_aside_for_other_c
     with socket.socket(socket.AF_UNIX) as sock, open(os.devnull, "r+") as null:
         sock.connect(str(server_home / warmrun.SOCKET_FILE))
         env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
-        warmrun.send(sock, {"argv": ["run", *args, "--force"], "cwd": str(tmp_path), "env": env}, [null.fileno()] * 3)
+        same = json.loads((server_home / warmrun.STATE_FILE).read_text())["interpreter"]  # as a console script's
+        warmrun.send(sock, {"argv": ["run", *args, "--force"], "cwd": str(tmp_path), "env": env, "interpreter": same},
+                     [null.fileno()] * 3)
         unstarted = warmrun.recv(sock)[0]["pid"]
     assert wait_for(lambda: not process_alive(unstarted), 10) and latest_run(tmp_path / "r.db")[0] == 2
 

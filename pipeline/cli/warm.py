@@ -2,7 +2,9 @@
 
 ``pipeline.run.warm.runner.serve`` does the work; this module gives it what only the top
 layer knows: what a run imports (``preload``) and the `drawlab` console script each forked
-child becomes (``pipeline.cli.app.entry``).
+child becomes (``pipeline.cli.app.entry``). It is run by ``pipeline.run.warm.protocol.RUNNER_BOOT``
+with the server's home, its API URL, and the code key and stamp taken before this process
+started (so before it imported anything of drawlab).
 """
 
 from __future__ import annotations
@@ -30,4 +32,6 @@ if __name__ == "__main__":
     from pipeline.cli.app import entry
     from pipeline.run.warm.runner import serve
 
-    serve(Path(sys.argv[1]), sys.argv[2], preload=preload, entry=entry)
+    home, api_url, key, stamp = sys.argv[1:5]
+    serve(Path(home), api_url, key=key, stamp=stamp, boot_path=globals().get("BOOT_SYS_PATH", sys.path),
+          preload=preload, entry=entry)

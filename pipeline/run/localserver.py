@@ -187,9 +187,23 @@ def runner_pid() -> int | None:
     return record[0] if record and record[1] else None
 
 
+def _console_script_dir() -> str:
+    """The first entry of ``sys.path`` in a `drawlab` console script: its folder, symbolic links
+    resolved (this process's script when it is one, else the one pip installs beside Python)."""
+    import sysconfig
+
+    script = sys.argv[0] if Path(sys.argv[0]).name == "drawlab" else \
+        os.path.join(sysconfig.get_path("scripts"), "drawlab")
+    return os.path.dirname(os.path.realpath(script))
+
+
 def start_runner(api_url: str, timeout_s: float = RUNNER_START_TIMEOUT_S) -> int | None:
     """Start the warm runner unless one of this code is up (one of older code is stopped
-    first); its pid, or None when it did not come up (then runs are simply not warm)."""
+    first); its pid, or None when it did not come up (then runs are simply not warm).
+
+    The code key is taken here, before the runner process exists: what it then imports is
+    at least as new, and it checks after its imports that the files are still those (else it
+    exits, and is started again, up to three times)."""
     from pipeline.run.warm import protocol as warmrun
 
     if (pid := runner_pid()) is not None:
@@ -198,17 +212,21 @@ def start_runner(api_url: str, timeout_s: float = RUNNER_START_TIMEOUT_S) -> int
     folder = home()
     env = {k: v for k, v in os.environ.items() if k not in (warmrun.CHILD_ENV, "PREFECT_API_URL")}
     env = {**warmrun.RUN_PREFECT_ENV, **env, "PREFECT_API_URL": api_url}
-    with open(folder / LOG_FILE, "ab") as log:
-        proc = subprocess.Popen([sys.executable, "-m", warmrun.RUNNER_MODULE, str(folder), api_url],
-                                stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                start_new_session=True)
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and proc.poll() is None:
-        if runner_pid() == proc.pid:
-            return proc.pid
-        time.sleep(0.1)
-    if proc.poll() is None:
-        _stop_pid(proc.pid)
+    for _attempt in range(3):
+        key, stamp = warmrun.code_key(), warmrun.code_stamp()
+        with open(folder / LOG_FILE, "ab") as log:
+            proc = subprocess.Popen([sys.executable, "-c", warmrun.RUNNER_BOOT, _console_script_dir(), str(folder),
+                                     api_url, key, stamp], stdin=subprocess.DEVNULL, stdout=log,
+                                    stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        while time.monotonic() < deadline and proc.poll() is None:
+            if runner_pid() == proc.pid:
+                return proc.pid
+            time.sleep(0.1)
+        if proc.poll() is None:
+            _stop_pid(proc.pid)
+        if proc.returncode != warmrun.EXIT_CHANGED_WHILE_IMPORTING:
+            break
     return None
 
 
