@@ -1,4 +1,5 @@
-"""Start-up: the quick commands load no heavy library (what is imported is checked, never how long)."""
+"""Start-up: the quick commands succeed and load no heavy library (what is imported is checked,
+never how long)."""
 
 import subprocess
 import sys
@@ -6,20 +7,33 @@ import sys
 import pytest
 
 HEAVY = ("prefect", "matplotlib", "xarray", "netCDF4", "pandas", "scipy", "alembic")
+#: ``drawlab ARGS`` in this process (the console script's ``entry``), then its exit status and the
+#: heavy modules it imported, on stdout's last line
 PROBE = """import sys
-from pipeline.cli import app
+from pipeline.cli import entry
 try:
-    app(sys.argv[1:])
-except SystemExit:
-    pass
-print('IMPORTED', sorted(m for m in %r if m in sys.modules))
+    entry()
+    code = 0
+except SystemExit as done:
+    code = 0 if done.code is None else done.code
+print('\\nIMPORTED', code, sorted(m for m in %r if m in sys.modules))
 """ % (HEAVY,)
 
 
+def probe(*args: str, modules: tuple[str, ...] = HEAVY, cwd=None) -> list[str]:
+    """The modules of ``modules`` that ``drawlab ARGS`` imported; the command must exit 0."""
+    code = PROBE.replace(repr(HEAVY), repr(modules))
+    proc = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, cwd=cwd, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    last = proc.stdout.splitlines()[-1]
+    assert last.startswith("IMPORTED "), proc.stdout + proc.stderr
+    status, imported = last.removeprefix("IMPORTED ").split(" ", 1)
+    assert status == "0", f"drawlab {' '.join(args)} exited {status}: {proc.stdout}{proc.stderr}"
+    return eval(imported)
+
+
 def imported_by(*args: str, cwd=None) -> list[str]:
-    proc = subprocess.run([sys.executable, "-c", PROBE, *args], capture_output=True, text=True, cwd=cwd, timeout=120)
-    line = [x for x in proc.stdout.splitlines() if x.startswith("IMPORTED")][-1]
-    return eval(line.removeprefix("IMPORTED "))
+    return probe(*args, cwd=cwd)
 
 
 @pytest.mark.parametrize("args", [("--help",), ("run", "--help"), ("query", "--help")])
@@ -38,10 +52,8 @@ def test_query_on_a_sqlite_file_loads_no_sqlalchemy_either(tmp_path):
     import sqlite3
 
     sqlite3.connect(tmp_path / "q.db").execute("CREATE TABLE t (x)").connection.commit()
-    probe = PROBE.replace(repr(HEAVY), repr(("sqlalchemy", "numpy")))
-    proc = subprocess.run([sys.executable, "-c", probe, "query", "--db", str(tmp_path / "q.db"), "SELECT 1"],
-                          capture_output=True, text=True, cwd=tmp_path, timeout=120)
-    assert proc.stdout.splitlines()[-1] == "IMPORTED []", proc.stdout + proc.stderr
+    assert probe("query", "--db", str(tmp_path / "q.db"), "SELECT 1", modules=("sqlalchemy", "numpy"),
+                 cwd=tmp_path) == []
 
 
 def test_run_plan_on_a_sqlite_file_loads_no_sqlalchemy_prefect_or_numpy(tmp_path):
@@ -56,10 +68,11 @@ def test_run_plan_on_a_sqlite_file_loads_no_sqlalchemy_prefect_or_numpy(tmp_path
     ingest_paths(engine, [tmp_path / "batch"], echo=lambda m: None)
     close_engine(engine)  # the file alone, no write-ahead log beside it
     before = sorted(p.name for p in tmp_path.iterdir())
-    probe = PROBE.replace(repr(HEAVY), repr(HEAVY + ("sqlalchemy", "numpy")))
-    proc = subprocess.run([sys.executable, "-c", probe, "run", "--plan", "--db", "lab.db", "--data", "batch"],
+    code = PROBE.replace(repr(HEAVY), repr(HEAVY + ("sqlalchemy", "numpy")))
+    proc = subprocess.run([sys.executable, "-c", code, "run", "--plan", "--db", "lab.db", "--data", "batch"],
                           capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "skip  ingest  x1: already stored with identical content" in proc.stdout, proc.stdout + proc.stderr
     assert "run   fit     D55-W40: not analysed yet" in proc.stdout
-    assert proc.stdout.splitlines()[-1] == "IMPORTED []", proc.stdout
+    assert proc.stdout.splitlines()[-1] == "IMPORTED 0 []", proc.stdout  # exit status 0, nothing heavy
     assert sorted(p.name for p in tmp_path.iterdir()) == before  # no out/, no -wal, no -shm
