@@ -13,7 +13,7 @@ client): the code key was taken from drawlab's files *before* the runner importe
 the process that starts it) and is taken again at each request, so a file edited since is
 never served from the runner's memory; the module search path, the start-up variables
 (``PYTHON*``, the locale, thread counts), the interpreter's flags and the resource limits
-are the client's. A child dies with its runner (``PR_SET_PDEATHSIG``: SIGKILL, as a
+must be the client's. A child dies with its runner (``PR_SET_PDEATHSIG``: SIGKILL, as a
 killed run, which the next run records ``interrupted``); a client that goes away stops
 its child with SIGINT, as a Ctrl-C would.
 
@@ -21,7 +21,8 @@ Threads: the runner's own loop is ``selectors`` on the main thread, but its impo
 threads: OpenBLAS' pool for NumPy and another for SciPy (one thread per further core) and,
 with pyarrow (pandas imports it), jemalloc's background purging thread. A fork copies only
 the forking thread. OpenBLAS stops its pools before a fork (``pthread_atfork``) and starts
-them again at its next call, in the child as in the runner; jemalloc makes its locks safe
+them again at its next call, in the child as in the runner (which makes none: after its
+first fork it keeps only its main thread and jemalloc's); jemalloc makes its locks safe
 across the fork but does not start its background thread again in the child, which then
 returns Arrow's freed memory to the system as it allocates rather than from that thread
 (the same results, a slightly different memory profile). No other thread exists at a fork.
