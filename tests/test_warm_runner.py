@@ -200,8 +200,11 @@ def test_another_module_path_or_start_up_variable_runs_in_its_own_process(warm, 
     shadow = tmp_path / "shadow"  # e.g. a module of one's own that hides an installed one
     shadow.mkdir()
     assert ran_itself(base_env(PYTHONPATH=str(shadow)))
-    assert ran_itself(base_env(PYTHONHASHSEED="0"))
-    assert ran_itself(base_env(OPENBLAS_NUM_THREADS="1"))  # read as NumPy loads: the runner's would stay
+    def another(name: str) -> str:  # a value other than this process's (a Dask cluster sets some)
+        return "1" if os.environ.get(name) != "1" else "2"
+
+    assert ran_itself(base_env(PYTHONHASHSEED=another("PYTHONHASHSEED")))
+    assert ran_itself(base_env(OPENBLAS_NUM_THREADS=another("OPENBLAS_NUM_THREADS")))  # read as NumPy loads
     elsewhere = tmp_path / "bin"  # the script's own folder is sys.path[0]: a module there would be imported
     elsewhere.mkdir()
     shutil.copy2(DRAWLAB, elsewhere / "drawlab")
