@@ -20,7 +20,7 @@ from models.tables import utc_now
 # ok: every check passed; suspect: estimates exist but a check failed (failed_checks says
 # which); failed: no estimates. "boundary" is what fits before schema 0003 stored.
 FIT_STATUSES = ("ok", "suspect", "boundary", "failed")
-SUSPECT_KINDS = ("misread", "lost")
+SUSPECT_KINDS = ("misread", "lost", "misfit")  # misfit: in a cluster the check ``residuals`` flagged
 FITTED = ("alpha", "beta", "alpha1", "beta1", "f", "sigma")
 
 
@@ -84,6 +84,7 @@ class FitResult(Base):
     p_lost_ci_low: Mapped[float | None] = mapped_column(Float)
     p_lost_ci_high: Mapped[float | None] = mapped_column(Float)
     failed_checks: Mapped[str | None] = mapped_column(Text)  # comma-separated check names
+    beyond_wall_share: Mapped[float | None] = mapped_column(Float)  # largest over the draw heights; NULL: walls unknown
     r_a: Mapped[float | None] = mapped_column(Float)  # correlation coefficient, zone A
     r_b: Mapped[float | None] = mapped_column(Float)  # correlation coefficient, zone B
     objective: Mapped[float | None] = mapped_column(Float)  # -ln L (censored) or SSE (paper)
@@ -133,14 +134,16 @@ class IEZComparison(Base):
     mean_distance_m: Mapped[float | None] = mapped_column(Float)
     max_distance_m: Mapped[float | None] = mapped_column(Float)
     overlap: Mapped[float | None] = mapped_column(Float)  # intersection / union of the areas
+    beyond_wall_share: Mapped[float | None] = mapped_column(Float)  # of the fit's IEZ area; NULL: walls unknown
 
 
 class SuspectMarker(Base):
-    """A marker a robust fit believes misread (wrong step) or lost (drawn, recorded undrawn)."""
+    """A marker a robust fit believes misread (wrong step) or lost (drawn, recorded undrawn), or
+    one of a cluster of such markers that the check ``residuals`` finds is the model's misfit."""
 
     __tablename__ = "suspect_marker_row"  # the view ``suspect_marker`` shows it with names
     __table_args__ = (
-        CheckConstraint("kind IN ('misread', 'lost')", name="kind_valid"),
+        CheckConstraint("kind IN ('misread', 'lost', 'misfit')", name="kind_valid"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
@@ -179,6 +182,7 @@ class LawFitRow(Base):
     delta_aic: Mapped[float | None] = mapped_column(Float)
     akaike_weight: Mapped[float] = mapped_column(Float)  # 0 for a failed fit
     preferred: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false())
+    indistinct_from: Mapped[str | None] = mapped_column(String(16))  # the law the data cannot tell it from
     lrt_against: Mapped[str | None] = mapped_column(String(16))  # the law this one is nested in
     lrt_p_value: Mapped[float | None] = mapped_column(Float)
     status: Mapped[str] = mapped_column(String(16))

@@ -173,3 +173,33 @@ JOIN scheme s ON s.id = lf.scheme_id
 """
 
 COMPARISON_VIEWS_V1 = (("model_comparison", MODEL_COMPARISON_V1),)
+
+
+# V3 (schema 0009): the fit views say how much of the fit's IEZ lies beyond the ore body's
+# walls (``beyond_wall_share``, the largest share over the draw heights; NULL when the
+# tests do not say where the walls are), ``iez_agreement`` gives it per draw height, and
+# ``model_comparison`` names the law a law cannot be told apart from (``indistinct_from``).
+_FIT_COLUMNS_V3 = _FIT_COLUMNS_V2.replace(
+    "    fr.failed_checks AS failed_checks,\n",
+    "    fr.failed_checks AS failed_checks,\n    fr.beyond_wall_share AS beyond_wall_share,\n", 1)
+
+SCHEME_FIT_ALL_V3 = "CREATE VIEW scheme_fit_all AS\nSELECT" + _FIT_COLUMNS_V3 + "\n"
+
+SCHEME_FIT_V3 = ("CREATE VIEW scheme_fit AS\nSELECT" + _FIT_COLUMNS_V3
+                 + "\nWHERE fr.test_pk IS NULL AND fr.is_default = TRUE\n")
+
+IEZ_AGREEMENT_V3 = IEZ_AGREEMENT_V2.replace(
+    "    c.overlap AS overlap\n", "    c.overlap AS overlap,\n    c.beyond_wall_share AS beyond_wall_share\n", 1)
+
+ANALYSIS_VIEWS_V3 = (
+    ("scheme_fit_all", SCHEME_FIT_ALL_V3),
+    ("scheme_fit", SCHEME_FIT_V3),
+    ("iez_point", IEZ_POINT_V2),
+    ("iez_agreement", IEZ_AGREEMENT_V3),
+    ("suspect_marker", SUSPECT_MARKER_V1),
+)
+
+MODEL_COMPARISON_V2 = MODEL_COMPARISON_V1.replace(
+    "    lf.preferred AS preferred,\n", "    lf.preferred AS preferred,\n    lf.indistinct_from AS indistinct_from,\n", 1)
+
+COMPARISON_VIEWS_V2 = (("model_comparison", MODEL_COMPARISON_V2),)

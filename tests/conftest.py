@@ -25,6 +25,8 @@ PG_URL_ENV = "DRAWLAB_TEST_PG_URL"
 # a warm `drawlab server` of the developer's must not serve the tests' runs
 os.environ["DRAWLAB_SERVER_HOME"] = tempfile.mkdtemp(prefix="drawlab-server-")
 IN_CI = os.environ.get("CI", "").strip().lower() in {"1", "true", "yes"}
+#: The Prefect test harness's server start on a loaded machine (measured: over 30 s at load 7).
+PREFECT_STARTUP_TIMEOUT_S = 180
 
 
 @pytest.hookimpl(hookwrapper=True)

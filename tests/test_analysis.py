@@ -141,3 +141,35 @@ def test_lost_and_misread_markers_are_stored_per_marker_with_the_robust_fit(engi
     if DEFAULT_METHOD == "robust":
         view = rows(engine, "SELECT * FROM suspect_marker")
         assert len(view) == len(suspects) and {"x0_m", "z0_m", "scheme", "method"} <= set(view[0])
+
+
+def test_a_wall_the_model_cannot_follow_is_named_and_its_markers_are_misfit_not_record_errors(engine, tmp_path):
+    """A footwall 0.3 dm right of the drawpoint keeps every marker beyond it in the model:
+    the symmetric two-zone law cannot follow, and the analysis must say so."""
+    spec = SCHEMES[0]
+    cot = spec.params.cot_dip
+    for rep in (1, 2, 3):
+        test = simulate_test(spec, rep, Layout(), np.random.default_rng(60 + rep))
+        beyond = test.x0_mm / 100 > 0.3 + test.z0_mm / 100 * cot
+        test.step = np.where(beyond, 0, test.step)  # held by the wall: never drawn
+        test.meta["footwall_x0"] = 30.0  # mm, where the wall crosses the drawpoint's level
+        write_test(tmp_path / "walled" / test.meta["test_id"], test)
+    ingest_paths(engine, [tmp_path / "walled"], echo=quiet, echo_err=quiet)
+    analyse_database(engine, echo=quiet)
+    fit = rows(engine, "SELECT * FROM scheme_fit")[0]
+    checks = set((fit["failed_checks"] or "").split(","))
+    assert fit["status"] == "suspect" and {"residuals", "walls"} <= checks, fit["message"]
+    assert "residuals: " in fit["message"] and fit["beyond_wall_share"] > 0.05
+    per_height = rows(engine, "SELECT beyond_wall_share FROM iez_agreement WHERE method = 'robust'")
+    assert per_height and all(r["beyond_wall_share"] is not None for r in per_height)
+    kinds = [r["kind"] for r in rows(engine, "SELECT kind FROM suspect_marker WHERE is_default")]
+    assert kinds.count("misfit") >= 0.8 * len(kinds) > 0  # the wall's markers are the model's misfit
+
+
+def test_clean_data_from_the_two_zone_law_pass_every_check(engine, batch):
+    ingest_paths(engine, [batch], echo=quiet, echo_err=quiet)
+    analyse_database(engine, echo=quiet)
+    for fit in rows(engine, "SELECT * FROM scheme_fit"):
+        assert fit["status"] == "ok", (fit["scheme"], fit["message"])
+        assert fit["beyond_wall_share"] is None  # the tests do not say where the walls are
+    assert not rows(engine, "SELECT * FROM suspect_marker WHERE kind = 'misfit'")

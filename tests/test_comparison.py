@@ -73,7 +73,8 @@ def test_nested_pairs_get_a_likelihood_ratio_test(compared):
     _, fits = compared
     by = {lf.model: lf for lf in fits}
     assert (by["kinematic"].lrt_against, by["kinematic"].lrt_df) == ("one_zone", 1)
-    assert (by["one_zone"].lrt_against, by["one_zone"].lrt_df) == ("two_zone", 3)
+    # two_zone at a given z_L does not nest one_zone (it does with z_L estimated: z_L above the markers)
+    assert by["one_zone"].lrt_against is None
     assert by["ellipse"].lrt_against is None and by["two_zone"].lrt_against is None
     k, o = by["kinematic"], by["one_zone"]
     assert k.lrt_statistic == pytest.approx(max(0.0, 2 * (o.loglik - k.loglik)))
@@ -111,8 +112,10 @@ def test_a_law_that_cannot_be_fitted_is_a_stored_failure_not_a_crash():
         compare_laws(obs, Z_L, ("cone",))
 
 
-def _lf(model, k, loglik, status="ok"):
-    return LawFit(model=model, status=status, message="", n_parameters=k, n_observations=100, loglik=loglik)
+def _lf(model, k, loglik, status="ok", **fields):
+    z_l = {"z_l_source": "estimated"} if model == "two_zone" else {}
+    return LawFit(model=model, status=status, message="", n_parameters=k, n_observations=100, loglik=loglik,
+                  **{**z_l, **fields})
 
 
 def test_rank_numbers_and_the_sentence():
@@ -128,10 +131,24 @@ def test_rank_numbers_and_the_sentence():
     assert by["one_zone"].bic == pytest.approx(3 * math.log(100) + 202.0)
     assert preference_sentence(fits) == \
         "one_zone preferred: BIC 11.8 lower than two_zone's (ΔAIC +4.0, Akaike weight 0.881)"
-    # AIC would take the larger nested law here (205 < 206); the smaller BIC keeps one_zone
-    split = {lf.model: lf for lf in rank([_lf("two_zone", 6, -96.5), _lf("one_zone", 3, -100.0)])}
-    assert split["two_zone"].aic < split["one_zone"].aic and split["one_zone"].preferred
-    assert split["two_zone"].delta_aic == 0.0 and not split["two_zone"].preferred
+    # AIC takes the larger nested law here (205 < 206), BIC the smaller: the data do not tell them apart
+    fits = rank([_lf("two_zone", 6, -96.5), _lf("one_zone", 3, -100.0)])
+    split = {lf.model: lf for lf in fits}
+    assert split["two_zone"].aic < split["one_zone"].aic and split["one_zone"].bic < split["two_zone"].bic
+    assert not any(lf.preferred for lf in fits) and split["two_zone"].delta_aic == 0.0
+    assert (split["two_zone"].indistinct_from, split["one_zone"].indistinct_from) == ("one_zone", "two_zone")
+    assert preference_sentence(fits) == \
+        "one_zone and two_zone not distinguishable: BIC prefers one_zone by 6.8, AIC prefers two_zone by 1.0"
+    close = rank([_lf("two_zone", 3, -100.0), _lf("ellipse", 3, -102.0)])  # ΔBIC 4 < 6, AIC agrees
+    assert not any(lf.preferred for lf in close) and close[0].indistinct_from == "ellipse"
+    assert preference_sentence(close) == \
+        "two_zone and ellipse not distinguishable: BIC prefers two_zone by only 4.0 (ΔAIC +4.0)"
+    # a law whose maximum is in doubt (its information not positive definite) is not preferred
+    doubtful = rank([_lf("two_zone", 6, -90.0, "suspect", checks_failed=("information",)),
+                     _lf("one_zone", 3, -120.0)])
+    assert [lf.model for lf in doubtful if lf.preferred] == ["one_zone"]
+    assert [lf.model for lf in rank([_lf("two_zone", 6, -90.0, "suspect", checks_failed=("identified",)),
+                                     _lf("one_zone", 3, -120.0)]) if lf.preferred] == ["two_zone"]
     only = rank([_lf("ellipse", 2, -5.0), _lf("kinematic", 2, math.nan, "failed")])
     assert preference_sentence(only) == "ellipse preferred: the only law that could be fitted"
     tie = rank([_lf("one_zone", 3, -50.0), _lf("kinematic", 2, -49.0)])

@@ -52,9 +52,11 @@ def prefect_env(work_dir):
     from prefect.settings import PREFECT_API_URL
     from prefect.testing.utilities import prefect_test_harness
 
+    from tests.conftest import PREFECT_STARTUP_TIMEOUT_S
+
     home = work_dir / "prefect-home"
     home.mkdir()
-    with prefect_test_harness():
+    with prefect_test_harness(server_startup_timeout=PREFECT_STARTUP_TIMEOUT_S):
         yield {**os.environ, "PREFECT_API_URL": PREFECT_API_URL.value(), "PREFECT_HOME": str(home),
                "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "PYTHONUNBUFFERED": "1", "PYTHONFAULTHANDLER": "1"}
 

@@ -26,7 +26,9 @@ DRAWLAB = str(Path(sys.executable).with_name("drawlab"))
 def prefect_api():
     from prefect.testing.utilities import prefect_test_harness
 
-    with prefect_test_harness():
+    from tests.conftest import PREFECT_STARTUP_TIMEOUT_S
+
+    with prefect_test_harness(server_startup_timeout=PREFECT_STARTUP_TIMEOUT_S):
         yield
 
 

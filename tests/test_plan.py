@@ -30,12 +30,14 @@ def done(tmp_path_factory):
     """A batch after one complete run (grids and report), through the real flow."""
     from prefect.testing.utilities import prefect_test_harness
 
+    from tests.conftest import PREFECT_STARTUP_TIMEOUT_S
+
     from pipeline.run import flows
 
     root = tmp_path_factory.mktemp("plan") / "work"  # the report names the database: each test works here
     simulate_batch(root / "batch", SCHEMES, repetitions=2, seed=9)
     url = f"sqlite:///{root / 'run.db'}"
-    with prefect_test_harness():
+    with prefect_test_harness(server_startup_timeout=PREFECT_STARTUP_TIMEOUT_S):
         result = flows.drawlab_run(data=str(root / "batch"), db_url=url, out=str(root / "out"))
     flows.close_engines()
     assert result["status"] == "completed"
@@ -168,10 +170,11 @@ def test_the_flow_runs_only_the_planned_steps(state):
     from prefect.testing.utilities import prefect_test_harness
 
     from pipeline.run import flows
+    from tests.conftest import PREFECT_STARTUP_TIMEOUT_S
 
     (state / "out" / "grids" / "drawlab_grid_dip50_width0.40m.nc").unlink()
     plan = make_plan(url_of(state), state / "batch", state / "out")
-    with prefect_test_harness():
+    with prefect_test_harness(server_startup_timeout=PREFECT_STARTUP_TIMEOUT_S):
         result = flows.drawlab_run(data=str(state / "batch"), db_url=url_of(state), out=str(state / "out"),
                                    plan=plan.to_dict())
     flows.close_engines()

@@ -66,13 +66,13 @@ def _fit_level(s2, lo, hi, sigma):
 
 def level_contours(obs: MarkerObservations, z_l: float, sigma: float) -> LevelContours:
     """Fit every marker level with at least MIN_DRAWN_PER_LEVEL drawn markers."""
-    levels = obs.levels()
+    levels, level_of = obs.levels(), obs.level_index()
     u = axis_offset(levels, z_l, obs.dip_deg)
     c0 = np.full(levels.size, np.nan)
     c2 = np.full(levels.size, np.nan)
     n = np.zeros(levels.size, int)
-    for i, z in enumerate(levels):
-        on = np.isclose(obs.z, z)
+    for i in range(levels.size):
+        on = level_of == i
         n[i] = int((on & obs.drawn).sum())
         if n[i] >= MIN_DRAWN_PER_LEVEL and np.isfinite(sigma) and sigma > 0:
             with np.errstate(all="ignore"):

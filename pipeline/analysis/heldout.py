@@ -9,10 +9,16 @@ randomized PIT, with one U(0, 1) draw per marker from a seed fixed by the scheme
 contents, is summarised by ``stats.pit.pit_summary``. The pooled fit's randomized
 quantile residuals come from the same draws. No storage, no I/O.
 
-Folds start from the pooled estimates (the optimum moves little when one repetition of
-three goes), and z_L is the fold's: the mean recorded z_demarcation of its repetitions,
-or the pooled estimate held fixed when the tests record none (profiling z_L again in
-every fold would cost seconds per fold; the held-out test then has a small say in z_L).
+Nothing of the held-out repetition enters its fold: the fold fits the other repetitions'
+markers only, and estimates what the pooled fit estimated from them. z_L is the mean
+recorded z_demarcation of the fold's own repetitions; when they record none it is
+estimated again in the fold, by its own profile (``fits.demarcation``), each level of it
+started from the pooled profile's estimates there (a start, not an answer: the walks and
+fresh starts run wherever it does not give an ``ok`` fit; tests/validation show it finds
+the same optimum as a profile from nothing). With z_L given, a fold keeps the better of
+two fits: started from the pooled estimates and from the method's own start. The law
+other than two_zone that is checked (the preferred one, or both of a pair the data do
+not tell apart) was chosen on all repetitions: its choice is not held out, its fit is.
 """
 
 from __future__ import annotations
@@ -25,14 +31,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.analysis.comparison import LawFit, fit_law
-from pipeline.model.fits import DEFAULT_METHOD, FITTERS, FitResult, MarkerObservations, fit_scheme
+from pipeline.analysis.comparison import LawFit, chosen, fit_law
+from pipeline.model.fits import DEFAULT_METHOD, FITTERS, FitResult, MarkerObservations, fit_scheme, judge_identified
 from pipeline.model.fits.result import CONTAMINATION
 from pipeline.model.laws import make_law
 from pipeline.model.stats.pit import log_predictive, pit_summary, randomized_pit, record_cdf_bounds
 from pipeline.model.theory import log_discharge
 
-CALIBRATION_P = 0.01  # a KS p-value below this: the held-out PITs are not uniform
+CALIBRATION_P = 0.05  # a KS p-value below this: the held-out PITs are not uniform
+COVERAGE_90_RANGE = (0.85, 0.95)  # the 90 % predictive intervals' coverage of held-out markers
 
 
 @dataclass(frozen=True)
@@ -107,7 +114,11 @@ class Validation:
     seconds: float = 0.0
 
 
-FoldFitter = Callable[[MarkerObservations, int], tuple[Predictor | None, str, str]]
+#: (training markers, held-out test index) -> (predictor, status, message, failed checks)
+FoldFitter = Callable[[MarkerObservations, int], tuple[Predictor | None, str, str, set]]
+#: A fold whose fit failed one of these stopped at a doubtful optimum: the check is suspect.
+#: (A fold of fewer repetitions may leave a parameter unidentified: it still predicts.)
+OPTIMISER_CHECKS = ("converged", "information", "moved", "bounds")
 
 
 def two_zone_folds(pooled: FitResult, fold_z_l: Callable[[int], float]) -> FoldFitter:
@@ -115,14 +126,20 @@ def two_zone_folds(pooled: FitResult, fold_z_l: Callable[[int], float]) -> FoldF
 
     def fit(train: MarkerObservations, held_out: int):
         z_l = fold_z_l(held_out)
+        if z_l is None:  # estimated in the fold, by its own profile
+            res = fit_scheme(train, DEFAULT_METHOD, None, warm=pooled.z_l_profile_estimates,
+                             warm_profile=pooled.z_l_profile)
+            return predictor_of_fit(res), res.status, res.message, set(res.checks_failed)
+        fresh = fit_scheme(train, DEFAULT_METHOD, z_l)
         try:
-            res = FITTERS[DEFAULT_METHOD](train, z_l, start=pooled.estimate)
-        except Exception:  # an unlucky start: the default route from scratch
-            res = None
-        if res is None or not res.usable:
-            res = fit_scheme(train, DEFAULT_METHOD, z_l)
-        res.z_l = z_l
-        return predictor_of_fit(res), res.status, res.message
+            carried = FITTERS[DEFAULT_METHOD](train, z_l, start=pooled.estimate)
+            judge_identified(carried)
+        except Exception:  # an unlucky start: the method's own start decides
+            carried = None
+        res = fresh
+        if carried is not None and carried.usable and (not fresh.usable or carried.objective < fresh.objective - 1e-9):
+            res = carried
+        return predictor_of_fit(res), res.status, res.message, set(res.checks_failed)
 
     return fit
 
@@ -133,7 +150,7 @@ def law_folds(pooled: LawFit) -> FoldFitter:
 
     def fit(train: MarkerObservations, held_out: int):
         lf = fit_law(law, train, start=pooled.estimate)
-        return predictor_of_law(lf), lf.status, lf.message
+        return predictor_of_law(lf), lf.status, lf.message, set(lf.checks_failed)
 
     return fit
 
@@ -142,8 +159,10 @@ def leave_one_out(obs: MarkerObservations, model: str, fold_fit: FoldFitter, uni
                   labels: Sequence[str] | None = None) -> Validation:
     """Leave each repetition (test index) out in turn, fit the rest, predict it.
 
-    ``labels``: a name per test index for the messages (the test ids). A fold whose fit is
-    not ``ok``, or held-out markers without a finite PIT, make the check ``suspect``."""
+    ``labels``: a name per test index for the messages (the test ids). A fold whose fit
+    failed an optimiser's check (OPTIMISER_CHECKS), held-out markers without a finite PIT,
+    PITs that are not uniform (CALIBRATION_P) or a 90 % coverage outside COVERAGE_90_RANGE
+    make the check ``suspect``."""
     t0 = time.perf_counter()
     tests = np.unique(obs.test_index)
     pit = np.full(obs.x.size, np.nan)
@@ -157,13 +176,13 @@ def leave_one_out(obs: MarkerObservations, model: str, fold_fit: FoldFitter, uni
         held = obs.test_index == t
         name = labels[t] if labels is not None else f"test {t + 1}"
         try:
-            pred, status, message = fold_fit(obs.subset(~held), int(t))
+            pred, status, message, fold_checks = fold_fit(obs.subset(~held), int(t))
         except Exception as exc:  # a numerical failure is a result, not a crash
-            pred, status, message = None, "failed", f"{type(exc).__name__}: {exc}"
+            pred, status, message, fold_checks = None, "failed", f"{type(exc).__name__}: {exc}", set()
         if pred is None:
             problems.append(f"{name} left out: fit {status}: {message}")
             continue
-        if status != "ok":  # it still predicts, but the check is only as good as the fold's fit
+        if fold_checks & set(OPTIMISER_CHECKS):  # it still predicts, but only as well as its optimum
             problems.append(f"{name} left out: the fold's fit is {status} ({message})")
         pit[held], residual[held], log_prob[held] = marker_pits(obs.subset(held), pred, np.asarray(uniforms)[held])
         if lost := int(np.count_nonzero(~np.isfinite(pit[held]))):
@@ -180,6 +199,11 @@ def leave_one_out(obs: MarkerObservations, model: str, fold_fit: FoldFitter, uni
     if s["ks_p_value"] < CALIBRATION_P:
         messages.append(f"held-out PITs not uniform (KS p = {s['ks_p_value']:.2g} < {CALIBRATION_P:g}): "
                         "the fitted model does not predict the left-out repetitions")
+    lo, hi = COVERAGE_90_RANGE
+    if not lo <= s["coverage_90"] <= hi:
+        messages.append(f"the 90 % predictive intervals cover {s['coverage_90']:.3f} of the held-out markers "
+                        f"(outside {lo:g}-{hi:g}): the predictive spread is "
+                        f"{'too narrow' if s['coverage_90'] < lo else 'too wide'}")
     status = "suspect" if messages else "ok"
     return Validation(model, status, "; ".join(messages) or f"{n_folds} folds, {int(done.sum())} markers predicted",
                       n_folds, int(done.sum()), s["coverage_90"], s["log_score"], s["ks_statistic"],
@@ -201,8 +225,10 @@ class SchemeValidation:
 def validate_scheme(obs: MarkerObservations, pooled: FitResult | None, laws: list[LawFit],
                     fold_z_l: Callable[[int], float], seed_key: str,
                     labels: Sequence[str] | None = None) -> SchemeValidation:
-    """Held-out checks of two_zone (the default fit) and of the preferred law when it is another,
-    and the pooled default fit's randomized quantile residuals."""
+    """Held-out checks of two_zone (the default fit) and of the laws the comparison chose when
+    another (``comparison.chosen``), and the pooled default fit's randomized quantile residuals.
+
+    ``fold_z_l(i)``: z_L [U] of the fold leaving test index i out, None to estimate it there."""
     t0 = time.perf_counter()
     out = SchemeValidation()
     v = uniforms_for(seed_key, obs.x.size)
@@ -215,8 +241,8 @@ def validate_scheme(obs: MarkerObservations, pooled: FitResult | None, laws: lis
     out.checks.append(check)
     if check.pit.size:
         out.heldout_pit, out.heldout_residual = check.pit, check.residual
-    preferred = next((lf for lf in laws if lf.preferred), None)
-    if preferred is not None and preferred.model != "two_zone":
-        out.checks.append(leave_one_out(obs, preferred.model, law_folds(preferred), v, labels))
+    for lf in chosen(laws):  # the preferred law, or both of a pair not told apart
+        if lf.model != "two_zone" and lf.usable:
+            out.checks.append(leave_one_out(obs, lf.model, law_folds(lf), v, labels))
     out.seconds = time.perf_counter() - t0
     return out

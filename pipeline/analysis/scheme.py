@@ -17,14 +17,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.analysis.comparison import LawFit, compare_laws
+from pipeline.analysis.comparison import LawFit, compare_laws, fit_law, nested_start
 from pipeline.analysis.contours import agreement, experimental_iez, level_contours
 from pipeline.analysis.heldout import SchemeValidation, validate_scheme
+from pipeline.analysis.walls import Walls, beyond_shares, walls_reason
 from pipeline.core.names import LAW_NAMES, scheme_label
 from pipeline.core.provenance import combined_sha256, scheme_inputs_sha256
 from pipeline.core.units import LENGTH_UNITS_M
 from pipeline.model.fits import DEFAULT_METHOD, METHODS, FitResult, MarkerObservations, fit_scheme
+from pipeline.model.fits.demarcation import LIKELIHOOD_METHODS
+from pipeline.model.laws import make_law
 from pipeline.model.fits.result import CONTAMINATION
+from pipeline.model.fits.status import add_failed_check
+from pipeline.model.stats.structure import ResidualCheck, check_fit_residuals, relabel_suspects
 from pipeline.model.theory import iez_outline, log_apex_discharge
 
 
@@ -35,6 +40,8 @@ class TestInfo:
     repetition: int
     content_sha256: str
     z_demarcation_m: float | None
+    footwall_x0_m: float | None = None  # the ore body's walls at the drawpoint's level, when recorded
+    hanging_wall_x0_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -58,13 +65,20 @@ class SchemeData:
         """What seeds the held-out PITs' draws: the tests' contents alone, so reruns are identical."""
         return combined_sha256("pit", *sorted(t.content_sha256 for t in self.tests))
 
-    def fold_z_l(self, unit: str, pooled_z_l: float) -> Callable[[int], float]:
+    def fold_z_l(self, unit: str) -> Callable[[int], float | None]:
         """z_L [unit] of the fold leaving test index i out: the mean recorded z_demarcation of
-        the other tests, or ``pooled_z_l`` when none of them records one."""
-        def z_l(i: int) -> float:
+        the other tests, or None (estimated in the fold) when none of them records one."""
+        def z_l(i: int) -> float | None:
             given = [t.z_demarcation_m for j, t in enumerate(self.tests) if j != i and t.z_demarcation_m is not None]
-            return round(float(np.mean(given)) / LENGTH_UNITS_M[unit], 9) if given else float(pooled_z_l)
+            return round(float(np.mean(given)) / LENGTH_UNITS_M[unit], 9) if given else None
         return z_l
+
+    def walls(self, unit: str) -> Walls:
+        """Where the tests say the walls stand [unit] (the mean of those that record them)."""
+        def mean(values):
+            given = [v for v in values if v is not None]
+            return round(float(np.mean(given)) / LENGTH_UNITS_M[unit], 9) if given else None
+        return Walls(mean(t.footwall_x0_m for t in self.tests), mean(t.hanging_wall_x0_m for t in self.tests))
 
     def z_l_given(self, unit: str) -> float | None:
         """Mean of the tests' recorded z_demarcation [unit], None when no test records one."""
@@ -95,6 +109,9 @@ class SchemeAnalysis:
     notes: list[str] = field(default_factory=list)
     laws: list[LawFit] = field(default_factory=list)  # every flow law, ranked (pooled markers)
     validation: SchemeValidation | None = None  # held-out checks and the pooled fit's residuals
+    residual_check: ResidualCheck | None = None  # the check ``residuals`` of the pooled default fit
+    walls: Walls = field(default_factory=lambda: Walls(None, None))
+    wall_shares: dict = field(default_factory=dict)  # (method, draw height) -> share of the IEZ beyond a wall
     fit_seconds: float = 0.0
     comparison_seconds: float = 0.0  # the flow laws other than the default fit
     validation_seconds: float = 0.0  # the held-out folds and residuals
@@ -112,8 +129,12 @@ def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS, laws: tu
     obs = data.observations
     out = SchemeAnalysis()
     z_l = data.z_l_given(unit)
+    chosen_laws = LAW_NAMES if laws is None else laws
+    # the law nested in two_zone first: its optimum starts the pooled fits too
+    prefitted = {"one_zone": fit_law(make_law("one_zone"), obs)} if "one_zone" in chosen_laws else {}
+    nested = [st for st in [nested_start(prefitted.get("one_zone"), "two_zone")] if st is not None]
     for method in methods:
-        pooled = fit_scheme(obs, method, z_l)
+        pooled = fit_scheme(obs, method, z_l, starts=nested if method in LIKELIHOOD_METHODS else None)
         out.fits.append((None, pooled))
         # a repetition holds too few markers to tell contamination: it uses the pooled estimates
         fixed = tuple(pooled.estimate[k] for k in CONTAMINATION) if CONTAMINATION[0] in pooled.estimate else None
@@ -130,13 +151,15 @@ def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS, laws: tu
     t_laws = time.perf_counter()
     out.fit_seconds = t_laws - t0
     # the default fit is the two-zone law of the comparison: reused, not refitted
-    out.laws = compare_laws(obs, z_l, LAW_NAMES if laws is None else laws, two_zone_fit=out.pooled(DEFAULT_METHOD))
+    out.laws = compare_laws(obs, z_l, chosen_laws, two_zone_fit=out.pooled(DEFAULT_METHOD), prefitted=prefitted)
     out.comparison_seconds = time.perf_counter() - t_laws
     default = out.pooled(DEFAULT_METHOD)
     if default is not None:
-        out.validation = validate_scheme(obs, default, out.laws, data.fold_z_l(unit, default.z_l), data.seed_key(),
+        out.validation = validate_scheme(obs, default, out.laws, data.fold_z_l(unit), data.seed_key(),
                                          [t.test_id for t in data.tests])
         out.validation_seconds = out.validation.seconds
+        _judge_residuals(out, obs, default, data.seed_key())
+    out.walls = data.walls(unit)
 
     reference = out.pooled(DEFAULT_METHOD) if DEFAULT_METHOD in methods else out.pooled(methods[0])
     if reference is None or not reference.usable:
@@ -170,9 +193,48 @@ def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS, laws: tu
             zs = exp.z[sel_e]
             t_left, t_right = iez_outline(h, zs, p)
             out.agreement.append((method, agreement(h, zs, exp.x_left[sel_e], exp.x_right[sel_e], t_left, t_right)))
+    _judge_walls(out, heights)
+    _sync_two_zone_law(out)
     out.contour_seconds = (time.perf_counter() - t0 - out.fit_seconds - out.comparison_seconds
                            - out.validation_seconds)
     return out
+
+
+def _judge_residuals(out: SchemeAnalysis, obs: MarkerObservations, default: FitResult, seed_key: str) -> None:
+    """The check ``residuals`` on the pooled default fit, and its suspects in a flagged cluster
+    relabelled ``misfit`` (in place)."""
+    residual = out.validation.residual if out.validation is not None else None
+    if residual is None or not default.usable:
+        return
+    rng = np.random.default_rng(int(combined_sha256(seed_key, "residuals")[:16], 16))
+    out.residual_check = check = check_fit_residuals(obs, default, residual, rng=rng)
+    if not check.passed:
+        add_failed_check(default, "residuals", check.message)
+    default.suspects = relabel_suspects(obs, default.suspects, check)
+
+
+def _judge_walls(out: SchemeAnalysis, heights: np.ndarray) -> None:
+    """Every usable fit's IEZ against the walls at the draw heights: its largest share beyond
+    them, and the check ``walls`` (in place); per height for the pooled fits."""
+    if not out.walls.known or heights.size == 0:
+        return
+    for index, fit in out.fits:
+        if not fit.usable:
+            continue
+        shares = beyond_shares(heights, fit.params(), out.walls)
+        fit.beyond_wall_share = float(np.nanmax(shares)) if np.isfinite(shares).any() else math.nan
+        if index is None:
+            out.wall_shares.update({(fit.method, float(h)): float(v) for h, v in zip(heights, shares)})
+        if reason := walls_reason(heights, shares):
+            add_failed_check(fit, "walls", reason)
+
+
+def _sync_two_zone_law(out: SchemeAnalysis) -> None:
+    """The two_zone law of the comparison is the default fit: it says what its checks found."""
+    default = out.pooled(DEFAULT_METHOD)
+    for lf in out.laws:
+        if lf.model == "two_zone" and default is not None and default.usable:
+            lf.status, lf.message, lf.checks_failed = default.status, default.message, tuple(default.checks_failed)
 
 
 def inputs_sha256(tests: tuple[TestInfo, ...], unit: str, laws: tuple[str, ...] | None = None) -> str:

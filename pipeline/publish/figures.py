@@ -79,30 +79,41 @@ def _outline(points: dict, apex: tuple[float, float]) -> tuple[np.ndarray, np.nd
     return xs, zs
 
 
-def ore_body_walls(z: np.ndarray, dip_deg: float, z_l: float, ore_width: float) -> dict[str, np.ndarray]:
+def ore_body_walls(z: np.ndarray, dip_deg: float, z_l: float, ore_width: float,
+                   walls: tuple[float | None, float | None] | None = None) -> dict[str, np.ndarray]:
     """The ore body's walls in the IEZ figure's frame: x of the hanging wall and the footwall at heights z.
 
-    Both walls dip at ``dip_deg`` and are parallel to the upper flow axis
-    u(z) = (z − z_L) cot(dip), which the experiments found parallel to the upper (hanging)
-    wall; the ore body between them is ``ore_width`` wide horizontally. The lab files do
-    not say where the walls sit relative to the drawpoint, so they are drawn centred on the
-    upper flow axis: hanging wall at u − W/2 (the side the body leans away from), footwall
-    at u + W/2. Lengths in one unit [L]; z, the result, z_l and ore_width all in it.
+    Both walls dip at ``dip_deg``; the ore body between them is ``ore_width`` wide
+    horizontally. ``walls`` = (footwall_x0, hanging_wall_x0): where the tests say the walls
+    cross the drawpoint's level (either may be None: then it lies ``ore_width`` from the
+    other). Without them the lab files do not say where the walls are, and they are drawn
+    by a convention: parallel to and centred on the upper flow axis u(z) = (z − z_L) cot(dip),
+    which the experiments found parallel to the upper (hanging) wall: hanging wall at
+    u − W/2, footwall at u + W/2. Lengths in one unit [L]; z, the result, z_l and ore_width.
     """
     cot = 0.0 if dip_deg >= 90 else 1.0 / math.tan(math.radians(dip_deg))
-    u = (np.asarray(z, float) - z_l) * cot
-    return {"hanging": u - 0.5 * ore_width, "footwall": u + 0.5 * ore_width}
+    z = np.asarray(z, float)
+    footwall_x0, hanging_x0 = walls if walls is not None else (None, None)
+    if footwall_x0 is None and hanging_x0 is None:
+        u = (z - z_l) * cot
+        return {"hanging": u - 0.5 * ore_width, "footwall": u + 0.5 * ore_width}
+    footwall_x0 = hanging_x0 + ore_width if footwall_x0 is None else footwall_x0
+    hanging_x0 = footwall_x0 - ore_width if hanging_x0 is None else hanging_x0
+    return {"hanging": hanging_x0 + z * cot, "footwall": footwall_x0 + z * cot}
 
 
 def _iez_extent(z_l: float, cot: float, experimental: dict, theoretical: dict,
-                ore_width: float | None, alternative=None) -> tuple[float, float, float]:
+                ore_width: float | None, alternative=None, walls=None) -> tuple[float, float, float]:
     """Top and x range of the IEZ figure: every outline, point and wall fits in, the drawpoint centred
     as far as the content allows."""
     top = 1.1 * max([*experimental, *theoretical, z_l])
     more = list(alternative[1].values()) if alternative else []
     xs = [np.concatenate([d["x_left"], d["x_right"]]) for d in [*experimental.values(), *theoretical.values(), *more]]
     xs = np.concatenate([*xs, [-0.5 * z_l, 0.5 * z_l]])
-    if ore_width:
+    if ore_width and walls is not None and any(w is not None for w in walls):
+        near = [w for w in walls if w is not None]  # the walls at the floor: shown with some room
+        xs = np.concatenate([xs, [min(near) - 0.1 * ore_width, max(near) + 0.1 * ore_width]])
+    elif ore_width:
         xs = np.concatenate([xs, [-0.5 * ore_width, (top - z_l) * cot + 0.5 * ore_width]])
     lo, hi = float(np.nanmin(xs)), float(np.nanmax(xs))
     margin = 0.06 * (hi - lo)
@@ -114,21 +125,24 @@ WALL = "#7a7a7a"
 
 def draw_iez(ax, title: str, dip_deg: float, z_l: float, unit: str, experimental: dict[float, dict],
              theoretical: dict[float, dict], ore_width: float | None = None,
-             alternative: tuple[str, dict[float, dict]] | None = None) -> None:
+             alternative: tuple[str, dict[float, dict]] | None = None,
+             walls: tuple[float | None, float | None] | None = None) -> None:
     """Fig. 4 of the paper, our way, on ``ax``: experimental IEZ points, theoretical outlines, axes, walls.
 
     ``experimental``/``theoretical``: {draw height: {"z", "x_left", "x_right": arrays}}, all
     lengths in ``unit`` (theoretical ones dense enough to draw as a line). z_L is a
     horizontal line; the lower flow axis is x = 0 below it and the upper flow axis
     u(z) = (z − z_L) cot(dip) above it. ``ore_width`` [unit]: when given, the hanging wall
-    and the footwall of the ore body are drawn above z_L (``ore_body_walls``). ``alternative``
+    and the footwall of the ore body are drawn (``ore_body_walls``): from the floor where
+    ``walls`` = (footwall_x0, hanging_wall_x0) says they are, else above z_L by the
+    convention of ``ore_body_walls``. ``alternative``
     = (law name, outlines like ``theoretical``): the preferred flow law's IEZ when it is not
     two_zone, dashed in the same colours (vertical axis: apex at x = 0). Equal aspect.
     """
     heights = sorted(set(experimental) | set(theoretical))
     colours = height_colours(heights) if heights else {}
     cot = 0.0 if dip_deg >= 90 else 1.0 / math.tan(math.radians(dip_deg))
-    top, x_lo, x_hi = _iez_extent(z_l, cot, experimental, theoretical, ore_width, alternative)
+    top, x_lo, x_hi = _iez_extent(z_l, cot, experimental, theoretical, ore_width, alternative, walls)
     for h in heights:
         colour = colours[h]
         apex_x = (h - z_l) * cot if h > z_l else 0.0
@@ -148,14 +162,17 @@ def draw_iez(ax, title: str, dip_deg: float, z_l: float, unit: str, experimental
     up_axis, = ax.plot((z_axis - z_l) * cot, z_axis, color=AXIS, lw=1.5, ls="-.", zorder=1)
     extra = []
     if ore_width:
-        walls = ore_body_walls(z_axis, dip_deg, z_l, ore_width)
-        hanging, = ax.plot(walls["hanging"], z_axis, color=WALL, lw=3.0, solid_capstyle="butt", zorder=1,
+        known = walls is not None and any(w is not None for w in walls)
+        z_walls = np.array([0.0, top]) if known else z_axis
+        lines = ore_body_walls(z_walls, dip_deg, z_l, ore_width, walls)
+        hanging, = ax.plot(lines["hanging"], z_walls, color=WALL, lw=3.0, solid_capstyle="butt", zorder=1,
                            label="_hanging wall")
-        footwall, = ax.plot(walls["footwall"], z_axis, color=WALL, lw=3.0, ls=(0, (6, 2)), zorder=1,
+        footwall, = ax.plot(lines["footwall"], z_walls, color=WALL, lw=3.0, ls=(0, (6, 2)), zorder=1,
                             label="_footwall")
-        ax.fill_betweenx(z_axis, walls["hanging"], walls["footwall"], color=WALL, alpha=0.07, lw=0, zorder=0)
+        ax.fill_betweenx(z_walls, lines["hanging"], lines["footwall"], color=WALL, alpha=0.07, lw=0, zorder=0)
+        where = "where the tests record them" if known else "by convention: centred on the upper flow axis"
         extra = [(hanging, "hanging wall (upper inclined wall)"),
-                 (footwall, f"footwall; ore body {ore_width:g} {unit} wide horizontally")]
+                 (footwall, f"footwall; ore body {ore_width:g} {unit} wide horizontally; {where}")]
     ax.set_xlim(x_lo, x_hi)
     ax.set_ylim(0, top)
     ax.set_aspect("equal", adjustable="box")
@@ -183,13 +200,15 @@ def draw_iez(ax, title: str, dip_deg: float, z_l: float, unit: str, experimental
 
 def iez_figure(title: str, dip_deg: float, z_l: float, unit: str, experimental: dict[float, dict],
                theoretical: dict[float, dict], ore_width: float | None = None,
-               alternative: tuple[str, dict[float, dict]] | None = None) -> bytes:
+               alternative: tuple[str, dict[float, dict]] | None = None,
+               walls: tuple[float | None, float | None] | None = None) -> bytes:
     """``draw_iez`` on a new figure, as PNG bytes."""
     cot = 0.0 if dip_deg >= 90 else 1.0 / math.tan(math.radians(dip_deg))
-    top, x_lo, x_hi = _iez_extent(z_l, cot, experimental, theoretical, ore_width, alternative)
+    top, x_lo, x_hi = _iez_extent(z_l, cot, experimental, theoretical, ore_width, alternative, walls)
     with matplotlib.rc_context(STYLE):
         fig = new_figure(float(np.clip(5.6 * (x_hi - x_lo) / top + 1.0, 5.6, 9.5)), 7.6)
-        draw_iez(fig.add_subplot(), title, dip_deg, z_l, unit, experimental, theoretical, ore_width, alternative)
+        draw_iez(fig.add_subplot(), title, dip_deg, z_l, unit, experimental, theoretical, ore_width, alternative,
+                 walls)
         return png_bytes(fig)
 
 

@@ -65,6 +65,40 @@ def write_rows(columns: list[str], rows: list[tuple], fmt: str, out: TextIO) -> 
         out.write(f"({len(rows)} row{'s' if len(rows) != 1 else ''})\n")
 
 
+NOT_IDENTIFIED = "n.i."  # marks an estimate the data do not determine
+
+
+def with_uncertainty(value, se) -> str:
+    """``value ± se`` to the uncertainty's precision: the SE with one significant figure (two
+    when it begins with 1 or 2), the value to the same decimal place; scientific notation
+    where that would take more than 6 decimals or the SE is 1e5 or more. Never 0.000 ± 0.000."""
+    if value is None or not math.isfinite(value):
+        return "-"
+    if se is None or not math.isfinite(se) or se <= 0:
+        return f"{value:.4g}"
+    exponent = math.floor(math.log10(se))
+    figures = 2 if f"{se:e}"[0] in "12" else 1
+    decimals = figures - 1 - exponent
+    vanishes = value != 0 and abs(value) < 0.5 * 10.0 ** -max(decimals, 0)  # would print as 0
+    if decimals > 6 or se >= 1e5 or abs(value) >= 1e6 or vanishes:
+        mantissa = max(1, math.floor(math.log10(abs(value))) - exponent + figures - 1) if value else figures - 1
+        return f"{value:.{mantissa}e} ± {se:.{figures - 1}e}"
+    decimals = max(decimals, 0)
+    return f"{value:.{decimals}f} ± {se:.{decimals}f}"
+
+
+def unidentified_in_row(row: dict) -> set[str]:
+    """The parameters of a fit row (scheme_fit) the data do not determine (``identified``)."""
+    from pipeline.model.fits.status import unidentified
+
+    names = ("alpha", "beta", "alpha1", "beta1", "f", "sigma", "p_misread", "p_lost")
+
+    def values(suffix):
+        return {n: (math.nan if row.get(n + suffix) is None else row[n + suffix]) for n in names if n in row}
+
+    return set(unidentified(values(""), values("_se"), values("_ci_low"), values("_ci_high")))
+
+
 def summary_table(rows: list[dict], steps) -> str:
     """A Table 1-like summary of the stored default fits (rows of the scheme_fit view), as text.
 
@@ -91,22 +125,23 @@ def summary_table(rows: list[dict], steps) -> str:
                           ("r_B", "right"), ("sigma", "right")):
         table.add_column(Text(name), justify=justify, no_wrap=True)  # Text: "[mm]" is not markup
 
-    def pm(row, name):
-        value, se = row[name], row.get(f"{name}_se")
-        if value is None:
-            return "-"
-        return f"{value:.3f} ± {se:.3f}" if se is not None else f"{value:.3f}"
-
     def num(value):
-        return "-" if value is None else f"{value:.3f}"
+        return "-" if value is None else f"{value:.3g}" if abs(value) < 1e-3 else f"{value:.3f}"
 
-    messages = []
+    messages, unidentified = [], False
     for r in rows:
+        shaky = unidentified_in_row(r)
+        unidentified |= bool(shaky)
+
+        def pm(name):
+            cell = with_uncertainty(r[name], r.get(f"{name}_se"))
+            return f"{cell} {NOT_IDENTIFIED}" if name in shaky else cell
+
         label = r["scheme"]
         source = "est" if r["z_l_source"] == "estimated" else "rec"
-        table.add_row(label, status.get(label, "-"), r["status"], f"{num(r['z_l'])} {source}", pm(r, "alpha"),
-                      pm(r, "beta"), num(r["r_a"]), pm(r, "alpha1"), pm(r, "beta1"), pm(r, "f"), num(r["r_b"]),
-                      num(r["sigma"]))
+        table.add_row(label, status.get(label, "-"), r["status"], f"{num(r['z_l'])} {source}", pm("alpha"),
+                      pm("beta"), num(r["r_a"]), pm("alpha1"), pm("beta1"), pm("f"), num(r["r_b"]),
+                      pm("sigma"))
         if r["status"] != "ok":
             messages.append(f"{label} ({r['status']}): {r.get('message') or 'no message recorded'}")
     width = shutil.get_terminal_size((200, 24)).columns if sys.stdout.isatty() else 200
@@ -115,6 +150,8 @@ def summary_table(rows: list[dict], steps) -> str:
     console.print(table)
     for message in messages:
         console.print(message, markup=False, soft_wrap=True)
+    if unidentified:
+        console.print(f"{NOT_IDENTIFIED}: not identified by the markers (the check identified, docs/theory.md)")
     console.print("z_L: rec = mean of the tests' recorded z_demarcation, est = estimated from the markers")
     return "\n".join(line.rstrip() for line in buffer.getvalue().rstrip().splitlines())
 

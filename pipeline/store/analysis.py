@@ -38,7 +38,8 @@ from pipeline.model.fits.result import CONTAMINATION
 def scheme_tests(session: Session, scheme_id: int) -> tuple[TestInfo, ...]:
     """The scheme's tests (no markers): enough to tell whether its inputs changed."""
     tests = session.execute(
-        select(Test.id, Test.test_id, Test.repetition, Test.content_sha256, Test.z_demarcation_m)
+        select(Test.id, Test.test_id, Test.repetition, Test.content_sha256, Test.z_demarcation_m,
+               Test.footwall_x0_m, Test.hanging_wall_x0_m)
         .where(Test.scheme_id == scheme_id).order_by(Test.repetition, Test.test_id)
     ).all()
     return tuple(TestInfo(*row) for row in tests)
@@ -96,6 +97,7 @@ def _fit_row(data: SchemeData, index: int | None, fit: FitResult, unit: str, inp
         n_evaluations=fit.n_evaluations, seconds=fit.seconds, inputs_sha256=inputs, code_version=code_version(),
     )
     row["failed_checks"] = ",".join(fit.checks_failed) or None
+    row["beyond_wall_share"] = _none_if_nan(fit.beyond_wall_share)
     for name in ("alpha", "beta", "alpha1", "beta1", "f", "sigma", *CONTAMINATION):
         row[name] = _none_if_nan(fit.estimate.get(name))
         row[f"{name}_se"] = _none_if_nan(fit.se.get(name))
@@ -109,7 +111,8 @@ def _law_row(data: SchemeData, lf: LawFit, unit: str, inputs: str) -> dict:
         scheme_id=data.scheme_id, model=lf.model, length_unit=unit, n_parameters=lf.n_parameters,
         n_observations=lf.n_observations, loglik=_none_if_nan(lf.loglik), aic=_none_if_nan(lf.aic),
         bic=_none_if_nan(lf.bic), delta_aic=_none_if_nan(lf.delta_aic), akaike_weight=float(lf.akaike_weight),
-        preferred=bool(lf.preferred), lrt_against=lf.lrt_against, lrt_p_value=_none_if_nan(lf.lrt_p_value),
+        preferred=bool(lf.preferred), indistinct_from=lf.indistinct_from, lrt_against=lf.lrt_against,
+        lrt_p_value=_none_if_nan(lf.lrt_p_value),
         status=lf.status, message=lf.message or "", parameters=json.dumps(lf.parameters(), sort_keys=True),
         inputs_sha256=inputs,
     )
@@ -181,7 +184,8 @@ def store_analysis(session: Session, data: SchemeData, result: SchemeAnalysis, u
         session.execute(IEZBoundaryPoint.__table__.insert(), points)
     comparisons = [dict(scheme_id=data.scheme_id, method=method, height_m=float(a.height * m), n_levels=a.n_levels,
                         mean_distance_m=_none_if_nan(a.mean_distance * m),
-                        max_distance_m=_none_if_nan(a.max_distance * m), overlap=_none_if_nan(a.overlap))
+                        max_distance_m=_none_if_nan(a.max_distance * m), overlap=_none_if_nan(a.overlap),
+                        beyond_wall_share=_none_if_nan(result.wall_shares.get((method, float(a.height)))))
                    for method, a in result.agreement]
     if comparisons:
         session.execute(IEZComparison.__table__.insert(), comparisons)

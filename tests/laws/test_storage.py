@@ -16,7 +16,7 @@ from pipeline.store.ingest import ingest_paths
 
 SCHEMES = [table1_schemes()[0], table1_schemes()[5]]  # 55/40 with z_demarcation, 45/40 without
 COLUMNS = ["dip_deg", "ore_width_m", "scheme", "model", "n_parameters", "loglik", "aic", "bic", "delta_aic",
-           "akaike_weight", "preferred", "lrt_against", "lrt_p_value", "status", "message"]
+           "akaike_weight", "preferred", "indistinct_from", "lrt_against", "lrt_p_value", "status", "message"]
 
 
 def quiet(_):
@@ -47,7 +47,9 @@ def test_every_analysed_scheme_has_every_law_ranked_in_the_view(analysed):
         assert [m for m, r in mine.items() if r["preferred"]] == ["two_zone"]  # the data are two-zone
         assert mine["two_zone"]["delta_aic"] == 0.0 and mine["one_zone"]["delta_aic"] > 10
         assert mine["kinematic"]["lrt_against"] == "one_zone" and 0 <= mine["kinematic"]["lrt_p_value"] <= 1
-        assert mine["one_zone"]["lrt_against"] == "two_zone" and mine["ellipse"]["lrt_against"] is None
+        # two_zone nests one_zone only with z_L estimated (45°); with z_L given (55°) no LRT is made
+        assert mine["one_zone"]["lrt_against"] == ("two_zone" if scheme == "D45-W40" else None)
+        assert mine["ellipse"]["lrt_against"] is None
         assert math.isclose(sum(r["akaike_weight"] for r in mine.values()), 1.0, rel_tol=1e-9)
         assert mine["ellipse"]["n_parameters"] == 2 + p
     # z_L estimated for the 45 degree scheme: one parameter more for two_zone

@@ -65,3 +65,39 @@ def test_the_expected_step_interval_brackets_the_central_90_percent():
     assert (low[1], high[1]) == (0, 0)  # beyond the last step: expected undrawn
     wide_low, wide_high = expected_step_interval(np.array([CUM[4]]), 0.2, CUM)
     assert wide_low[0] < 5 < wide_high[0]
+
+
+def test_the_suspect_posteriors_are_bayes_rule_over_the_generative_process():
+    """Brute force: every latent outcome of one marker (drawn in step s, or undrawn; then lost,
+    misread into any step j, or recorded as it was), its probability from scipy's normal CDF,
+    and the record it produces; the posterior of misread/lost given each possible record."""
+    from scipy.stats import norm
+
+    mu, sigma, p_m, p_l = 0.4, 0.6, 0.2, 0.15
+    cum = np.log([0.8, 1.3, 2.0, 3.1])  # ln cumulative discharge after steps 1..4
+    k = cum.size
+    edges = np.concatenate([[-np.inf], cum, [np.inf]])
+    latent = np.diff(norm.cdf((edges - mu) / sigma))  # drawn in step 1..K, then undrawn
+    joint = {}  # (record, kind) -> probability; record 0 = undrawn
+    for s in range(1, k + 2):
+        prob = latent[s - 1]
+        if s == k + 1:  # never drawn: recorded undrawn
+            joint[(0, "clean")] = joint.get((0, "clean"), 0.0) + prob
+            continue
+        joint[(0, "lost")] = joint.get((0, "lost"), 0.0) + prob * p_l
+        for j in range(1, k + 1):
+            joint[(j, "misread")] = joint.get((j, "misread"), 0.0) + prob * (1 - p_l) * p_m / k
+        joint[(s, "clean")] = joint.get((s, "clean"), 0.0) + prob * (1 - p_l) * (1 - p_m)
+
+    def posterior(record, kind):
+        total = sum(v for (r, _), v in joint.items() if r == record)
+        return joint.get((record, kind), 0.0) / total
+
+    lo = np.array([-np.inf, *cum[:-1], cum[-1]])  # records: steps 1..4, then undrawn
+    hi = np.array([*cum, np.inf])
+    post_m, post_l = marker_posteriors(np.full(k + 1, mu), sigma, lo, hi, np.full(k + 1, cum[-1]),
+                                       np.full(k + 1, k), p_m, p_l)
+    for r in range(1, k + 1):
+        assert post_m[r - 1] == pytest.approx(posterior(r, "misread"), rel=1e-12)
+        assert post_l[r - 1] == 0.0
+    assert post_l[k] == pytest.approx(posterior(0, "lost"), rel=1e-12) and post_m[k] == 0.0

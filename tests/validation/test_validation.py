@@ -58,23 +58,113 @@ def test_a_suspect_fold_or_unpredicted_markers_make_the_check_suspect_and_name_t
     honest = two_zone_folds(pooled, lambda _: SPEC.params.z_l)
 
     def second_fold_suspect(train, held_out):
-        pred, status, message = honest(train, held_out)
-        return (pred, "suspect", "bounds: alpha1 at its edge") if held_out == 1 else (pred, status, message)
+        pred, status, message, checks = honest(train, held_out)
+        if held_out == 1:
+            return pred, "suspect", "at a bound: alpha1", {"bounds"}
+        return pred, status, message, checks
 
     labels = ["D55-W32-R1", "D55-W32-R2", "D55-W32-R3"]
     v = uniforms_for("k", obs.x.size)
     check = leave_one_out(obs, "two_zone", second_fold_suspect, v, labels)
     assert check.status == "suspect" and check.n_folds == 3 and check.n_markers == obs.x.size
-    assert "D55-W32-R2 left out: the fold's fit is suspect (bounds: alpha1 at its edge)" in check.message
+    assert "D55-W32-R2 left out: the fold's fit is suspect (at a bound: alpha1)" in check.message
     assert leave_one_out(obs, "two_zone", honest, v, labels).status == "ok"
 
     def nan_predictor(train, held_out):
-        pred, status, message = honest(train, held_out)
+        pred, status, message, checks = honest(train, held_out)
         if held_out == 2:  # a predictor whose ln Q0 is NaN for every marker
             pred = dataclasses.replace(pred, mu=lambda x, z: np.full(np.shape(x), np.nan))
-        return pred, status, message
+        return pred, status, message, checks
 
     check = leave_one_out(obs, "two_zone", nan_predictor, v, labels)
     held = int((obs.test_index == 2).sum())
     assert check.status == "suspect" and check.n_folds == 2 and check.n_markers == obs.x.size - held
     assert f"D55-W32-R3 left out: {held} of {held} markers without a finite PIT" in check.message
+
+
+# --- the folds never see their held-out test -----------------------------------------------
+
+
+def _odd_one_out():
+    """Three repetitions of which the third was drawn from other parameters (a zone B half
+    as wide): a fit that saw it predicts it measurably better than one that did not."""
+    from pipeline.model.synthetic import SchemeSpec
+
+    p = SPEC.params
+    other = SchemeSpec(SPEC.dip_deg, SPEC.ore_width_mm, dataclasses.replace(p, beta1=0.5 * p.beta1, f=1.2 * p.f))
+    same = simulated_observations(SPEC, Layout(), [71, 72])
+    odd = simulated_observations(other, Layout(), [73])
+    cat = lambda a, b: np.concatenate([a, b])  # noqa: E731
+    return dataclasses.replace(
+        same, x=cat(same.x, odd.x), z=cat(same.z, odd.z), ln_lo=cat(same.ln_lo, odd.ln_lo),
+        ln_hi=cat(same.ln_hi, odd.ln_hi), test_index=cat(same.test_index, odd.test_index + 2),
+        step=cat(same.step, odd.step), ln_cum=(*same.ln_cum, *odd.ln_cum), marker_id=cat(same.marker_id, odd.marker_id))
+
+
+def test_a_fold_predicts_its_held_out_test_only_from_the_others():
+    obs = _odd_one_out()
+    z_l = SPEC.params.z_l
+    pooled = fit_scheme(obs, DEFAULT_METHOD, z_l)
+    honest = two_zone_folds(pooled, lambda _: z_l)
+
+    def leaky(train, held_out):  # the leak this test must catch: the fold fits every marker
+        return honest(obs, held_out)
+
+    v = uniforms_for("leak", obs.x.size)
+    held = obs.test_index == 2
+
+    def odd_log_score(fold_fit):
+        from pipeline.analysis.heldout import marker_pits
+
+        seen = []
+
+        def spy(train, held_out):
+            out = fold_fit(train, held_out)
+            if held_out == 2:
+                seen.append(out[0])
+            return out
+
+        leave_one_out(obs, "two_zone", spy, v)
+        return float(np.mean(marker_pits(obs.subset(held), seen[0], v[held])[2]))
+
+    # seeing the odd test improves its prediction: by far more than the margin asserted below
+    assert odd_log_score(leaky) > odd_log_score(honest) + 0.02
+
+
+def test_a_folds_z_l_comes_from_its_own_tests_never_the_held_out_one(monkeypatch):
+    from pipeline.analysis import heldout
+    from pipeline.analysis.scheme import SchemeData, TestInfo
+
+    tests = tuple(TestInfo(i, f"T{i}", i + 1, f"{i}" * 64, z) for i, z in enumerate((0.20, 0.25, 0.30)))
+    data = SchemeData(1, 55.0, 0.4, tests, simulated_observations(SPEC, Layout(), [81, 82, 83]))
+    fold_z_l = data.fold_z_l("dm")
+    assert [fold_z_l(i) for i in range(3)] == [2.75, 2.5, 2.25]  # the mean of the other two, in dm
+    unrecorded = SchemeData(1, 55.0, 0.4, tuple(dataclasses.replace(t, z_demarcation_m=None) for t in tests),
+                            data.observations)
+    assert unrecorded.fold_z_l("dm")(0) is None  # estimated in the fold, not the pooled estimate
+
+    calls = []
+    real = heldout.fit_scheme
+
+    def spy(obs, method, z_l=None, **options):
+        calls.append((obs.x.size, z_l, sorted(options)))
+        return real(obs, method, z_l, **options)
+
+    monkeypatch.setattr(heldout, "fit_scheme", spy)
+    obs = data.observations
+    pooled = real(obs, DEFAULT_METHOD, None)
+    heldout.two_zone_folds(pooled, unrecorded.fold_z_l("dm"))(obs.subset(obs.test_index != 0), 0)
+    n_train = int((obs.test_index != 0).sum())
+    assert calls and all(size == n_train for size, _, _ in calls)  # the fold's markers only
+    assert calls[0][1] is None and "warm" in calls[0][2]  # z_L profiled in the fold
+
+
+def test_a_folds_profile_started_from_the_pooled_one_finds_the_same_optimum():
+    spec = table1_schemes()[5]  # 45 degrees: no z_demarcation recorded
+    obs = simulated_observations(spec, Layout(), [91, 92, 93])
+    pooled = fit_scheme(obs, DEFAULT_METHOD, None)
+    train = obs.subset(obs.test_index != 1)
+    fresh = fit_scheme(train, DEFAULT_METHOD, None)
+    warm = fit_scheme(train, DEFAULT_METHOD, None, warm=pooled.z_l_profile_estimates, warm_profile=pooled.z_l_profile)
+    assert warm.objective <= fresh.objective + 1e-6 and abs(warm.z_l - fresh.z_l) < 0.01
+    assert len(warm.z_l_profile[0]) < len(fresh.z_l_profile[0])  # it profiled near the pooled optimum only

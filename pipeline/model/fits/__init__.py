@@ -14,18 +14,29 @@ from functools import partial
 
 from pipeline.core.units import LENGTH_UNITS_M
 from pipeline.model.fits.censored import fit_censored
-from pipeline.model.fits.demarcation import coarse_guess, estimate_z_l
+from pipeline.model.fits.demarcation import better_fit, estimate_z_l
 from pipeline.model.fits.observations import MarkerObservations
 from pipeline.model.fits.paper import fit_paper
 from pipeline.model.fits.result import FLOW_PARAMETERS, FitResult, failed
 from pipeline.model.fits.robust import fit_robust
+from pipeline.model.fits.status import add_failed_check, identified
 
 METHODS = ("censored", "paper", "robust")
+
+
+def judge_identified(res: FitResult) -> None:
+    """The ``identified`` check on a finished fit (its final uncertainties, z_L's share
+    included), recorded in place."""
+    if res.usable and (reason := identified(res.estimate, res.se, res.ci_low, res.ci_high)):
+        add_failed_check(res, "identified", reason)
 DEFAULT_METHOD = "robust"  # bench_recovery.py: as accurate as censored on clean records, far better on real ones
 
 
 def _paper(obs, z_l, start=None):
     return fit_paper(obs, z_l)
+
+
+_paper.uses_start = False  # its own grid of starts at every z_L: a profile needs no walks
 
 
 def _censored(obs, z_l, start=None):
@@ -58,12 +69,16 @@ FITTERS = {"paper": _paper, "censored": _censored, "robust": _robust}
 
 
 def fit_scheme(obs: MarkerObservations, method: str, z_l: float | None = None, *,
-               contamination: tuple[float, float] | None = None) -> FitResult:
+               contamination: tuple[float, float] | None = None, warm: dict | None = None,
+               warm_profile: tuple | None = None, starts: list[dict] | None = None) -> FitResult:
     """Fit ``method`` to pooled observations; z_L [U] as given, or estimated when None/NaN.
 
     ``contamination`` = (p_misread, p_lost) holds the robust fit's contamination fixed
-    (ignored by the other methods). Never raises for bad data: a failed fit comes back
-    with ``status = "failed"``.
+    (ignored by the other methods). ``warm``: start estimates per z_L level for its profile
+    (``FitResult.z_l_profile_estimates`` of a fit of the same scheme; ``warm_profile``, its
+    ``z_l_profile``, limits the profile to where that one was near its best). ``starts``: further
+    start estimates (e.g. a nested law's optimum), tried beside the method's own; the best
+    fit is kept. Never raises for bad data: a failed fit comes back with ``status = "failed"``.
     """
     if method not in FITTERS:
         raise ValueError(f"unknown fit method {method!r}; known: {', '.join(METHODS)}")
@@ -72,11 +87,14 @@ def fit_scheme(obs: MarkerObservations, method: str, z_l: float | None = None, *
         fitter = partial(_robust, fixed=tuple(contamination))
     try:
         if z_l is None or not math.isfinite(z_l):
-            # the robust profile walks outwards from where the paper fit puts z_L: a
-            # neighbour's start then comes from the right side of the profile
-            guess = coarse_guess(obs, _paper) if method == "robust" else None
-            return estimate_z_l(obs, fitter, guess)[0]
-        return fitter(obs, float(z_l))
+            warm_objective = dict(zip(*warm_profile)) if warm and warm_profile else None
+            res = estimate_z_l(obs, fitter, warm=warm, warm_objective=warm_objective, starts=starts)[0]
+        else:
+            res = fitter(obs, float(z_l))
+            for start in starts or ():
+                res = better_fit(res, fitter(obs, float(z_l), start))
+        judge_identified(res)
+        return res
     except Exception as exc:  # a numerical failure is a result to store, not a crash
         res = failed(method, f"{type(exc).__name__}: {exc}", obs.unit, obs.dip_deg,
                      n_tests=obs.n_tests, n_markers=int(obs.x.size), n_drawn=int(obs.drawn.sum()))

@@ -16,7 +16,7 @@ from scipy.optimize import least_squares
 
 from pipeline.model.fits.observations import MarkerObservations
 from pipeline.model.fits.result import FLOW_PARAMETERS, FitResult, correlation_r, failed, log_scale_intervals
-from pipeline.model.fits.status import bounds, scatter, status_of
+from pipeline.model.fits.status import run_checks, status_of
 from pipeline.model.theory import TwoZoneParams, log_discharge
 from pipeline.model.theory.sensitivity import log_discharge_gradient
 
@@ -91,12 +91,12 @@ def fit_paper(obs: MarkerObservations, z_l: float, *, z_l_source: str = "given")
     xb, zb, yb = obs.x[in_b], obs.z[in_b], y_all[in_b]
     placeholder = dict(alpha1=1.0, beta1=1.0, f=1.0)
     wa = ("alpha", "beta")
-    sol_a, sse_a, cov_a = _lm(wa, placeholder, xa, za, ya, z_l, dip,
-                              _start(wa, placeholder, xa, za, ya, z_l, dip, A_GRID))
+    start_a = _start(wa, placeholder, xa, za, ya, z_l, dip, A_GRID)
+    sol_a, sse_a, cov_a = _lm(wa, placeholder, xa, za, ya, z_l, dip, start_a)
     zone_a = dict(zip(wa, np.exp(sol_a.x)))
     wb = ("alpha1", "beta1", "f")
-    sol_b, sse_b, cov_b = _lm(wb, zone_a, xb, zb, yb, z_l, dip,
-                              _start(wb, zone_a, xb, zb, yb, z_l, dip, B_GRID))
+    start_b = _start(wb, zone_a, xb, zb, yb, z_l, dip, B_GRID)
+    sol_b, sse_b, cov_b = _lm(wb, zone_a, xb, zb, yb, z_l, dip, start_b)
     cov = np.zeros((5, 5))
     cov[:2, :2], cov[2:, 2:] = cov_a, cov_b
     est, se, lo, hi = log_scale_intervals(FLOW_PARAMETERS, np.concatenate([sol_a.x, sol_b.x]), cov)
@@ -112,9 +112,19 @@ def fit_paper(obs: MarkerObservations, z_l: float, *, z_l_source: str = "given")
         res.z_l, res.z_l_source = z_l, z_l_source
         res.objective, res.seconds = sse_a + sse_b, time.perf_counter() - t0
         return res
-    checks = {k: v for k, v in (("information", None if np.all(np.isfinite(np.diag(cov))) and np.all(np.diag(cov) > 0)
-                                 else "J'J singular: no standard errors"),
-                                ("bounds", bounds(est)), ("scatter", scatter(sigma))) if v is not None}
+    # the checks every fit passes, on -ln L of the normal model the least squares assume:
+    # gradient J'r / s**2 and information J'J / s**2 (zone B's conditional on zone A)
+    s2 = sigma * sigma
+    grad = np.concatenate([sol_a.jac.T @ sol_a.fun, sol_b.jac.T @ sol_b.fun]) / s2
+    info = np.zeros((5, 5))
+    info[:2, :2], info[2:, 2:] = sol_a.jac.T @ sol_a.jac / s2, sol_b.jac.T @ sol_b.jac / s2
+    start = dict(zip(FLOW_PARAMETERS, np.exp(np.concatenate([start_a, start_b]))))
+    checks = run_checks(grad=grad, hess=info, estimate=est, start=start)
+    if "converged" in checks:  # as every method: a fit that did not converge carries no estimates
+        res = failed("paper", f"did not converge: {checks['converged']}", obs.unit, dip, **counts)
+        res.z_l, res.z_l_source = z_l, z_l_source
+        res.objective, res.seconds = sse_a + sse_b, time.perf_counter() - t0
+        return res
     status, message = status_of(checks)
     return FitResult(
         "paper", status, message, obs.unit, dip, z_l=z_l, z_l_source=z_l_source,

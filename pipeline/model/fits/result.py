@@ -38,6 +38,8 @@ class FitResult:
     z_l_source: str = "given"  # "given" (mean of the tests' z_demarcation) or "estimated"
     z_l_low: float = math.nan  # 95 % profile interval when estimated
     z_l_high: float = math.nan
+    z_l_profile: tuple = ()  # (levels, objective) of the z_L profile when estimated
+    z_l_profile_estimates: dict = field(default_factory=dict, repr=False)  # level -> its fit's estimates
     estimate: dict = field(default_factory=dict)  # FLOW_PARAMETERS, "sigma" (and CONTAMINATION)
     se: dict = field(default_factory=dict)
     ci_low: dict = field(default_factory=dict)
@@ -51,6 +53,7 @@ class FitResult:
     n_evaluations: int = 0
     seconds: float = 0.0
     checks_failed: tuple[str, ...] = ()  # names of fits.status checks that failed
+    beyond_wall_share: float = math.nan  # share of the IEZ beyond the walls (largest over the draw heights)
     suspects: list = field(default_factory=list)  # SuspectMarker, robust fits only
 
     @property

@@ -8,16 +8,32 @@ information is positive definite. ``moved``: the estimates left the generic star
 ``bounds``: no estimate within WALL (in ln) of an edge of PLAUSIBLE (or at the top of the
 contamination range); a coordinate held there by the gradient is left out of ``converged``.
 ``scatter``: sigma lies in SCATTER_RANGE, the scatter of ln discharge a scaled draw model
-can give.
+can give. ``identified``: every flow parameter and sigma is determined by the data: its
+relative standard error is at most IDENTIFIED_REL_SE and its 95 % interval spans at most a
+factor IDENTIFIED_SPAN (the exponents alpha and alpha1: their SE at most
+IDENTIFIED_EXPONENT_SE); a contamination share is judged by its interval instead (an
+estimate of 0 is fine): at most CONTAMINATION_SPAN wide. The checks of the model itself,
+``residuals`` (structure left in the quantile residuals) and ``walls`` (the IEZ beyond the
+ore body's walls), are made by the analysis (``pipeline.analysis``) and recorded with
+``add_failed_check``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from pipeline.model.fits.result import CONTAMINATION, outside_plausible
+from pipeline.model.fits.result import CONTAMINATION, FLOW_PARAMETERS, outside_plausible
 
-CHECKS = ("converged", "information", "moved", "bounds", "scatter")
+CHECKS = ("converged", "information", "moved", "bounds", "scatter", "identified")
+MODEL_CHECKS = ("residuals", "walls")  # judged by the analysis, on the pooled fits
+IDENTIFIED_REL_SE = 0.5
+#: The exponents alpha and alpha1 are judged by their own SE: 0 is a value they may take (a
+#: zone whose width does not grow with height), where a relative SE means nothing. On clean
+#: simulated data alpha1 = 0.05-0.6 came with SEs of 0.13-0.18 (relative SEs up to 3.8).
+EXPONENTS = ("alpha", "alpha1")
+IDENTIFIED_EXPONENT_SE = 0.5
+IDENTIFIED_SPAN = 10.0  # ratio of a 95 % interval's ends
+CONTAMINATION_SPAN = 0.2  # width of a contamination share's 95 % interval
 CONVERGED_DECREMENT = 1e-3  # [ln L]
 GRADIENT_TOL = 1e-3
 MOVED_TOL = 1e-4  # [ln of each parameter]
@@ -78,17 +94,78 @@ def scatter(sigma: float) -> str | None:
     return None
 
 
-def run_checks(*, grad, hess, estimate: dict, start: dict) -> dict[str, str]:
-    """{check name: reason} of the checks that failed, in CHECKS order."""
+def parameter_problem(name: str, value: float, se: float, low: float, high: float) -> str | None:
+    """Why one estimate is not identified (IDENTIFIED_REL_SE, IDENTIFIED_SPAN, or for a
+    contamination share CONTAMINATION_SPAN), e.g. "SE 2.0× its value"; None when it is."""
+    if not np.isfinite(value):
+        return None
+    if name in CONTAMINATION:
+        if not (np.isfinite(low) and np.isfinite(high)) or high - low > CONTAMINATION_SPAN:
+            return f"95 % interval {low:.3g}-{high:.3g}"
+        return None
+    if not (np.isfinite(se) and value > 0):
+        return "no standard error"
+    if name in EXPONENTS:
+        return f"SE {se:.3g} (above {IDENTIFIED_EXPONENT_SE:g})" if se > IDENTIFIED_EXPONENT_SE else None
+    if se / value > IDENTIFIED_REL_SE:
+        return f"SE {se / value:.1f}× its value"
+    if not (np.isfinite(high) and low > 0) or high / low > IDENTIFIED_SPAN:
+        return f"95 % interval spans a factor {high / low if low > 0 and np.isfinite(high) else np.inf:.3g}"
+    return None
+
+
+def unidentified(estimate: dict, se: dict, ci_low: dict, ci_high: dict) -> dict[str, str]:
+    """{parameter: why} of the flow parameters, sigma and contamination shares the data do
+    not determine."""
+    out = {}
+    for name in (*FLOW_PARAMETERS, "sigma", *CONTAMINATION):
+        if name in estimate:
+            why = parameter_problem(name, estimate[name], se.get(name, np.nan), ci_low.get(name, np.nan),
+                                    ci_high.get(name, np.nan))
+            if why:
+                out[name] = why
+    return out
+
+
+def identified(estimate: dict, se: dict, ci_low: dict, ci_high: dict) -> str | None:
+    """The ``identified`` check: e.g. "beta1 not identified: SE 2.0× its value"; None when
+    every parameter is determined."""
+    problems = unidentified(estimate, se, ci_low, ci_high)
+    return "; ".join(f"{k} not identified: {v}" for k, v in problems.items()) or None
+
+
+def run_checks(*, grad, hess, estimate: dict, start: dict, se: dict | None = None, ci_low: dict | None = None,
+               ci_high: dict | None = None) -> dict[str, str]:
+    """{check name: reason} of the checks that failed, in CHECKS order (``identified`` when
+    the uncertainties are given)."""
     reasons = dict(converged=converged(grad, hess), information=information(hess),
                    moved=moved(estimate, start), bounds=bounds(estimate),
-                   scatter=scatter(estimate.get("sigma", np.nan)))
+                   scatter=scatter(estimate.get("sigma", np.nan)),
+                   identified=None if se is None else identified(estimate, se, ci_low or {}, ci_high or {}))
     return {k: reasons[k] for k in CHECKS if reasons[k] is not None}
+
+
+def add_failed_check(result, name: str, reason: str, *, replace: bool = True) -> None:
+    """Record a failed check on a fit (in place): ``suspect``, the check named in
+    ``checks_failed`` and its reason in the message. A failed fit stays failed; a check
+    already recorded is replaced (``replace``) or given the further reason."""
+    if not result.usable:
+        return
+    parts = [p for p in result.message.split("; ") if p and not (replace and (
+        p.startswith(f"{name}: ") or (name in _SELF_NAMED and _SELF_NAMED[name](p))))]
+    result.checks_failed = tuple(c for c in result.checks_failed if c != name) + (name,)
+    result.status = "suspect"
+    result.message = "; ".join([*parts, reason if name in _SELF_NAMED else f"{name}: {reason}"])
+
+
+#: Checks whose reasons say what they are (no "name: " before them in a message), and how
+#: to tell their parts of a message.
+_SELF_NAMED = {"bounds": lambda part: part.startswith("at a bound"),
+               "identified": lambda part: " not identified: " in part}
 
 
 def status_of(failed_checks: dict[str, str]) -> tuple[str, str]:
     """(status, message): ``ok`` with no message, else ``suspect`` with the reasons."""
     if not failed_checks:
         return "ok", ""
-    return "suspect", "; ".join(f"{k}: {v}" if not v.startswith("at a bound") else v
-                                for k, v in failed_checks.items())
+    return "suspect", "; ".join(v if k in _SELF_NAMED else f"{k}: {v}" for k, v in failed_checks.items())

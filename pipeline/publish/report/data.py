@@ -79,6 +79,9 @@ class SchemeReport:
     validation: list[dict] = field(default_factory=list)  # scheme_validation rows (none before schema 0005)
     preferred_law: dict | None = None  # the preferred law when not two_zone: model, estimate {name: value}, unit
     design: list[dict] = field(default_factory=list)  # design_prediction rows (drawlab design; none before 0007)
+    walls_m: tuple[float | None, float | None] = (None, None)  # (footwall_x0, hanging_wall_x0) the tests record [m]
+    residual_check: str | None = None  # the check ``residuals``'s message when it failed
+    misfit_markers: int = 0  # suspect markers the check relabelled as the model's misfit
 
     @property
     def unit(self) -> str:
@@ -153,14 +156,19 @@ def _residuals(session, scheme_id: int, fit: dict) -> dict:
 
 
 def _preferred_laws(session) -> list[dict]:
-    """Per scheme whose preferred law is not two_zone: that law's estimates (table law_fit)."""
+    """Per scheme whose preferred law is not two_zone, or whose two_zone the data cannot tell
+    from another law: that law's estimates (table law_fit)."""
     import json
 
-    if "law_fit" not in inspect(session.connection()).get_table_names():
+    inspector = inspect(session.connection())
+    if "law_fit" not in inspector.get_table_names():
         return []
+    chosen = "lf.preferred = TRUE"
+    if "indistinct_from" in {c["name"] for c in inspector.get_columns("law_fit")}:
+        chosen = "(lf.preferred = TRUE OR lf.indistinct_from = 'two_zone')"
     got = _rows(session, "SELECT s.label AS scheme, lf.model AS model, lf.parameters AS parameters, "
                          "lf.length_unit AS length_unit FROM law_fit lf JOIN scheme s ON s.id = lf.scheme_id "
-                         "WHERE lf.preferred = TRUE AND lf.model <> 'two_zone'")
+                         f"WHERE {chosen} AND lf.model <> 'two_zone' ORDER BY lf.bic")
     return [dict(scheme=r["scheme"], model=r["model"], unit=r["length_unit"],
                  estimate={k: v["estimate"] for k, v in json.loads(r["parameters"]).items()}) for r in got]
 
@@ -184,6 +192,17 @@ def _optional_view(session, name: str, columns: tuple[str, ...], order: str, whe
     return _rows(session, f"SELECT {', '.join(columns)} FROM {name} WHERE {where} ORDER BY {order}{tail}")
 
 
+def _walls(session) -> dict[str, tuple[float | None, float | None]]:
+    """Per scheme label: (footwall_x0, hanging_wall_x0) [m], the mean of the tests that record
+    them (nothing before schema 0008)."""
+    if "footwall_x0_m" not in {c["name"] for c in inspect(session.connection()).get_columns("test")}:
+        return {}
+    rows = _rows(session, "SELECT s.label AS scheme, AVG(t.footwall_x0_m) AS footwall, "
+                          "AVG(t.hanging_wall_x0_m) AS hanging FROM test t JOIN scheme s ON s.id = t.scheme_id "
+                          "GROUP BY s.label")
+    return {r["scheme"]: (r["footwall"], r["hanging"]) for r in rows}
+
+
 def _scheme_reports(session) -> list[SchemeReport]:
     from pipeline.core.names import scheme_label
 
@@ -193,9 +212,15 @@ def _scheme_reports(session) -> list[SchemeReport]:
     agreement = _rows(session, "SELECT * FROM iez_agreement ORDER BY height_m")
     laws = _optional_view(session, "model_comparison", ("*",), "scheme, bic", limit=None) or []
     checks = _optional_view(session, "scheme_validation", ("*",), "scheme, model", limit=None) or []
-    preferred = {r["scheme"]: r for r in _preferred_laws(session)}
+    preferred = {}
+    for r in _preferred_laws(session):  # the lowest BIC first
+        preferred.setdefault(r["scheme"], r)
     design = _optional_view(session, "design_prediction", ("*",), "scheme, layout, parameter", limit=None) or []
     ids = {(r["dip_deg"], r["ore_width_m"]): r["id"] for r in _rows(session, "SELECT * FROM scheme")}
+    walls = _walls(session)
+    misfits = {r["scheme"]: r["n"] for r in _rows(
+        session, "SELECT scheme, COUNT(*) AS n FROM suspect_marker WHERE is_default = TRUE AND kind = 'misfit' "
+        "GROUP BY scheme")} if "suspect_marker" in inspect(session.connection()).get_view_names() else {}
     schemes = []
     for fit in fits:
         mine = [p for p in points if _same_scheme(p, fit)]
@@ -212,6 +237,8 @@ def _scheme_reports(session) -> list[SchemeReport]:
             preferred_law=preferred.get(fit.get("scheme")),
             design=[row for row in design if row["scheme"] == fit.get("scheme")],
         )
+        scheme.walls_m = walls.get(fit.get("scheme"), (None, None))
+        scheme.misfit_markers = misfits.get(fit.get("scheme"), 0)
         if scheme.usable:
             scheme.residuals = _quantile_residuals(session, fit["scheme"], fit["length_unit"])
         if scheme.usable and scheme.residuals is None and (fit["dip_deg"], fit["ore_width_m"]) in ids:

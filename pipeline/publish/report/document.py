@@ -109,6 +109,13 @@ def fmt(value, digits: int = 3) -> str:
     return str(value)
 
 
+def significant(value, figures: int = 4) -> str:
+    """A number to ``figures`` significant figures (never 0.000 for a small one)."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "–"
+    return f"{float(value):.{figures}g}"
+
+
 def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", text)
 
@@ -131,10 +138,10 @@ def _our_cells(s: SchemeReport, unit: str) -> list[Cell]:
     for name in TABLE1_PARAMETERS:
         low, high = ("_low", "_high") if name == "z_l" else ("_ci_low", "_ci_high")
         lo, hi = ours.get(name + low), ours.get(name + high)
-        sub = f"[{fmt(lo)}, {fmt(hi)}]" if lo is not None and hi is not None else ""
+        sub = f"[{significant(lo)}, {significant(hi)}]" if lo is not None and hi is not None else ""
         if name == "z_l":
             sub = sub or ("recorded" if ours.get("z_l_source") == "given" else "")
-        cells.append(Cell(fmt(ours.get(name)), sub))
+        cells.append(Cell(significant(ours.get(name)), sub))
     return cells
 
 
@@ -198,7 +205,7 @@ def law_sentence(rows: list[dict]) -> str:
     fits = [LawFit(model=r["model"], status=r["status"], message=r["message"] or "",
                    n_parameters=int(r["n_parameters"] or 0), loglik=num(r["loglik"]), aic=num(r["aic"]),
                    bic=num(r["bic"]), akaike_weight=num(r["akaike_weight"]) if r["akaike_weight"] is not None else 0.0,
-                   preferred=bool(r["preferred"])) for r in rows]
+                   preferred=bool(r["preferred"]), indistinct_from=r.get("indistinct_from")) for r in rows]
     return "Flow law: " + preference_sentence(fits) + "."
 
 
@@ -218,15 +225,19 @@ def validation_sentence(rows: list[dict]) -> str:
 
 def law_table(rows: list[dict]) -> Table:
     """Every flow law fitted to the scheme with the same likelihood (view model_comparison)."""
-    body = [[Cell(("★ " if r["preferred"] else "") + r["model"]), Cell(str(r["n_parameters"])),
+    body = [[Cell(("★ " if r["preferred"] else "≈ " if r.get("indistinct_from") else "") + r["model"]),
+             Cell(str(r["n_parameters"])),
              Cell(fmt(r["loglik"], 1)), Cell(fmt(r["aic"], 1)), Cell(fmt(r["bic"], 1)),
              Cell(fmt(r["delta_aic"], 1)), Cell(fmt(r["akaike_weight"], 3)),
              Cell(f"{fmt(r['lrt_p_value'], 3)} vs {r['lrt_against']}" if r["lrt_against"] else "–"),
              Cell(r["status"] if r["status"] != "failed" else f"failed: {r['message']}")] for r in rows]
     return Table(["law", "k", "ln L", "AIC", "BIC", "ΔAIC", "Akaike weight", "LRT p", "status"], body,
-                 "Every flow law fitted to the pooled markers with the default fit's likelihood; ★ the preferred "
-                 "law (smallest BIC); LRT p: likelihood-ratio test against the larger nested law (approximate "
-                 "for one_zone against two_zone, docs/laws.md).")
+                 "Every flow law fitted to the pooled markers with the default fit's likelihood, ranked by BIC; "
+                 "★ the preferred law (smallest BIC, its maximum sound); ≈ the two laws the data do not tell apart "
+                 "(AIC and BIC disagree, or their BICs lie within 6), when no law is preferred; LRT p: "
+                 "likelihood-ratio test against the larger nested law (for one_zone against two_zone only with "
+                 "z_L estimated, and approximate, docs/laws.md); status: the checks every fit passes "
+                 "(docs/theory.md).")
 
 
 def design_table(rows: list[dict]) -> Table:
@@ -267,6 +278,10 @@ def scheme_section(s: SchemeReport) -> SchemeSection:
         section.flow_law = (section.flow_law + " " if section.flow_law else "") + validation_sentence(s.validation)
     if s.design:
         section.design = design_table(s.design)
+    if s.misfit_markers:
+        notes.append(f"{s.misfit_markers} suspect markers lie in a cluster that the check residuals flagged: the "
+                     "two-zone model does not follow the flow there, so they are listed as misfit, not as record "
+                     "errors (docs/theory.md).")
     if not s.usable:
         notes.append("No usable fit: no figures for this scheme.")
         return section
@@ -274,18 +289,23 @@ def scheme_section(s: SchemeReport) -> SchemeSection:
     ore_width = s.ore_width_m / LENGTH_UNITS_M[unit]
     other = preferred_outlines(s.preferred_law, heights, unit) if s.preferred_law else None
     alternative = (s.preferred_law["model"], other) if other else None
+    walls = tuple(None if w is None else w / LENGTH_UNITS_M[unit] for w in s.walls_m)
+    known = any(w is not None for w in walls)
     png = fg.iez_figure(s.label, s.dip_deg, fit["z_l"], unit,
                         {h: s.experimental[h] for h in heights if h in s.experimental},
                         {h: dense_outline(s.theoretical[h], h, fit, s.dip_deg) for h in heights if h in s.theoretical},
-                        ore_width=ore_width, alternative=alternative)
+                        ore_width=ore_width, alternative=alternative, walls=walls if known else None)
     section.iez = Image(
         f"iez_{_slug(s.label)}.png",
         f"{s.label}: experimental IEZ boundary (dots, pooled repetitions) and theoretical outline of the fit "
         "(lines: the stored theoretical points at the marker levels, joined by the same model) for draw heights "
         f"{', '.join(f'{h:g}' for h in heights)} {unit}; z_L dashed, lower flow axis dotted, upper flow axis "
         f"dash-dotted; grey: the ore body's walls at dip {s.dip_deg:g}°, {ore_width:g} {unit} apart horizontally "
-        "(drawn centred on the upper flow axis, docs/theory.md)"
-        + (f"; dashed: the outline of {alternative[0]}, the flow law the markers prefer (model_comparison)."
+        + (" (where the tests record them: footwall_x0, hanging_wall_x0)" if known else
+           " (the tests do not say where the walls are: drawn by a convention, centred on the upper flow axis; "
+           "give footwall_x0 and hanging_wall_x0 in test.toml, docs/format.md)")
+        + (f"; dashed: the outline of {alternative[0]}, the flow law the markers prefer or cannot tell from "
+           "two_zone (model_comparison)."
            if alternative else "."), png, "square")
     if s.agreement:
         section.agreement = agreement_table(s.agreement, unit)
