@@ -4,6 +4,7 @@ from models.analysis import FitResult, IEZBoundaryPoint, IEZComparison, LawFitRo
 from models.base import NAMING_CONVENTION, Base
 from models.design import DesignPredictionRow
 from models.forecast import ForecastPoint, ForecastResult
+from models.stope import StopeCandidate, StopeLevelRow, StopeResult
 from models.tables import (
     ID_MAX_LENGTH,
     RUN_STATUSES,
@@ -44,6 +45,9 @@ __all__ = [
     "RefusedInput",
     "RunStep",
     "Scheme",
+    "StopeCandidate",
+    "StopeLevelRow",
+    "StopeResult",
     "SuspectMarker",
     "TEST_SUMMARY",
     "Test",

@@ -46,7 +46,7 @@ for command in (data.init, data.ingest, run.run, results.grid, results.query, re
                 results.schemes, results.report, bench.bench):
     app.command()(command)
 app.add_typer(server.server_app, name="server")
-for command in (run.serve, data.simulate, planning.design, planning.forecast):
+for command in (run.serve, data.simulate, planning.design, planning.forecast, planning.stope):
     app.command()(command)
 
 

@@ -1,4 +1,4 @@
-"""`drawlab forecast` and `drawlab design`: what the fitted model says about ore and experiments."""
+"""`drawlab forecast`, `drawlab stope` and `drawlab design`: what the fitted model says about ore and experiments."""
 
 from __future__ import annotations
 
@@ -54,3 +54,27 @@ def forecast(
 
     raise typer.Exit(forecast_command(scheme, geometry, db, out, draws=draws, samples=samples, seed=seed,
                                       echo=typer.echo))
+
+
+def stope(
+    scheme: Annotated[str, typer.Option("--scheme", help="Scheme label such as D55-W40.")],
+    layout: Annotated[Path, typer.Option("--layout", help="Stope layout TOML: ore body, sublevels, drifts (docs/stope.md).")],
+    search: Annotated[
+        bool, typer.Option("--search", help="Try the layout file's grid of intervals, offsets and cut-offs first.")
+    ] = False,
+    db: DbOption = None,
+    out: Annotated[Path, typer.Option("--out", help="The netCDF and figures go to OUT/stope/.")] = Path("out"),
+    samples: Annotated[int, typer.Option("--samples", help="Parameter samples for the 5/50/95 % bands (0: none).")] = 200,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the parameter samples.")] = 0,
+) -> None:
+    """Recovery, dilution and ore left per sublevel of a stope layout, from the scheme's default fit (docs/stope.md).
+
+    Lagrangian tracking of the ore body's material through the sublevels' draws, highest
+    first, each in its drawpoint's frame; with --search, the best layout of a grid within
+    the file's dilution limit. Views stope_level, stope_summary, stope_search; netCDF and
+    figures in OUT/stope/.
+    """
+    from pipeline.publish.stope import stope_command
+
+    raise typer.Exit(stope_command(scheme, layout, db, out, do_search=search, samples=samples, seed=seed,
+                                   echo=typer.echo))
