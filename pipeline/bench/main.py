@@ -27,6 +27,9 @@ ACCURACY_LIMITS = {key: TARGET_REL_ERROR for key in (("discharge", "closed_form"
 # forecast: |dR|, |dD| <= 0.005 against a 0.5 mm cell count; dilution entry within 0.5 %
 ACCURACY_LIMITS.update({("forecast", "fitted curve"): 0.005, ("forecast", "sampled curves' quadrature"): 0.005,
                         ("forecast", "dilution entry"): 0.005})
+# stope: one sublevel against the forecast, and a lattice twice as fine, within 0.005
+ACCURACY_LIMITS.update({("stope", "one sublevel against the forecast"): 0.005,
+                        ("stope", "cumulative recovery, lattice x2"): 0.005})
 # the reference of cases whose rows do not name one themselves
 DEFAULT_REFERENCE = {"fit": REF_TRUTH}
 
@@ -102,6 +105,9 @@ def report_targets(rows: list[dict]) -> bool:
         elif r["case"] == "forecast":
             from pipeline.bench.forecast import print_target
             print_target(r)
+        elif r["case"] == "stope":
+            from pipeline.bench.stope import print_target as print_stope_target
+            print_stope_target(r)
         elif r["case"] == "discharge":
             print(f"target {verdict}: closed form {r['target']}: min speedup {r['speedup_min']:.0f}x; max |d ln Q0| "
                   f"{r['max_rel_error']:.2e} against the {r['reference']} ({r['n_error_points']} points), "

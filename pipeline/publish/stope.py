@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 import matplotlib
+from matplotlib.lines import Line2D
 import numpy as np
 from sqlalchemy.orm import Session
 
@@ -64,13 +65,15 @@ def sections_figure(run: StopeRun, title: str) -> bytes:
             ax = fig.add_subplot(rows, cols, k + 1)
             ore = pts.ore[snap.index]
             inside = lay.is_ore(snap.x, snap.z)
+            below = pts.z0[snap.index] < lay.levels[k]  # slices of the sublevels still to come: in place
             w = ~ore & inside  # waste that entered the ore body's space
             o = ore & (snap.mass > 0)
-            ax.scatter(snap.x[o], snap.z[o], s=0.6, c=ORE, lw=0, rasterized=True, label="ore left")
-            ax.scatter(snap.x[w], snap.z[w], s=0.6, c=WASTE, lw=0, rasterized=True, label="waste in the ore body")
+            ax.scatter(snap.x[o & below], snap.z[o & below], s=0.6, c=ORE, alpha=0.25, lw=0, rasterized=True)
+            ax.scatter(snap.x[o & ~below], snap.z[o & ~below], s=0.6, c=ORE, lw=0, rasterized=True)
+            ax.scatter(snap.x[w], snap.z[w], s=0.6, c=WASTE, lw=0, rasterized=True)
             _walls(ax, lay, ylim[0], ylim[1])
             dp = lay.drawpoints
-            ax.plot(dp[:k + 1, 0], dp[:k + 1, 1], "v", color=AXIS, ms=5, label="drawpoints drawn")
+            ax.plot(dp[:k + 1, 0], dp[:k + 1, 1], "v", color=AXIS, ms=5)
             if k + 1 < n:
                 ax.plot(dp[k + 1:, 0], dp[k + 1:, 1], "v", color=AXIS, ms=5, mfc="none")
             ax.set_title(f"after sublevel {k + 1}: R {run.recovery_cum()[k]:.2f}, D {run.dilution_cum()[k]:.2f}",
@@ -82,7 +85,10 @@ def sections_figure(run: StopeRun, title: str) -> bytes:
             if k % cols == 0:
                 ax.set_ylabel(f"z [{lay.length_unit}]")
             if k == 0:
-                ax.legend(loc="upper left", markerscale=8, fontsize=7)
+                handles = [Line2D([], [], ls="", marker="s", color=c, alpha=a, label=t) for c, a, t in (
+                    (ORE, 1.0, "ore left"), (ORE, 0.25, "ore in place below"), (WASTE, 1.0, "waste in the ore body"))]
+                handles.append(Line2D([], [], ls="", marker="v", color=AXIS, label="drawpoints (open: to come)"))
+                ax.legend(handles=handles, loc="upper left", fontsize=7)
         fig.suptitle(title, fontsize=10.5, fontweight="bold")
         return png_bytes(fig)
 
