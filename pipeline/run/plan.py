@@ -154,7 +154,8 @@ def report_verify_key(session: Session | Reader, out: Path, database: str) -> st
     code = _files_digest(report_sources())
     tables = ["test", "scheme", "fit_result", "iez_boundary_point", "iez_comparison", "suspect_marker_row",
               "refused_input", "ingest_warning", "law_fit", "heldout_check", "marker_residual_row",
-              "forecast_result", "forecast_point", "design_prediction_row"]  # every table a report section reads
+              "forecast_result", "forecast_point", "design_prediction_row",
+              "stope_result", "stope_level_row"]  # every table a report section reads
     present = db.tables()
     parts = [code, _version_of("matplotlib"), _version_of("jinja2"), database]
     for table in tables:

@@ -110,6 +110,7 @@ class ReportData:
     suspects: list[dict] | None = None  # None: no suspect_marker view
     counts: dict[str, int] = field(default_factory=dict)  # all rows of a listed view, not just those shown
     forecasts: list[dict] | None = None  # forecast_summary rows, each with its "curve"; None: no such view
+    stopes: list[dict] | None = None  # stope_summary rows, each with its "levels" (stope_level); None: no such view
 
 
 def _rows(session, sql: str) -> list[dict]:
@@ -268,6 +269,7 @@ def load_report_data(session, database: str, grids_dir: Path | None = None) -> R
                                 "is_default = TRUE", counts),  # the default fit's suspects, as in Table 1
         counts=counts,
         forecasts=_forecasts(session),
+        stopes=_stopes(session),
     )
 
 
@@ -287,6 +289,22 @@ def _forecasts(session) -> list[dict] | None:
         mine = [p for p in points if p["scheme"] == row["scheme"] and p["geometry"] == row["geometry"]]
         row["curve"] = {c: np.array([np.nan if p[c] is None else p[c] for p in mine], dtype=float)
                         for c in FORECAST_CURVE_COLUMNS}
+    return rows
+
+
+STOPE_LEVEL_COLUMNS = ("sublevel", "drift_offset", "drawn", "reached_cutoff", "recovery", "dilution", "recovery_cum",
+                       "dilution_cum", "recovery_cum_p05", "recovery_cum_p95", "ore_left", "ore_left_footwall")
+
+
+def _stopes(session) -> list[dict] | None:
+    """Every stored stope (view stope_summary) with its sublevels (view stope_level)."""
+    rows = _optional_view(session, "stope_summary", ("*",), "layout, dip_deg DESC, ore_width_m DESC", limit=None)
+    if rows is None:
+        return None
+    levels = _rows(session, f"SELECT scheme, layout, {', '.join(STOPE_LEVEL_COLUMNS)} FROM stope_level "
+                            "ORDER BY scheme, layout, sublevel")
+    for row in rows:
+        row["levels"] = [lv for lv in levels if lv["scheme"] == row["scheme"] and lv["layout"] == row["layout"]]
     return rows
 
 

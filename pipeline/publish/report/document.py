@@ -90,6 +90,7 @@ class Document:
     provenance: list[Table]
     grid_files: list[str] = field(default_factory=list)
     forecasts: list["ForecastSection"] = field(default_factory=list)
+    stopes: list[Section] = field(default_factory=list)
 
     def images(self) -> list[Image]:
         found = [self.overview] + [i for s in self.schemes for i in (s.iez, s.residuals, s.repeatability)]
@@ -415,6 +416,7 @@ def build_document(data: ReportData) -> Document:
         cards=cards, overview=overview, table1=table, table1_note=note,
         schemes=[scheme_section(s) for s in schemes], lists=_list_sections(data), provenance=_provenance(data),
         grid_files=[p.name for p in data.grid_files], forecasts=forecast_sections(data.forecasts or []),
+        stopes=stope_sections(data.stopes or []),
     )
 
 
@@ -471,4 +473,33 @@ def forecast_sections(rows: list[dict]) -> list[ForecastSection]:
                       fg.forecast_figure(f"Recovery and dilution on geometry {geometry}",
                                          [(r["scheme"], r["curve"], k) for r, k in zip(mine, kg)]))
         sections.append(ForecastSection(f"Recovery and dilution forecast: geometry {geometry}", note, image, table))
+    return sections
+
+
+# --- stope designs (docs/stope.md) ------------------------------------------------------------
+
+
+def stope_sections(rows: list[dict]) -> list[Section]:
+    """One section per stored stope: its sublevels (view stope_level) and what the summary says."""
+    sections = []
+    for r in rows:
+        body = [[Cell(str(lv["sublevel"])), Cell(fmt(lv["drift_offset"])),
+                 Cell(fmt(lv["drawn"]) + ("" if lv["reached_cutoff"] else " (cap)")), Cell(fmt(lv["recovery"])),
+                 Cell(fmt(lv["dilution"])),
+                 Cell(fmt(lv["recovery_cum"]), sub="" if lv["recovery_cum_p05"] is None else
+                      f"{fmt(lv['recovery_cum_p05'])}–{fmt(lv['recovery_cum_p95'])}"),
+                 Cell(fmt(lv["dilution_cum"])), Cell(fmt(lv["ore_left"])), Cell(fmt(lv["ore_left_footwall"]))]
+                for lv in r["levels"]]
+        u = r["length_unit"]
+        table = Table(["sublevel", f"offset [{u}]", f"drawn Q [{u}²]", "R (slice)", "D", "R so far", "D so far",
+                       f"ore left [{u}²]", "of which footwall side"], body,
+                      "View stope_level; R (slice): ore drawn over the sublevel's own slice (above 1: it recovers "
+                      "ore left above); R so far with its 5–95 % band; areas per unit thickness.")
+        note = (f"Scheme {r['scheme']}, layout {r['layout']} ({u}, scale 1:{fmt(r['scale'])}"
+                + (", the search's best" if r["searched"] else "") + f"): {r['sublevels']} sublevels, "
+                f"H = {fmt(r['sublevel_interval'])} {u}, cut-off {fmt(r['cutoff'])}; recovery {fmt(r['recovery'])}, "
+                f"dilution {fmt(r['dilution'])}; status {r['status']}"
+                + (f": {r['message']}" if r["message"] else "") + ". An isolated-draw law applied sublevel by "
+                "sublevel, one drift per sublevel (docs/stope.md).")
+        sections.append(Section(f"Stope design: {r['scheme']} on layout {r['layout']}", table, "", note))
     return sections

@@ -83,6 +83,8 @@ def report_key(data: ReportData) -> str:
     )
     if any(s.design for s in data.schemes):  # drawlab design's rows (absent: the key of older reports)
         content["design"] = [s.design for s in data.schemes]
+    if data.stopes:  # drawlab stope's rows (absent: the key of older reports)
+        content["stopes"] = data.stopes
     return hashlib.sha256(json.dumps(content, default=str, sort_keys=True).encode()).hexdigest()
 
 
