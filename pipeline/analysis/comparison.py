@@ -27,8 +27,9 @@ from pipeline.model.fits.censored import DEFAULT_START
 from pipeline.model.fits.demarcation import LIKELIHOOD_METHODS
 from pipeline.model.fits.optimise import central_hessian, preconditioned_bfgs
 from pipeline.model.fits.result import CONTAMINATION, PLAUSIBLE, Z95
-from pipeline.model.fits.status import add_failed_check, parameter_problem, run_checks, status_of
 from pipeline.model.fits.robust import ETA_BOX, P_MAX, START_P
+from pipeline.model.fits.status import add_failed_check, run_checks, status_of
+from pipeline.model.identification import parameter_problem
 from pipeline.model.laws import LAW_NAMES, NESTED_IN, FlowLaw, make_law
 from pipeline.model.stats.censored import censored_normal_loglik
 from pipeline.model.stats.contaminated import contaminated_loglik

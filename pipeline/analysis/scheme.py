@@ -26,9 +26,9 @@ from pipeline.core.provenance import combined_sha256, scheme_inputs_sha256
 from pipeline.core.units import LENGTH_UNITS_M
 from pipeline.model.fits import DEFAULT_METHOD, METHODS, FitResult, MarkerObservations, fit_scheme
 from pipeline.model.fits.demarcation import LIKELIHOOD_METHODS
-from pipeline.model.laws import make_law
 from pipeline.model.fits.result import CONTAMINATION
 from pipeline.model.fits.status import add_failed_check
+from pipeline.model.laws import make_law
 from pipeline.model.stats.structure import ResidualCheck, check_fit_residuals, relabel_suspects
 from pipeline.model.theory import iez_outline, log_apex_discharge
 

@@ -89,7 +89,7 @@ def with_uncertainty(value, se) -> str:
 
 def unidentified_in_row(row: dict) -> set[str]:
     """The parameters of a fit row (scheme_fit) the data do not determine (``identified``)."""
-    from pipeline.model.fits.status import unidentified
+    from pipeline.model.identification import unidentified
 
     names = ("alpha", "beta", "alpha1", "beta1", "f", "sigma", "p_misread", "p_lost")
 

@@ -7,7 +7,8 @@ import math
 import pytest
 
 from pipeline.model.fits.result import FitResult
-from pipeline.model.fits.status import add_failed_check, identified, parameter_problem, status_of
+from pipeline.model.fits.status import add_failed_check, identified, status_of
+from pipeline.model.identification import parameter_problem
 
 
 @pytest.mark.parametrize("name, value, se, low, high, problem", [

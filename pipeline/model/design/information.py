@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr
 
-from pipeline.model.stats.censored import log_pdf, log_interval_probability
+from pipeline.model.stats.censored import log_interval_probability, log_pdf
 from pipeline.model.theory import TwoZoneParams
 from pipeline.model.theory.sensitivity import log_discharge_gradient
 

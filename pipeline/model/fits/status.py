@@ -8,11 +8,8 @@ information is positive definite. ``moved``: the estimates left the generic star
 ``bounds``: no estimate within WALL (in ln) of an edge of PLAUSIBLE (or at the top of the
 contamination range); a coordinate held there by the gradient is left out of ``converged``.
 ``scatter``: sigma lies in SCATTER_RANGE, the scatter of ln discharge a scaled draw model
-can give. ``identified``: every flow parameter and sigma is determined by the data: its
-relative standard error is at most IDENTIFIED_REL_SE and its 95 % interval spans at most a
-factor IDENTIFIED_SPAN (the exponents alpha and alpha1: their SE at most
-IDENTIFIED_EXPONENT_SE); a contamination share is judged by its interval instead (an
-estimate of 0 is fine): at most CONTAMINATION_SPAN wide. The checks of the model itself,
+can give. ``identified``: every flow parameter and sigma is determined by the data
+(``pipeline.model.identification``: the rule and its limits). The checks of the model itself,
 ``residuals`` (structure left in the quantile residuals) and ``walls`` (the IEZ beyond the
 ore body's walls), are made by the analysis (``pipeline.analysis``) and recorded with
 ``add_failed_check``.
@@ -22,18 +19,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.model.fits.result import CONTAMINATION, FLOW_PARAMETERS, outside_plausible
+from pipeline.model.fits.result import CONTAMINATION, outside_plausible
+from pipeline.model.identification import unidentified
 
 CHECKS = ("converged", "information", "moved", "bounds", "scatter", "identified")
 MODEL_CHECKS = ("residuals", "walls")  # judged by the analysis, on the pooled fits
-IDENTIFIED_REL_SE = 0.5
-#: The exponents alpha and alpha1 are judged by their own SE: 0 is a value they may take (a
-#: zone whose width does not grow with height), where a relative SE means nothing. On clean
-#: simulated data alpha1 = 0.05-0.6 came with SEs of 0.13-0.18 (relative SEs up to 3.8).
-EXPONENTS = ("alpha", "alpha1")
-IDENTIFIED_EXPONENT_SE = 0.5
-IDENTIFIED_SPAN = 10.0  # ratio of a 95 % interval's ends
-CONTAMINATION_SPAN = 0.2  # width of a contamination share's 95 % interval
+
 CONVERGED_DECREMENT = 1e-3  # [ln L]
 GRADIENT_TOL = 1e-3
 MOVED_TOL = 1e-4  # [ln of each parameter]
@@ -92,39 +83,6 @@ def scatter(sigma: float) -> str | None:
     if not (np.isfinite(sigma) and lo <= sigma <= hi):
         return f"sigma {sigma:.3g} outside {lo:g}..{hi:g}"
     return None
-
-
-def parameter_problem(name: str, value: float, se: float, low: float, high: float) -> str | None:
-    """Why one estimate is not identified (IDENTIFIED_REL_SE, IDENTIFIED_SPAN, or for a
-    contamination share CONTAMINATION_SPAN), e.g. "SE 2.0× its value"; None when it is."""
-    if not np.isfinite(value):
-        return None
-    if name in CONTAMINATION:
-        if not (np.isfinite(low) and np.isfinite(high)) or high - low > CONTAMINATION_SPAN:
-            return f"95 % interval {low:.3g}-{high:.3g}"
-        return None
-    if not (np.isfinite(se) and value > 0):
-        return "no standard error"
-    if name in EXPONENTS:
-        return f"SE {se:.3g} (above {IDENTIFIED_EXPONENT_SE:g})" if se > IDENTIFIED_EXPONENT_SE else None
-    if se / value > IDENTIFIED_REL_SE:
-        return f"SE {se / value:.1f}× its value"
-    if not (np.isfinite(high) and low > 0) or high / low > IDENTIFIED_SPAN:
-        return f"95 % interval spans a factor {high / low if low > 0 and np.isfinite(high) else np.inf:.3g}"
-    return None
-
-
-def unidentified(estimate: dict, se: dict, ci_low: dict, ci_high: dict) -> dict[str, str]:
-    """{parameter: why} of the flow parameters, sigma and contamination shares the data do
-    not determine."""
-    out = {}
-    for name in (*FLOW_PARAMETERS, "sigma", *CONTAMINATION):
-        if name in estimate:
-            why = parameter_problem(name, estimate[name], se.get(name, np.nan), ci_low.get(name, np.nan),
-                                    ci_high.get(name, np.nan))
-            if why:
-                out[name] = why
-    return out
 
 
 def identified(estimate: dict, se: dict, ci_low: dict, ci_high: dict) -> str | None:

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import log_ndtr, ndtri
 
-from pipeline.model.stats.censored import log_pdf, log_interval_probability
+from pipeline.model.stats.censored import log_interval_probability, log_pdf
 
 
 def _terms(mu, sigma, lo, hi, ln_total, drawn):

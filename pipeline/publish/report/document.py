@@ -113,7 +113,7 @@ def significant(value, figures: int = 4) -> str:
     """A number to ``figures`` significant figures (never 0.000 for a small one)."""
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "–"
-    return f"{float(value):.{figures}g}"
+    return f"{float(value):#.{figures}g}".rstrip(".")  # trailing zeros kept: 1.420, not 1.42
 
 
 def _slug(text: str) -> str:
