@@ -220,13 +220,38 @@ def _scheme_reports(session) -> list[SchemeReport]:
     return schemes
 
 
+def test_source(operator: str | None, notes: str | None) -> str:
+    """Whether a test was simulated, and by what, from its test.toml's operator and notes:
+    'DEM twin, LAMMPS 20250722' (``drawlab simulate --engine dem``), 'flow law simulation'
+    (``drawlab simulate``, the model engine), else 'lab'."""
+    import re
+
+    operator, notes = (operator or "").strip(), notes or ""
+    if operator.startswith("drawlab simulate --engine dem") or notes.startswith("DEM twin"):
+        version = re.search(r"LAMMPS (\d+)", notes)
+        return f"DEM twin, LAMMPS {version.group(1) if version else '?'}"
+    if operator.startswith("drawlab simulate"):
+        return "flow law simulation"
+    return "lab"
+
+
+def _with_sources(session, tests: list[dict]) -> list[dict]:
+    """The test_summary rows, each with its ``source`` (``test_source`` of table test)."""
+    sources = {r["test_id"]: test_source(r["operator"], r["notes"])
+               for r in _rows(session, "SELECT test_id, operator, notes FROM test")}
+    for row in tests:
+        row["source"] = sources.get(row["test_id"], "lab")
+    return tests
+
+
 def load_report_data(session, database: str, grids_dir: Path | None = None) -> ReportData:
     """Everything the report shows, read through ``session`` (never written to)."""
     counts: dict[str, int] = {}
     return ReportData(
         database=database,
         schemes=_scheme_reports(session),
-        tests=_rows(session, "SELECT * FROM test_summary ORDER BY dip_deg DESC, ore_width_m DESC, repetition"),
+        tests=_with_sources(session, _rows(session, "SELECT * FROM test_summary ORDER BY dip_deg DESC, ore_width_m DESC, "
+                                                    "repetition")),
         refused=_rows(session, "SELECT test_id, path, file, line, field, reason, MAX(refused_at) AS last_refused_at, "
                                "COUNT(*) AS times FROM refused_input GROUP BY test_id, path, file, line, field, "
                                f"reason ORDER BY MAX(refused_at) DESC LIMIT {LIST_LIMIT}"),

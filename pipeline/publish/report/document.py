@@ -316,7 +316,7 @@ def scheme_section(s: SchemeReport) -> SchemeSection:
     return section
 
 
-WRAPPED = {"path", "reason", "message", "content_sha256", "code_version", "file"}
+WRAPPED = {"path", "reason", "message", "content_sha256", "code_version", "file", "source"}
 
 
 def plain_table(rows: list[dict], columns: tuple[str, ...] | list[str], caption: str) -> Table:
@@ -367,9 +367,12 @@ def _list_sections(data: ReportData) -> list[Section]:
 def _provenance(data: ReportData) -> list[Table]:
     tables = [plain_table(data.code_versions, ["code_version", "fits", "first_fit", "last_fit"],
                           "Code that made the stored fits (fit_result.code_version) and when (UTC).")]
-    tables.append(plain_table(data.tests, ["test_id", "repetition", "n_markers", "n_drawn", "total_mass_kg",
-                                           "content_sha256", "ingested_at"],
-                              "Inputs: every stored test and the SHA-256 of its files as ingested (UTC times)."))
+    tables.append(plain_table(data.tests, ["test_id", "repetition", "source", "n_markers", "n_drawn",
+                                           "total_mass_kg", "content_sha256", "ingested_at"],
+                              "Inputs: every stored test, its source (from its operator and notes: a lab test, a "
+                              "simulation from drawlab's flow law by drawlab simulate, or the DEM twin by drawlab "
+                              "simulate --engine dem on LAMMPS, docs/dem.md) and the SHA-256 of its files as "
+                              "ingested (UTC times)."))
     return tables
 
 
