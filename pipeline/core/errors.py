@@ -24,6 +24,7 @@ EXTRA_OF_MODULE = {
     "dask": "dask",
     "psycopg": "postgres",
     "pyarrow": "parquet",
+    "lammps": "dem",
 }
 
 
