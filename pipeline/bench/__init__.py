@@ -63,6 +63,11 @@ REGISTRY = (
          ("method", "server", "schemes", "tests", "seconds", "compute_s", "overhead_s", "ingest_phase_s", "cpu_s",
           "peak_rss_mb", "figures_drawn", "steps_ran", "steps_failed"),
          "schemes", on_request=True, takes_sizes=True),  # minutes of `drawlab run`s: only when asked
+    Case("dem", "dem", "bench_dem",
+         ("method", "n_points", "seconds", "settle_s", "draw_s", "io_s", "other_s", "settle_share", "draw_share",
+          "io_share", "us_per_grain_step", "max_overlap_pct", "stop", "load", "repose_deg", "identical",
+          "fit_status"),
+         "grains", on_request=True),  # minutes of LAMMPS (the DEM twin): only when asked
 )
 CASES = tuple(c.name for c in REGISTRY)
 ON_REQUEST = tuple(c.name for c in REGISTRY if c.on_request)

@@ -37,6 +37,10 @@ def plot_case(case: str, rows: list[dict], out: Path) -> Path:
         from pipeline.bench.scale import plot_scale
 
         return plot_scale(rows, out)
+    if case == "dem":
+        from pipeline.bench.dem import plot_dem
+
+        return plot_dem(rows, out)
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -91,6 +95,10 @@ def report_targets(rows: list[dict]) -> bool:
         from pipeline.bench.scale import print_targets
 
         print_targets([r for r in rows if r["case"] == "scale"])
+    if any(r["case"] == "dem" for r in rows):
+        from pipeline.bench.dem import print_targets as print_dem_targets
+
+        print_dem_targets([r for r in rows if r["case"] == "dem"])
     for r in rows:
         if "target" not in r:
             continue

@@ -13,7 +13,8 @@ def bench(
     case: Annotated[
         Optional[list[str]],
         typer.Option("--case", help="Run only this case (repeatable): discharge, outline, fit, scaling, pipeline, forecast, design, "
-                     "and scale (only when asked: minutes of drawlab runs on 30 and 100 simulated schemes)."),
+                     "and, only when asked, scale (minutes of drawlab runs on 30 and 100 simulated schemes) and dem "
+                     "(the DEM twin on LAMMPS: wall time at 1,000/4,000/10,000 grains, ~25 min; --quick ~2 min)."),
     ] = None,
     json_path: Annotated[Optional[Path], typer.Option("--json", help="Write the rows as JSON here.")] = None,
     out: Annotated[Path, typer.Option("--out", help="Folder for the PNG plots.")] = Path("out/bench"),

@@ -653,9 +653,10 @@ def simulate_draw(s: DrawSettings, progress: Progress | None = None) -> DrawResu
 
 #: Solid area fraction of a settled, levelled bed of these discs (measured: 0.82-0.83).
 SETTLED_PACKING = 0.82
-#: The normal stiffness kn grows with the bed's depth above this fill height (kn = 5000 at
-#: most this deep), so that the deepest overlaps stay ~4-5 % d (at 90 d with kn = 5000: 6-8 %).
-KN_REFERENCE = (5000.0, 56.0)
+#: The normal stiffness kn grows with the bed's depth beyond this fill height (kn = 5000 up to
+#: 60 d deep, in proportion beyond), so that the largest overlaps stay ~5 % d (measured with
+#: kn = 5000: 4-5.5 % at 56 d, 6-8 % at 90 d).
+KN_REFERENCE = (5000.0, 60.0)
 
 
 def mean_grain_area(material: Material) -> float:
@@ -667,7 +668,7 @@ def mean_grain_area(material: Material) -> float:
 
 
 def stiffness_for_depth(height: float) -> float:
-    """kn [m_d g / d] for a bed ``height`` d deep: 5000 up to 56 d, in proportion beyond."""
+    """kn [m_d g / d] for a bed ``height`` d deep: 5000 up to 60 d, in proportion beyond (3 digits)."""
     kn, depth = KN_REFERENCE
     return float(f"{kn * max(1.0, height / depth):.3g}")
 
