@@ -63,7 +63,8 @@ def test_the_folders_are_valid_lab_tests_with_their_raw_result(batch):
         assert "heap test of the same grains" in meta["notes"] and "material.friction=0.5" in meta["notes"]
         assert 10 < meta["repose_angle_deg"] < meta["dip_deg"] == 55.0
         assert meta["drawpoint_width"] == 40.0 and meta["model_x_min"] < 0 < meta["model_x_max"]
-        assert meta["model_height"] > 50.0
+        assert meta["model_height"] > 50.0 and meta["footwall_x0"] == 20.0 and "hanging_wall_x0" not in meta
+        assert record.footwall_x0_m == pytest.approx(0.020) and record.hanging_wall_x0_m is None
         assert record.n_markers >= 15 and 0 < record.n_drawn < record.n_markers
         steps = [s for s in record.marker_steps if s is not None]
         assert min(steps) >= 1 and max(steps) <= record.n_steps
@@ -233,8 +234,9 @@ def test_wall_keys_and_a_hanging_wall():
                                               "fill_height": s.fill_height})
     m = dem_folders.LabMapping(length_unit="cm", grain_size=0.5, level_spacing=2.5, marker_spacing=1.5,
                                model_thickness=30.0, repose_angle_deg=23.0)
-    meta = dem_folders.test_meta(result, m, 1, wall_keys=True)
+    meta = dem_folders.test_meta(result, m, 1)
     assert meta["footwall_x0"] == 2.0 and meta["hanging_wall_x0"] == 2.0 - 6.0 == meta["model_x_min"]
     assert meta["ore_width"] == 6.0 and meta["test_id"] == "D55-W6-DEM-R1" and meta["length_unit"] == "cm"
-    assert "footwall_x0" not in dem_folders.test_meta(result, m, 1, wall_keys=False)
+    without = dem_folders.test_meta(fake_result(), m, 1)  # no hanging wall: the footwall only
+    assert without["footwall_x0"] == 2.0 and "hanging_wall_x0" not in without
     assert m.digits == 2

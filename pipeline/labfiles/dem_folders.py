@@ -48,15 +48,10 @@ from pipeline.core.errors import UserError
 from pipeline.core.names import scheme_label
 from pipeline.core.units import LENGTH_UNITS_M
 from pipeline.labfiles import dem
-from pipeline.labfiles.reader import TEST_KEYS
 from pipeline.labfiles.simulated import ExistingTestFolder
 
 OPERATOR = "drawlab simulate --engine dem"
 RAW_FILE = "dem_raw.nc"
-#: The wall keys of test.toml (the x of each wall line at the drawpoint's level); written
-#: while the reader knows them (``wall_keys`` of ``render`` says otherwise).
-WALL_KEYS = ("footwall_x0", "hanging_wall_x0")
-READER_HAS_WALL_KEYS = all(k in TEST_KEYS for k in WALL_KEYS)
 GRAVITY_M_S2 = 9.81  # to state exit times in seconds of the scaled model
 
 
@@ -137,7 +132,7 @@ def notes(result: dem.DrawResult, m: LabMapping) -> str:
             f"settings (lengths in d, times in sqrt(d/g)): {settings}")
 
 
-def test_meta(result: dem.DrawResult, m: LabMapping, repetition: int, wall_keys: bool = READER_HAS_WALL_KEYS) -> dict:
+def test_meta(result: dem.DrawResult, m: LabMapping, repetition: int) -> dict:
     s = result.settings
     w = _walls(s)
     H = float(s["fill_height"])
@@ -160,10 +155,9 @@ def test_meta(result: dem.DrawResult, m: LabMapping, repetition: int, wall_keys:
         "model_x_max": m.length(w["xf"] + H * w["cot"]),
         "model_height": m.length(H),
     }
-    if wall_keys:
-        meta["footwall_x0"] = m.length(w["xf"])
-        if w["hanging"] is not None:
-            meta["hanging_wall_x0"] = m.length(w["hanging"])
+    meta["footwall_x0"] = m.length(w["xf"])  # the x of each wall line at the drawpoint's level
+    if w["hanging"] is not None:
+        meta["hanging_wall_x0"] = m.length(w["hanging"])
     meta["operator"] = OPERATOR
     meta["notes"] = notes(result, m)
     return meta
@@ -251,10 +245,9 @@ def _toml_value(value) -> str:
     return repr(float(value))
 
 
-def render(result: dem.DrawResult, m: LabMapping, repetition: int, wall_keys: bool = READER_HAS_WALL_KEYS
-           ) -> dict[str, str]:
+def render(result: dem.DrawResult, m: LabMapping, repetition: int) -> dict[str, str]:
     """The three lab files of the test folder, as text."""
-    meta = test_meta(result, m, repetition, wall_keys)
+    meta = test_meta(result, m, repetition)
     step_of, step_area, step_count = draw_steps(result, m)
     if step_area.size == 0:
         raise ValueError("no grain was drawn: a test needs at least one draw step")
@@ -373,11 +366,10 @@ def _partial_name(final: Path, what: str) -> Path:
     return final.with_name(f".{final.name}.{what}-{os.getpid()}")
 
 
-def write_test(out: Path, result: dem.DrawResult, m: LabMapping, repetition: int, overwrite: bool = False,
-               wall_keys: bool = READER_HAS_WALL_KEYS) -> Path:
+def write_test(out: Path, result: dem.DrawResult, m: LabMapping, repetition: int, overwrite: bool = False) -> Path:
     """Write one test folder under ``out``: whole or not at all (a hidden temporary folder
     renamed into place). An existing folder is replaced only when ``overwrite``."""
-    files = render(result, m, repetition, wall_keys)
+    files = render(result, m, repetition)
     final = Path(out) / test_id(result.settings, m, repetition)
     if final.exists() and not overwrite:
         raise ExistingTestFolder(f"test folder {final} already exists; nothing was written for it "
@@ -420,7 +412,7 @@ def planned_folders(out: Path, base: dem.DrawSettings, m: LabMapping, repetition
 
 def simulate_dem_batch(out: Path, base: dem.DrawSettings, m: LabMapping, repetitions: int = 3, *,
                        heap: dem.HeapSettings | None = None, overwrite: bool = False, progress=None,
-                       on_written=None, wall_keys: bool = READER_HAS_WALL_KEYS) -> DemBatch:
+                       on_written=None) -> DemBatch:
     """Run the heap test (``heap`` given: its angle goes into every test.toml; else
     ``m.repose_angle_deg`` stands) and ``repetitions`` draws of ``base`` (seeds base.seed,
     base.seed + 1, ...), writing each test folder under ``out`` as soon as it is simulated.
@@ -454,7 +446,7 @@ def simulate_dem_batch(out: Path, base: dem.DrawSettings, m: LabMapping, repetit
         if result.exit_id.size == 0:
             raise UserError(f"{label}: no grain came out of the drawpoint ({result.stop_reason}); "
                                      "widen --drawpoint-width")
-        folders.append(write_test(out, result, m, r, overwrite=overwrite, wall_keys=wall_keys))
+        folders.append(write_test(out, result, m, r, overwrite=overwrite))
         results.append(result)
         if on_written:
             on_written(folders[-1], result)
