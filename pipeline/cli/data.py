@@ -350,5 +350,6 @@ def _simulate_dem(ctx: typer.Context, out: Optional[Path], *, repetitions: int, 
         raise typer.Exit(130) from None
     progress.close()
     source = "given" if repose_angle is not None else "heap test"
-    typer.echo(f"wrote {len(batch.folders)} DEM tests to {out}; angle of repose {batch.mapping.repose_angle_deg:.1f} "
-               f"deg ({source}); raw results in each folder's {folders.RAW_FILE}")
+    tests = f"{len(batch.folders)} DEM test{'s' if len(batch.folders) != 1 else ''}"
+    typer.echo(f"wrote {tests} to {out}; angle of repose {batch.mapping.repose_angle_deg:.1f} deg ({source}); "
+               f"raw results in each folder's {folders.RAW_FILE}")
