@@ -240,3 +240,12 @@ def test_wall_keys_and_a_hanging_wall():
     without = dem_folders.test_meta(fake_result(), m, 1)  # no hanging wall: the footwall only
     assert without["footwall_x0"] == 2.0 and "hanging_wall_x0" not in without
     assert m.digits == 2
+
+
+def test_the_report_names_each_tests_source():
+    from pipeline.publish.report.data import test_source
+
+    notes = "DEM twin: drawlab simulate --engine dem on LAMMPS 20250722 (GRANULAR), 2-D discs; ..."
+    assert test_source("drawlab simulate --engine dem", notes) == "DEM twin, LAMMPS 20250722"
+    assert test_source("drawlab simulate", "synthetic: sigma=0.12") == "flow law simulation"
+    assert test_source("A. Tester", None) == test_source(None, None) == "lab"
