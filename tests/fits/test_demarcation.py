@@ -104,3 +104,41 @@ def test_on_simulated_data_the_estimate_is_the_best_of_the_whole_profile():
     within = np.isfinite(obj) & (obj <= fit.objective + HALF_CHI2_95)
     assert fit.z_l_low <= z[within].min() and z[within].max() <= fit.z_l_high  # every such z_L inside
     assert abs(fit.z_l - spec.params.z_l) < 0.1
+
+
+def test_a_profile_still_falling_where_the_fits_stop_has_an_interval_open_to_that_level():
+    """The best level next to one without a fit (zone B runs out of markers there, as in a
+    granular twin's 55 deg tests): the profile's crossing is unknown, so the interval runs to
+    that level and says it is open, instead of ending at the best point."""
+    z = np.linspace(1.0, 3.0, 9)
+    obj = (z - 3.0) ** 2
+    obj[-2:] = np.inf  # no fit at 2.75 and 3.0
+    found = profile_set(z, obj)
+    assert found.high == pytest.approx(2.75) and found.open_high and not found.open_low
+    lower = profile_set(z[::-1], obj[::-1])  # order does not matter
+    assert lower.high == pytest.approx(2.75) and lower.open_high
+    closed = profile_set(z, (z - 2.0) ** 2)
+    assert not (closed.open_low or closed.open_high)
+
+
+class Failing(Profile):
+    """A Profile without a fit above ``top`` (a zone left with too few markers)."""
+
+    def __init__(self, shape, top):
+        super().__init__(shape)
+        self.top = top
+
+    def __call__(self, obs, z_l, start=None):
+        res = super().__call__(obs, z_l, start)
+        if z_l > self.top:
+            res.status, res.objective = "failed", math.nan
+        return res
+
+
+def test_a_profile_falling_to_where_the_fits_stop_is_followed_to_that_edge():
+    """The best z_L is the highest that can be fitted, within a 64th of a grid step, and
+    the interval is open above (the profile's crossing beyond it is unknown)."""
+    fit = Failing(lambda z: -10.0 * z, top=5.43)
+    best, *_ = estimate_z_l(_markers(LEVELS), fit)
+    assert 5.43 - 0.125 / 64 <= best.z_l <= 5.43
+    assert best.z_l_high >= 5.43 and "open above" in best.message

@@ -456,3 +456,22 @@ def test_scattered_record_errors_stay_record_errors():
                                  fit.estimate["p_lost"])
     np.testing.assert_allclose(inputs.detection_weight, expected)
     assert inputs.detection_weight[suspect].min() > 0
+
+
+def jittered(case, seed, share=0.08):
+    """The case with each height scattered about its row by up to ``share`` of the level
+    spacing, as a granular simulation's grains nearest the grid points are."""
+    rng = np.random.default_rng(seed)
+    return {**case, "z": case["z"] + rng.uniform(-share, share, case["z"].size) * DZ}
+
+
+def test_heights_scattered_about_their_rows_are_still_levels():
+    """A one-sided misfit is found on rows whose recorded heights scatter (a DEM twin's
+    markers): each scattered height as a level of its own would leave no level with markers
+    on both flanks, and the asymmetry test would not apply."""
+    for seed in range(5):
+        res = run(jittered(planted(seed, shift=1.0, flank=+1), seed), rng=seed)
+        assert res.asymmetry.verdict == FAIL and "Holm over 12 levels" in res.asymmetry.message, res.message
+        assert not res.passed
+    x, z, t = grid(n_levels=4, per_side=3)
+    assert grid_spacing(x, jittered({"z": z}, 0)["z"], t) == pytest.approx((DX, DZ), rel=0.1)

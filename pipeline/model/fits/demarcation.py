@@ -72,6 +72,8 @@ class ProfileSet:
     pieces: tuple[tuple[float, float], ...]  # (low, high) of each connected piece, in order
     low: float  # the hull
     high: float
+    open_low: bool = False  # the hull's end lies next to a level without a fit: the profile's
+    open_high: bool = False  # crossing is unknown there, and the end is that level (conservative)
 
     @property
     def multimodal(self) -> bool:
@@ -84,8 +86,9 @@ class ProfileSet:
 def profile_set(z, objective, minimum: float | None = None, threshold: float = HALF_CHI2_95) -> ProfileSet:
     """Where the profile ``objective`` (at sorted levels ``z``) lies within ``threshold`` of
     ``minimum`` (default: its own minimum), crossings interpolated linearly; a piece that
-    reaches an end of the evaluated range ends there. Non-finite values are above any
-    threshold."""
+    reaches an end of the evaluated range ends there. Non-finite values (levels without a
+    fit) are above any threshold; a piece whose neighbour has none reaches that neighbour,
+    since the profile may stay low up to it (``open_low``/``open_high`` say so for the hull)."""
     z, obj = np.asarray(z, float), np.asarray(objective, float)
     order = np.argsort(z)
     z, obj = z[order], obj[order]
@@ -95,7 +98,7 @@ def profile_set(z, objective, minimum: float | None = None, threshold: float = H
     m = float(np.min(obj[finite])) if minimum is None else float(minimum)
     d = np.where(finite, obj - m, np.inf)
     inside = d <= threshold
-    pieces = []
+    pieces, open_ends = [], []
     i = 0
     while i < z.size:
         if not inside[i]:
@@ -107,15 +110,16 @@ def profile_set(z, objective, minimum: float | None = None, threshold: float = H
         lo = z[i] if i == 0 else _crossing(z[i - 1], z[i], d[i - 1], d[i], threshold)
         hi = z[j] if j == z.size - 1 else _crossing(z[j + 1], z[j], d[j + 1], d[j], threshold)
         pieces.append((float(lo), float(hi)))
+        open_ends.append((i > 0 and not finite[i - 1], j < z.size - 1 and not finite[j + 1]))
         i = j + 1
-    return ProfileSet(tuple(pieces), pieces[0][0], pieces[-1][1])
+    return ProfileSet(tuple(pieces), pieces[0][0], pieces[-1][1], open_ends[0][0], open_ends[-1][1])
 
 
 def _crossing(z_out, z_in, d_out, d_in, threshold) -> float:
     """Where the line from (z_in, d_in <= threshold) to (z_out, d_out > threshold) crosses it;
-    at the inside point when the outside one is not finite."""
+    at the outside point when that one has no fit (nothing says the profile rises before it)."""
     if not np.isfinite(d_out):
-        return float(z_in)
+        return float(z_out)
     return float(z_in + (z_out - z_in) * (threshold - d_in) / (d_out - d_in))
 
 
@@ -216,9 +220,16 @@ def _estimate_on(obs: MarkerObservations, fit: Fitter, grid: np.ndarray, starts:
     if best.method in LIKELIHOOD_METHODS:
         found = profile_set(z_all, obj_all, best.objective)
         best.z_l_low, best.z_l_high = found.low, found.high
+        notes = []
         if found.multimodal:
-            note = (f"z_L profile multimodal: within chi2(1, 0.95)/2 of its best at {found.describe(obs.unit)} "
-                    f"(the interval is their hull)")
+            notes.append(f"z_L profile multimodal: within chi2(1, 0.95)/2 of its best at {found.describe(obs.unit)} "
+                         f"(the interval is their hull)")
+        for is_open, side, end in ((found.open_low, "below", found.low), (found.open_high, "above", found.high)):
+            if is_open:
+                notes.append(f"z_L interval open {side}: the profile is still near its best next to a level without a "
+                             f"fit ({end:.3g} {obs.unit}: too few markers in a zone, or no convergence), so the "
+                             "interval runs to it")
+        for note in notes:
             best.message = f"{best.message}; {note}" if best.message else note
         widen_for_z_l(best, results)
     return best, z_all, obj_all
@@ -324,6 +335,36 @@ def _refine(obs, fit, grid, results, attempt) -> None:
     step = (hi - lo) / 2
     if step > 0:
         minimize_scalar(objective, bounds=(lo, hi), method="bounded", options=dict(xatol=0.05 * step, maxiter=12))
+    _toward_failed_levels(grid, results, attempt)
+
+
+EDGE_STEPS = 6  # bisections towards a level without a fit: to 1/64 of a grid step
+
+
+def _toward_failed_levels(grid, results, attempt) -> None:
+    """When the best level's grid neighbour has no fit (a zone left with too few markers),
+    the profile may keep falling up to where the fits stop: bisect towards that neighbour
+    while the fits there exist and improve, so the estimate is the best z_L that can be
+    fitted, not the last grid point before the edge."""
+    levels = [float(v) for v in grid]
+    for direction in (+1, -1):
+        best = min((z for z, r in results.items() if r.usable), key=lambda z: results[z].objective)
+        beyond = [v for v in levels if (v - best) * direction > 1e-12]
+        if not beyond:
+            continue
+        edge = min(beyond, key=lambda v: abs(v - best))
+        if results[edge].usable:
+            continue
+        inside = best
+        for _ in range(EDGE_STEPS):
+            mid = 0.5 * (inside + edge)
+            res = attempt(mid, results[inside].estimate)
+            if not res.usable:
+                edge = mid
+            elif res.objective < results[inside].objective:
+                inside = mid
+            else:  # the profile rises again before the edge: the bounded search's optimum stands
+                break
 
 
 def _profile(results: dict[float, FitResult]) -> tuple[np.ndarray, np.ndarray]:

@@ -84,6 +84,7 @@ from scipy.spatial import cKDTree
 from scipy.special import ndtr
 from scipy.stats import mannwhitneyu, spearmanr
 
+from pipeline.model.levels import marker_levels
 from pipeline.model.theory import log_discharge
 
 RESIDUAL_LEVEL = 0.01  # family-wise false-alarm rate of the whole check, per scheme
@@ -267,11 +268,22 @@ def suspect_mask(test_index, marker_id, suspects, kinds=("misread", "lost")) -> 
     return np.array([(int(t), str(m)) in keys for t, m in zip(test_index, marker_id)], bool)
 
 
+def _on_levels(z) -> np.ndarray:
+    """Each height replaced by its level's (``levels.marker_levels``): heights that scatter
+    about a row, as a granular simulation's grains do, are one level; NaN stays NaN."""
+    z = np.asarray(z, float).copy()
+    finite = np.isfinite(z)
+    if finite.any():
+        levels, index = marker_levels(z[finite])
+        z[finite] = levels[index]
+    return z
+
+
 def grid_spacing(x, z, test_index) -> tuple[float, float]:
     """(row spacing, level spacing) [U]: the median gap between neighbouring markers of a
     level of one test, and between neighbouring levels. A missing one takes the other's
     value (one level: the row spacing), 1.0 when neither exists."""
-    x, z = np.asarray(x, float), np.round(np.asarray(z, float), 9)
+    x, z = np.asarray(x, float), _on_levels(z)
     t = np.asarray(test_index)
     dx = dz = math.nan
     if x.size > 1:
@@ -476,7 +488,7 @@ def check_residuals(x, z, test_index, residual, offset, informative, suspect, de
 
     Parameters
     ----------
-    x, z : marker position [U]; markers of one level share z.
+    x, z : marker position [U]; markers of one level share z, or scatter about it (``marker_levels``).
     test_index : the marker's test (repetition); the permutations are stratified by it.
     residual : randomized quantile residual, N(0, 1) under the model [-]; NaN: left out.
     offset : x - u(z), the offset from the flow axis [U] (``axis_offset``); < 0 is "left".
@@ -503,7 +515,7 @@ def check_residuals(x, z, test_index, residual, offset, informative, suspect, de
     threshold = level / N_FAMILIES
     spacing = grid_spacing(x, z, test_index) if spacing is None else spacing
     use = informative & ~np.isnan(r) & np.isfinite(z) & np.isfinite(offset)
-    level_z, level_id = np.unique(np.round(z, 9), return_inverse=True)
+    level_z, level_id = np.unique(_on_levels(z), return_inverse=True)  # NaN heights are not in ``use``
     asym, levels = _asymmetry(level_id, level_z, r, offset, use, AXIS_TOLERANCE * spacing[0], threshold, unit,
                               spacing[1])
     clus, clusters = _clustering(x, z, test_index, offset, suspect, weights, rng, n_permutations, threshold,
