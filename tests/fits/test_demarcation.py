@@ -142,3 +142,14 @@ def test_a_profile_falling_to_where_the_fits_stop_is_followed_to_that_edge():
     best, *_ = estimate_z_l(_markers(LEVELS), fit)
     assert 5.43 - 0.125 / 64 <= best.z_l <= 5.43
     assert best.z_l_high >= 5.43 and "open above" in best.message
+
+
+def test_a_level_without_a_fit_amid_fitted_ones_does_not_split_the_interval():
+    """A fit that failed inside a flat stretch says nothing about the profile there: the
+    interval is one piece, not two pieces around the failure (no false 'multimodal')."""
+    z = np.linspace(1.0, 3.0, 17)
+    obj = 0.1 * (z - 2.0) ** 2
+    obj[8] = np.inf  # 2.0: no fit
+    found = profile_set(z, obj)
+    assert not found.multimodal and not (found.open_low or found.open_high)
+    assert found.low == 1.0 and found.high == 3.0

@@ -84,21 +84,26 @@ class ProfileSet:
 
 
 def profile_set(z, objective, minimum: float | None = None, threshold: float = HALF_CHI2_95) -> ProfileSet:
-    """Where the profile ``objective`` (at sorted levels ``z``) lies within ``threshold`` of
+    """Where the profile ``objective`` (at levels ``z``) lies within ``threshold`` of
     ``minimum`` (default: its own minimum), crossings interpolated linearly; a piece that
-    reaches an end of the evaluated range ends there. Non-finite values (levels without a
-    fit) are above any threshold; a piece whose neighbour has none reaches that neighbour,
-    since the profile may stay low up to it (``open_low``/``open_high`` say so for the hull)."""
+    reaches an end of the evaluated range ends there.
+
+    Non-finite values are levels without a fit: they say nothing about the profile. Between
+    fitted levels they are passed over (the crossing is interpolated between the fitted
+    ones); beyond the last fitted level at either end, a piece that reaches it runs on to
+    the nearest level without a fit, since the profile may stay low up to there
+    (``open_low``/``open_high`` say so for the hull)."""
     z, obj = np.asarray(z, float), np.asarray(objective, float)
     order = np.argsort(z)
     z, obj = z[order], obj[order]
     finite = np.isfinite(obj)
     if not finite.any():
         return ProfileSet((), float("nan"), float("nan"))
-    m = float(np.min(obj[finite])) if minimum is None else float(minimum)
-    d = np.where(finite, obj - m, np.inf)
+    below, above = z[:np.argmax(finite)], z[z.size - np.argmax(finite[::-1]):]  # unfitted ends
+    z, obj = z[finite], obj[finite]
+    d = obj - (float(np.min(obj)) if minimum is None else float(minimum))
     inside = d <= threshold
-    pieces, open_ends = [], []
+    pieces = []
     i = 0
     while i < z.size:
         if not inside[i]:
@@ -110,16 +115,20 @@ def profile_set(z, objective, minimum: float | None = None, threshold: float = H
         lo = z[i] if i == 0 else _crossing(z[i - 1], z[i], d[i - 1], d[i], threshold)
         hi = z[j] if j == z.size - 1 else _crossing(z[j + 1], z[j], d[j + 1], d[j], threshold)
         pieces.append((float(lo), float(hi)))
-        open_ends.append((i > 0 and not finite[i - 1], j < z.size - 1 and not finite[j + 1]))
         i = j + 1
-    return ProfileSet(tuple(pieces), pieces[0][0], pieces[-1][1], open_ends[0][0], open_ends[-1][1])
+    if not pieces:
+        return ProfileSet((), float("nan"), float("nan"))
+    open_low = bool(inside[0] and below.size)
+    open_high = bool(inside[-1] and above.size)
+    if open_low:
+        pieces[0] = (float(below[-1]), pieces[0][1])
+    if open_high:
+        pieces[-1] = (pieces[-1][0], float(above[0]))
+    return ProfileSet(tuple(pieces), pieces[0][0], pieces[-1][1], open_low, open_high)
 
 
 def _crossing(z_out, z_in, d_out, d_in, threshold) -> float:
-    """Where the line from (z_in, d_in <= threshold) to (z_out, d_out > threshold) crosses it;
-    at the outside point when that one has no fit (nothing says the profile rises before it)."""
-    if not np.isfinite(d_out):
-        return float(z_out)
+    """Where the line from (z_in, d_in <= threshold) to (z_out, d_out > threshold) crosses it."""
     return float(z_in + (z_out - z_in) * (threshold - d_in) / (d_out - d_in))
 
 
