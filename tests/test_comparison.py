@@ -186,3 +186,40 @@ def test_every_law_shares_the_default_fits_contamination_terms():
     assert fits["one_zone"].preferred
     assert fits["one_zone"].estimate["p_misread"] > 0.005
     assert fits["one_zone"].estimate["alpha"] == pytest.approx(TRUTH["one_zone"][0], rel=0.05)
+
+
+# 26 markers of one simulated 55°/40 test: the ellipse law's BFGS stops on a precision loss
+# with the gradient still large (a real stop, not a constructed one)
+PRECISION_LOSS_MARKERS = [35, 37, 65, 106, 142, 145, 164, 216, 290, 319, 408, 419, 449, 488, 502, 547, 553, 566,
+                          608, 635, 648, 650, 654, 681, 688, 715]
+
+
+def test_an_optimiser_stop_is_said_in_the_users_words_not_scipys():
+    from pipeline.model.synthetic import Layout, simulated_observations, table1_schemes
+
+    obs = simulated_observations(table1_schemes()[0], Layout(), [1], unit="dm")
+    mask = np.zeros(obs.x.size, bool)
+    mask[PRECISION_LOSS_MARKERS] = True
+    lf = fit_law(make_law("ellipse"), obs.subset(mask))
+    assert lf.status == "failed" and lf.message.startswith("did not converge: ")
+    assert "Desired error" not in lf.message and "precision loss" not in lf.message
+    assert "largest gradient component" in lf.message  # what is left undone, in the checks' own terms
+
+
+@pytest.mark.parametrize("message, success, expected", [
+    ("Desired error not necessarily achieved due to precision loss.", True, ""),
+    ("Optimization terminated successfully.", True, ""),
+    ("Desired error not necessarily achieved due to precision loss.", False,
+     "the optimiser could gain nothing more within the likelihood's rounding"),
+    ("Maximum number of iterations has been exceeded.", False, "the optimiser ran out of iterations"),
+    ("NaN result encountered.", False, "the likelihood was not a number"),
+    ("The maximum number of function evaluations is exceeded.", False,
+     "the optimiser ran out of function evaluations"),
+    ("something new from a later SciPy", False, "the optimiser stopped early"),
+])
+def test_optimiser_messages_have_one_translation(message, success, expected):
+    from pipeline.model.fits.status import optimiser_stop
+
+    said = optimiser_stop(message, success)
+    assert said.startswith(expected) if expected else said == ""
+    assert message.rstrip(".") not in said

@@ -28,7 +28,7 @@ from pipeline.model.fits.demarcation import LIKELIHOOD_METHODS
 from pipeline.model.fits.optimise import central_hessian, preconditioned_bfgs
 from pipeline.model.fits.result import CONTAMINATION, PLAUSIBLE, Z95
 from pipeline.model.fits.robust import ETA_BOX, P_MAX, START_P
-from pipeline.model.fits.status import add_failed_check, run_checks, status_of
+from pipeline.model.fits.status import add_failed_check, optimiser_stop, run_checks, status_of
 from pipeline.model.identification import parameter_problem
 from pipeline.model.laws import LAW_NAMES, NESTED_IN, FlowLaw, make_law
 from pipeline.model.stats.censored import censored_normal_loglik
@@ -139,6 +139,16 @@ def _converged(sol) -> bool:
     return bool(sol.success) or bool(np.all(np.isfinite(sol.jac)) and np.max(np.abs(sol.jac)) < _GTOL)
 
 
+def _not_converged(sol) -> str:
+    """Why the best run is not an optimum, in the user's terms (no optimiser text)."""
+    if sol is None:
+        return "no start was representable"
+    jac = np.asarray(sol.jac, float)
+    gradient = (f" (largest gradient component {np.max(np.abs(jac)):.2g} >= {_GTOL:g})"
+                if jac.size and np.all(np.isfinite(jac)) else " (gradient not finite)")
+    return optimiser_stop(sol.message, False) + gradient
+
+
 def uses_contamination() -> bool:
     """Whether the default fit's likelihood has the contamination terms (the robust fit)."""
     return DEFAULT_METHOD == "robust"
@@ -186,8 +196,8 @@ def fit_law(law: FlowLaw, obs: MarkerObservations, contamination: bool | None = 
         if carried and n_run == 0 and _converged(sol):  # the earlier fit's optimum carried over
             break
     if best is None or not _converged(best):
-        message = "did not converge" + (f": {best.message}" if best is not None else ": no start was representable")
-        return LawFit(status="failed", message=message, seconds=time.perf_counter() - t0, **base)
+        return LawFit(status="failed", message=f"did not converge: {_not_converged(best)}",
+                      seconds=time.perf_counter() - t0, **base)
     u = best.x
     n_flow = len(law.parameters) + 1
     names = (*law.names, "sigma")

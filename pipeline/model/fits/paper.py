@@ -16,7 +16,7 @@ from scipy.optimize import least_squares
 
 from pipeline.model.fits.observations import MarkerObservations
 from pipeline.model.fits.result import FLOW_PARAMETERS, FitResult, correlation_r, failed, log_scale_intervals
-from pipeline.model.fits.status import run_checks, status_of
+from pipeline.model.fits.status import optimiser_stop, run_checks, status_of
 from pipeline.model.theory import TwoZoneParams, log_discharge
 from pipeline.model.theory.sensitivity import log_discharge_gradient
 
@@ -106,7 +106,8 @@ def fit_paper(obs: MarkerObservations, z_l: float, *, z_l_source: str = "given")
     se["sigma"] = sigma / np.sqrt(2.0 * max(1, resid.size - 5))
     lo["sigma"], hi["sigma"] = sigma - 1.96 * se["sigma"], sigma + 1.96 * se["sigma"]
     converged = sol_a.success and sol_b.success and all(np.isfinite(list(est.values())))
-    messages = [f"zone {z}: {s.message}" for z, s in (("A", sol_a), ("B", sol_b))]
+    messages = [f"zone {z}: {optimiser_stop(s.message, False)}" for z, s in (("A", sol_a), ("B", sol_b))
+                if not s.success] or ["an estimate is not finite"]
     if not converged:  # a failed fit carries no estimates (stored as NULL)
         res = failed("paper", "did not converge: " + "; ".join(messages), obs.unit, dip, **counts)
         res.z_l, res.z_l_source = z_l, z_l_source

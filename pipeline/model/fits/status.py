@@ -122,6 +122,29 @@ _SELF_NAMED = {"bounds": lambda part: part.startswith("at a bound"),
                "identified": lambda part: " not identified: " in part}
 
 
+#: What an optimiser's stop (SciPy's ``minimize`` and ``least_squares`` messages, matched in
+#: lower case) means for a fit that did not converge: the one translation, so that no raw
+#: optimiser text reaches a stored message.
+OPTIMISER_STOPS = (
+    ("precision loss", "the optimiser could gain nothing more within the likelihood's rounding, short of the "
+                       "optimum"),
+    ("maximum number of iterations", "the optimiser ran out of iterations before the optimum"),
+    ("nan result", "the likelihood was not a number where the optimiser stepped"),
+    ("maximum number of function evaluations", "the optimiser ran out of function evaluations before the optimum"),
+)
+UNKNOWN_STOP = "the optimiser stopped early, short of the optimum"
+
+
+def optimiser_stop(message: str, converged: bool) -> str:
+    """What an optimiser's stop ``message`` means for the user: nothing ('') when the fit's
+    own test says it converged (a precision-loss stop at a small gradient is the optimum
+    found to within the likelihood's precision), else what was left undone."""
+    if converged:
+        return ""
+    text = (message or "").lower()
+    return next((meaning for key, meaning in OPTIMISER_STOPS if key in text), UNKNOWN_STOP)
+
+
 def status_of(failed_checks: dict[str, str]) -> tuple[str, str]:
     """(status, message): ``ok`` with no message, else ``suspect`` with the reasons."""
     if not failed_checks:
