@@ -1,6 +1,6 @@
 """drawlab's database schema: tables (ORM) and views. Lengths in m, masses in kg."""
 
-from models.analysis import FitResult, IEZBoundaryPoint, IEZComparison, LawFitRow, SuspectMarker
+from models.analysis import AnalysedTest, FitResult, IEZBoundaryPoint, IEZComparison, LawFitRow, SuspectMarker
 from models.base import NAMING_CONVENTION, Base
 from models.design import DesignPredictionRow
 from models.forecast import ForecastPoint, ForecastResult
@@ -24,6 +24,7 @@ from models.validation import HeldoutCheck, MarkerResidual
 from models.views import MARKER_DISCHARGE, TEST_SUMMARY
 
 __all__ = [
+    "AnalysedTest",
     "Base",
     "FitResult",
     "HeldoutCheck",

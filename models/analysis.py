@@ -15,7 +15,7 @@ from sqlalchemy import Select, select
 from sqlalchemy.orm import Mapped, mapped_column
 
 from models.base import Base
-from models.tables import utc_now
+from models.tables import ID_MAX_LENGTH, utc_now
 
 # ok: every check passed; suspect: estimates exist but a check failed (failed_checks says
 # which); failed: no estimates. "boundary" is what fits before schema 0003 stored.
@@ -93,6 +93,24 @@ class FitResult(Base):
     inputs_sha256: Mapped[str] = mapped_column(String(64))  # the tests' contents and settings
     code_version: Mapped[str] = mapped_column(String(64))
     created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utc_now)
+
+
+class AnalysedTest(Base):
+    """A test, and its content, that a scheme's stored results were made from.
+
+    Written with the results (``pipeline.store.analysis``); the views ``scheme_fit`` and
+    ``scheme_fit_all`` call a scheme stale when its tests differ from these: a test added,
+    replaced or gone. ``test_id`` is the lab's id, with no foreign key, so that a test gone
+    from the database is still seen.
+    """
+
+    __tablename__ = "analysed_test"
+    __table_args__ = (UniqueConstraint("scheme_id", "test_id"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    scheme_id: Mapped[int] = mapped_column(ForeignKey("scheme.id", ondelete="CASCADE"), index=True)
+    test_id: Mapped[str] = mapped_column(String(ID_MAX_LENGTH))
+    content_sha256: Mapped[str] = mapped_column(String(64))
 
 
 def default_fit_of(scheme_id: int) -> Select:

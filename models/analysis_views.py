@@ -203,3 +203,25 @@ MODEL_COMPARISON_V2 = MODEL_COMPARISON_V1.replace(
     "    lf.preferred AS preferred,\n", "    lf.preferred AS preferred,\n    lf.indistinct_from AS indistinct_from,\n", 1)
 
 COMPARISON_VIEWS_V2 = (("model_comparison", MODEL_COMPARISON_V2),)
+
+
+# V4 (schema 0011): a fit is stale when its scheme's tests differ from those it was made from
+# (table ``analysed_test``): a test added, replaced (its content) or gone; ``test.stale``
+# (set when a test is replaced) still counts.
+STALE_V1 = "    EXISTS (SELECT 1 FROM test ts WHERE ts.scheme_id = fr.scheme_id AND ts.stale = TRUE) AS stale,\n"
+STALE_V2 = """    (EXISTS (SELECT 1 FROM test ts WHERE ts.scheme_id = fr.scheme_id AND (ts.stale = TRUE OR NOT EXISTS (
+        SELECT 1 FROM analysed_test a WHERE a.scheme_id = ts.scheme_id AND a.test_id = ts.test_id
+            AND a.content_sha256 = ts.content_sha256)))
+     OR EXISTS (SELECT 1 FROM analysed_test a WHERE a.scheme_id = fr.scheme_id AND NOT EXISTS (
+        SELECT 1 FROM test ts WHERE ts.scheme_id = a.scheme_id AND ts.test_id = a.test_id))) AS stale,
+"""
+assert STALE_V1 in _FIT_COLUMNS_V3
+_FIT_COLUMNS_V4 = _FIT_COLUMNS_V3.replace(STALE_V1, STALE_V2, 1)
+
+SCHEME_FIT_ALL_V4 = "CREATE VIEW scheme_fit_all AS\nSELECT" + _FIT_COLUMNS_V4 + "\n"
+
+SCHEME_FIT_V4 = ("CREATE VIEW scheme_fit AS\nSELECT" + _FIT_COLUMNS_V4
+                 + "\nWHERE fr.test_pk IS NULL AND fr.is_default = TRUE\n")
+
+FIT_VIEWS_V3 = (("scheme_fit_all", SCHEME_FIT_ALL_V3), ("scheme_fit", SCHEME_FIT_V3))
+FIT_VIEWS_V4 = (("scheme_fit_all", SCHEME_FIT_ALL_V4), ("scheme_fit", SCHEME_FIT_V4))

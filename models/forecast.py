@@ -35,6 +35,9 @@ class ForecastResult(Base):
     length_unit: Mapped[str] = mapped_column(String(8))  # the fit's unit
     status: Mapped[str] = mapped_column(String(16))  # ok | suspect (see message)
     message: Mapped[str] = mapped_column(Text)
+    # the geometry's plausibility warnings (pipeline.model.forecast.plausibility), "; "-joined;
+    # NULL: none. A forecast with warnings is suspect.
+    warnings: Mapped[str | None] = mapped_column(Text)
     ore_area: Mapped[float] = mapped_column(Float)  # length_unit**2
     kg_per_drawn: Mapped[float] = mapped_column(Float)  # kg per length_unit**2 drawn (density x thickness)
     draws: Mapped[int] = mapped_column(Integer)
@@ -125,3 +128,11 @@ JOIN scheme s ON s.id = fr.scheme_id
 """
 
 FORECAST_VIEWS_V1 = (("forecast_curve", FORECAST_CURVE_V1), ("forecast_summary", FORECAST_SUMMARY_V1))
+
+# V2 (schema 0011): the geometry's plausibility warnings (NULL: none), after the message.
+FORECAST_SUMMARY_V2 = FORECAST_SUMMARY_V1.replace(
+    "    fr.message AS message\n", "    fr.message AS message,\n    fr.warnings AS warnings\n", 1)
+assert FORECAST_SUMMARY_V2 != FORECAST_SUMMARY_V1
+
+SUMMARY_VIEWS_V1 = (("forecast_summary", FORECAST_SUMMARY_V1),)
+SUMMARY_VIEWS_V2 = (("forecast_summary", FORECAST_SUMMARY_V2),)

@@ -173,3 +173,31 @@ def test_clean_data_from_the_two_zone_law_pass_every_check(engine, batch):
         assert fit["status"] == "ok", (fit["scheme"], fit["message"])
         assert fit["beyond_wall_share"] is None  # the tests do not say where the walls are
     assert not rows(engine, "SELECT * FROM suspect_marker WHERE kind = 'misfit'")
+
+
+def test_a_scheme_whose_tests_differ_from_its_fits_is_stale(engine, batch, tmp_path):
+    """A test ingested into an analysed scheme (3 tests, the fit used 2) makes it stale, in
+    the views and in ``drawlab schemes``; so does a test gone; the next analysis settles it."""
+    from pipeline.publish.catalog import list_schemes
+
+    ingest_paths(engine, [batch], echo=quiet, echo_err=quiet)
+    analyse_database(engine, echo=quiet)
+    simulate_batch(tmp_path / "more", SCHEMES[:1], repetitions=3, seed=5)
+    ingest_paths(engine, [tmp_path / "more" / "D55-W40-R3"], echo=quiet, echo_err=quiet)
+
+    def stale():
+        with Session(engine) as session:
+            shown = {r["scheme"]: r["stale"] for r in list_schemes(session).as_dicts()}
+        views = {r["scheme"]: bool(r["stale"]) for r in rows(engine, "SELECT scheme, stale FROM scheme_fit")}
+        assert shown == views
+        return views
+
+    assert rows(engine, "SELECT n_tests FROM scheme_fit WHERE scheme = 'D55-W40'")[0]["n_tests"] == 2
+    assert stale() == {"D55-W40": True, "D45-W40": False}
+    assert all(r["stale"] for r in rows(engine, "SELECT stale FROM scheme_fit_all WHERE scheme = 'D55-W40'"))
+    assert {o.label: o.status for o in analyse_database(engine, echo=quiet)} == {"D55-W40": "ran",
+                                                                                 "D45-W40": "skipped"}
+    assert stale() == {"D55-W40": False, "D45-W40": False}
+    with engine.begin() as c:  # a test taken out of the database: the fit used it
+        c.execute(text("DELETE FROM test WHERE test_id = 'D55-W40-R3'"))
+    assert stale() == {"D55-W40": True, "D45-W40": False}

@@ -201,3 +201,33 @@ def test_0003_downgrade_keeps_suspect_fits_as_boundary(engine, tmp_path):
     with engine.connect() as connection:
         assert connection.scalar(text("SELECT scheme FROM scheme_fit")) == models.scheme_label(
             *connection.execute(text("SELECT dip_deg, ore_width_m FROM scheme")).one())
+
+
+def test_0011_takes_the_tests_with_fits_of_their_own_as_analysed(engine, tmp_path):
+    """Upgrading keeps a scheme whose every test has its own fit fresh, and calls one with a
+    test added after its analysis stale; down and up again with the rows."""
+    downgrade_to(engine, "0010")
+    write_batch(tmp_path / "batch", 3)  # two tests of one scheme, one of another
+    ingest_paths(engine, [tmp_path / "batch"], echo=quiet)
+    fit = ("INSERT INTO fit_result (scheme_id, test_pk, method, is_default, length_unit, status, message, n_tests, "
+           "n_markers, n_drawn, z_l_source, n_evaluations, seconds, inputs_sha256, code_version, created_at) "
+           "VALUES (:s, :t, 'robust', :d, 'dm', 'ok', '', 1, 12, 8, 'given', 1, 0.1, 'x', 'y', :at)")
+    with engine.begin() as connection:
+        tests = connection.execute(text("SELECT t.id, t.scheme_id, s.label FROM test t JOIN scheme s "
+                                        "ON s.id = t.scheme_id ORDER BY t.id")).all()
+        for pk, scheme_id, _ in tests[:1] + tests[2:]:  # the second test came after the analysis
+            for test_pk, default in ((None, True), (pk, False)):
+                connection.execute(text(fit), dict(s=scheme_id, t=test_pk, d=default, at="2026-01-01 00:00:00"))
+    upgrade_to_head(engine)
+    stale = "SELECT scheme, stale FROM scheme_fit ORDER BY scheme"
+    expected = sorted([(tests[0][2], True), (tests[2][2], False)])
+    with engine.connect() as connection:
+        assert sorted((s, bool(v)) for s, v in connection.execute(text(stale))) == expected
+        assert connection.execute(text("SELECT warnings FROM forecast_summary")).all() == []
+    downgrade_to(engine, "0010")
+    with engine.connect() as connection:
+        assert "warnings" not in connection.execute(text("SELECT * FROM forecast_summary WHERE 1 = 0")).keys()
+        assert connection.scalar(text("SELECT COUNT(*) FROM scheme_fit")) == 2
+    upgrade_to_head(engine)
+    with engine.connect() as connection:
+        assert sorted((s, bool(v)) for s, v in connection.execute(text(stale))) == expected

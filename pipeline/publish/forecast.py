@@ -12,7 +12,7 @@ from pipeline.core.errors import UserError
 from pipeline.core.names import parse_scheme_label
 from pipeline.model.forecast.defaults import default_geometry
 from pipeline.model.forecast.geometry import GeometryError, OreGeometry, load_geometry
-from pipeline.model.forecast.scheme import ForecastInputs, compute, not_finite, status_of
+from pipeline.model.forecast.scheme import ForecastInputs, compute, not_finite, status_of, warnings_of
 from pipeline.store.forecasts import (
     forecast_dataset,
     forecast_path,
@@ -66,7 +66,8 @@ def forecast_command(scheme: str, geometry: Path | None, db: str | None, out: Pa
                 return 1
             store_forecast(session, inputs, geom, fc, samples=samples, seed=seed)
             session.commit()
-            status, message = status_of(inputs, fc, samples)
+            warnings = warnings_of(inputs, geom, fc)
+            status, message = status_of(inputs, fc, samples, warnings)
         path = write_forecast_file(forecast_dataset(inputs, geom, fc), forecast_path(out, label, geom.name))
         dbmod.checkpoint(engine)
     finally:
@@ -79,6 +80,8 @@ def forecast_command(scheme: str, geometry: Path | None, db: str | None, out: Pa
         echo(f"stop (waste fraction {fc.cutoff:g}) at Q = {fc.stop_drawn:.4g} {u}2 "
              f"({fc.stop_drawn * inputs.kg_per_drawn:.4g} kg): recovery {fc.recovery_at_stop:.3f}, "
              f"dilution {fc.dilution_at_stop:.3f}")
+    for line in warnings:
+        echo(f"warning: {line}")
     echo(f"status {status}{': ' + message if message else ''}")
     echo(f"wrote {path}")
     return 0

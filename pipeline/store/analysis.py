@@ -22,7 +22,7 @@ from sqlalchemy.orm import Session
 
 from models import MARKER_DISCHARGE, DrawStep, Scheme, Test
 from models.analysis import FitResult as FitRow
-from models.analysis import IEZBoundaryPoint, IEZComparison, LawFitRow, SuspectMarker
+from models.analysis import AnalysedTest, IEZBoundaryPoint, IEZComparison, LawFitRow, SuspectMarker
 from models.design import DesignPredictionRow
 from models.validation import HeldoutCheck, MarkerResidual
 from pipeline.analysis.comparison import LawFit
@@ -147,8 +147,12 @@ def store_analysis(session: Session, data: SchemeData, result: SchemeAnalysis, u
         select(FitRow.id).where(FitRow.scheme_id == data.scheme_id))))
     # design predictions too: they were made from the old fit and tests (forecasts go with their fit row)
     for table in (FitRow, IEZBoundaryPoint, IEZComparison, LawFitRow, HeldoutCheck, MarkerResidual,
-                  DesignPredictionRow):
+                  DesignPredictionRow, AnalysedTest):
         session.execute(delete(table).where(table.scheme_id == data.scheme_id))
+    # the tests the results are made from: a scheme whose tests differ is stale (views scheme_fit*)
+    if data.tests:
+        session.execute(AnalysedTest.__table__.insert(), [dict(scheme_id=data.scheme_id, test_id=t.test_id,
+                                                               content_sha256=t.content_sha256) for t in data.tests])
     inputs = data.inputs_sha256(unit, laws)
     if result.laws:
         session.execute(LawFitRow.__table__.insert(), [_law_row(data, lf, unit, inputs) for lf in result.laws])

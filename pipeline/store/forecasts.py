@@ -28,7 +28,7 @@ import xarray as xr
 from sqlalchemy import delete, func, select
 from sqlalchemy.orm import Session
 
-from models import ForecastPoint, ForecastResult, Scheme, Test
+from models import ForecastPoint, ForecastResult, Marker, Scheme, Test
 from models.analysis import FitResult as FitRow
 from models.analysis import default_fit_of
 from pipeline.core.errors import UserError
@@ -36,7 +36,8 @@ from pipeline.core.units import LENGTH_UNITS_M
 from pipeline.model.fits.result import Z95
 from pipeline.model.forecast.curve import FLOW, Forecast
 from pipeline.model.forecast.geometry import OreGeometry
-from pipeline.model.forecast.scheme import CORRELATED_NOTE, COVARIANCE_NOTE, ForecastInputs, status_of
+from pipeline.model.forecast.plausibility import ModelExtent
+from pipeline.model.forecast.scheme import CORRELATED_NOTE, COVARIANCE_NOTE, ForecastInputs, status_of, warnings_of
 from pipeline.model.theory import TwoZoneParams
 from pipeline.store.netcdf import write_netcdf
 
@@ -99,6 +100,7 @@ def read_forecast_inputs(session: Session, label: str) -> ForecastInputs:
         select(func.avg(Test.bulk_density_kg_m3), func.avg(Test.model_thickness_m)).where(
             Test.scheme_id == scheme.id)).one()
     unit_m = LENGTH_UNITS_M[fit.length_unit]
+    extent = model_extent(session, scheme.id, fit.length_unit)
     params = TwoZoneParams(*(getattr(fit, k) for k in FLOW), z_l=fit.z_l, dip_deg=scheme.dip_deg)
     cov, note = log_covariance(fit), COVARIANCE_NOTE
     corr = fit_correlation(session, scheme.id, fit) if cov is not None else None
@@ -106,7 +108,20 @@ def read_forecast_inputs(session: Session, label: str) -> ForecastInputs:
         sd = np.sqrt(np.diag(cov))
         cov, note = corr * np.outer(sd, sd), CORRELATED_NOTE
     return ForecastInputs(scheme.id, label, scheme.dip_deg, scheme.ore_width_m, fit.id, fit.method, fit.status,
-                          fit.length_unit, params, cov, float(density) * float(thickness) * unit_m * unit_m, note)
+                          fit.length_unit, params, cov, float(density) * float(thickness) * unit_m * unit_m, note,
+                          extent)
+
+
+def model_extent(session: Session, scheme_id: int, unit: str) -> ModelExtent | None:
+    """The box of the scheme's markers (x from its least to its largest x0, z up to its highest
+    z0) in ``unit``: the lab model the fit describes; None without markers."""
+    x_min, x_max, z_max = session.execute(
+        select(func.min(Marker.x0_m), func.max(Marker.x0_m), func.max(Marker.z0_m))
+        .join(Test, Test.id == Marker.test_pk).where(Test.scheme_id == scheme_id)).one()
+    if x_min is None or not x_max > x_min or not z_max > 0:
+        return None
+    m = LENGTH_UNITS_M[unit]
+    return ModelExtent(x_min / m, x_max / m, z_max / m)
 
 
 def _num(v) -> float | None:
@@ -126,11 +141,13 @@ def store_forecast(session: Session, inputs: ForecastInputs, geometry: OreGeomet
     """Replace the scheme's forecast on ``geometry.name`` with ``fc``; the new row's id (no commit)."""
     session.execute(delete(ForecastResult).where(ForecastResult.scheme_id == inputs.scheme_id,
                                                  ForecastResult.geometry_name == geometry.name))
-    status, message = status_of(inputs, fc, samples)
+    warnings = warnings_of(inputs, geometry, fc)
+    status, message = status_of(inputs, fc, samples, warnings)
     grade_stop, metal_stop = _at_stop(fc)
     row = ForecastResult(
         scheme_id=inputs.scheme_id, fit_id=inputs.fit_id, geometry_name=geometry.name,
         geometry_sha256=geometry.sha256, length_unit=inputs.length_unit, status=status, message=message,
+        warnings="; ".join(warnings) or None,
         ore_area=fc.ore_area, kg_per_drawn=inputs.kg_per_drawn, draws=int(fc.drawn.size), samples=fc.n_samples,
         seed=seed, covariance=inputs.covariance_note if fc.n_samples else "none", cutoff=fc.cutoff,
         ore_grade=geometry.ore_grade, waste_grade=geometry.waste_grade,
@@ -199,6 +216,7 @@ def forecast_dataset(inputs: ForecastInputs, geometry: OreGeometry, fc: Forecast
         stop_drawn=float(fc.stop_drawn), recovery_at_stop=float(fc.recovery_at_stop),
         dilution_at_stop=float(fc.dilution_at_stop), forecast_format=FORECAST_FORMAT,
         covariance=inputs.covariance_note if fc.n_samples else "none",
+        warnings="; ".join(warnings_of(inputs, geometry, fc)),
         **{k: float(getattr(inputs.params, k)) for k in (*FLOW, "z_l")},
     )
     return xr.Dataset(data, coords=coords, attrs=attrs)

@@ -40,7 +40,7 @@ CURVE_COLUMNS = ["dip_deg", "ore_width_m", "scheme", "geometry", "geometry_sha25
                  "dilution_p05", "dilution_p95"]
 SUMMARY_COLUMNS = ["dip_deg", "ore_width_m", "scheme", "geometry", "geometry_sha256", "length_unit",
                    "dilution_entry_drawn", "stop_drawn", "recovery_at_stop", "dilution_at_stop",
-                   "drawn_grade_at_stop", "metal_recovery_at_stop", "status", "message"]
+                   "drawn_grade_at_stop", "metal_recovery_at_stop", "status", "message", "warnings"]
 
 
 def quiet(_):

@@ -2,7 +2,8 @@
 
 ``ForecastInputs`` holds a stored default fit as the forecast needs it (read by
 ``pipeline.store.forecasts``); ``compute`` runs ``pipeline.model.forecast.curve.forecast``
-on an ore geometry; ``status_of`` says how far to trust the result.
+on an ore geometry; ``warnings_of`` checks the geometry against the fit
+(``pipeline.model.forecast.plausibility``); ``status_of`` says how far to trust the result.
 """
 
 from __future__ import annotations
@@ -13,7 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.model.forecast.curve import Forecast, forecast
+from pipeline.model.forecast.defaults import default_geometry
 from pipeline.model.forecast.geometry import OreGeometry
+from pipeline.model.forecast.plausibility import ModelExtent, geometry_warnings
 from pipeline.model.theory import TwoZoneParams
 
 COVARIANCE_NOTE = ("diagonal on the log scale from the stored 95 % intervals (the fit's correlations are not "
@@ -40,6 +43,7 @@ class ForecastInputs:
     log_cov: np.ndarray | None  # 5 x 5 on ln(alpha, beta, alpha1, beta1, f); None: no usable SEs
     kg_per_drawn: float  # kg per length_unit**2 drawn: the tests' mean density x thickness
     covariance_note: str = COVARIANCE_NOTE
+    model_extent: ModelExtent | None = None  # the box of the scheme's markers [length_unit]; None: unknown
 
 
 def compute(inputs: ForecastInputs, geometry: OreGeometry, *, draws: int, samples: int, seed: int) -> Forecast:
@@ -49,8 +53,23 @@ def compute(inputs: ForecastInputs, geometry: OreGeometry, *, draws: int, sample
                     ore_grade=geometry.ore_grade, waste_grade=geometry.waste_grade)
 
 
-def status_of(inputs: ForecastInputs, fc: Forecast, samples: int) -> tuple[str, str]:
+def warnings_of(inputs: ForecastInputs, geometry: OreGeometry, fc: Forecast) -> list[str]:
+    """The geometry's plausibility warnings for this fit (docs/forecast.md, "Warnings").
+
+    The scheme's own default band has no area check: its numbers are drawlab's (the scheme's
+    width, the lab layout's height), not a file's whose unit may have slipped.
+    """
+    own_default = geometry.sha256 == default_geometry(inputs.dip_deg, inputs.ore_width_m).sha256
+    return geometry_warnings(fc, geometry.in_unit(inputs.length_unit), inputs.length_unit, geometry.length_unit,
+                             None if own_default else inputs.model_extent)
+
+
+def status_of(inputs: ForecastInputs, fc: Forecast, samples: int, warnings: list[str] | tuple = ()) -> tuple[str, str]:
+    """``ok`` or ``suspect`` (the fit is not ok, no bands, or the geometry raised ``warnings``) and the notes."""
     notes, status = [], "ok"
+    if warnings:
+        status = "suspect"
+        notes.append(f"{len(warnings)} geometry warning{'s' if len(warnings) > 1 else ''} (see warnings)")
     if inputs.fit_status != "ok":
         status = "suspect"
         notes.append(f"the default fit is {inputs.fit_status}")

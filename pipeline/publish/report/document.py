@@ -453,7 +453,8 @@ def forecast_sections(rows: list[dict]) -> list[ForecastSection]:
         before = [recovery_at(r["curve"], r["dilution_entry_drawn"]) for r in mine]
         body = [[Cell(r["scheme"]), Cell(r["status"], css="status"), Cell(fmt(r["dilution_entry_drawn"])),
                  Cell(fmt(k)), Cell(fmt(b)), Cell(fmt(r["stop_drawn"])), Cell(fmt(r["recovery_at_stop"])),
-                 Cell(fmt(r["dilution_at_stop"])), Cell(r["length_unit"]), Cell(r["message"], css="wrap")]
+                 Cell(fmt(r["dilution_at_stop"])), Cell(r["length_unit"]),
+                 Cell("; ".join(filter(None, (r.get("warnings"), r["message"]))), css="wrap")]
                 for r, k, b in zip(mine, kg, before)]
         table = Table(["scheme", "status", "dilution entry Q", "entry [kg]", "R at entry", "stop Q", "R at stop",
                        "D at stop", "unit", "message"], body,
