@@ -33,7 +33,7 @@ ID_MAX_LENGTH = 100
 RUN_STEP_STATUSES = ("ran", "skipped", "failed")
 RUN_STATUSES = ("running", "completed", "completed_with_failures", "interrupted")
 WARNING_KINDS = ("none_drawn", "all_drawn", "step_mass", "outside_model", "inconsistent_step",
-                 "duplicate_repetition", "scheme_joined")
+                 "duplicate_repetition", "scheme_joined", "unit_slip")
 
 
 def utc_now() -> dt.datetime:

@@ -412,3 +412,39 @@ def test_the_walls_of_a_test_are_stored_in_metres(engine, tmp_path):
     ingest_paths(engine, [folder], echo=lambda _m: None, echo_err=lambda _m: None)
     with engine.connect() as c:
         assert c.execute(text("SELECT footwall_x0_m, hanging_wall_x0_m FROM test")).one() == (0.02, -0.225)
+
+
+SAMPLE_DATA = Path(__file__).parents[1] / "sample_data"
+
+
+def sample_copy(target: Path, source: str, test_id: str, **toml_changes: str) -> Path:
+    """A copy of a sample test under ``test_id``, with test.toml lines ``key = value`` replaced."""
+    folder = shutil.copytree(SAMPLE_DATA / source, target / test_id)
+    toml = folder / "test.toml"
+    lines = toml.read_text().replace(f'test_id = "{source}"', f'test_id = "{test_id}"').splitlines()
+    toml.write_text("\n".join(next((f"{k} = {v}" for k, v in toml_changes.items() if line.startswith(f"{k} =")),
+                                   line) for line in lines) + "\n")
+    return folder
+
+
+def test_a_whole_test_in_the_wrong_unit_is_warned_against_the_stored_tests(engine, tmp_path):
+    """Grams declared on kilograms: 1/1000 of its scheme's other tests; centimetres declared on
+    millimetres: markers 10 times as high as the tests of its dip, in a scheme of its own."""
+    grams = sample_copy(tmp_path, "D55-W40-R3", "D55-W40-R3", mass_unit='"g"')
+    centimetres = sample_copy(tmp_path, "D55-W40-R3", "D55-W400-R1", length_unit='"cm"', repetition="1")
+    outcomes, out, err = ingest(engine, SAMPLE_DATA / "D55-W40-R1", SAMPLE_DATA / "D55-W40-R2", grams, centimetres)
+    assert [o.status for o in outcomes] == ["stored"] * 4 and not err
+    assert outcomes[2].warnings == (
+        "warning D55-W40-R3: test.toml, field mass_unit: total mass 0.158 kg is 1/1000 of its scheme's other "
+        "tests (158 kg): mass_unit 'g' where 'kg' was meant?",)
+    assert outcomes[3].warnings == (
+        "warning D55-W400-R1: test.toml, field length_unit: markers reach 6 m above the drawpoint, 10 times the "
+        "tests of dip 55 in scheme D55-W40 (0.6 m), and the test is alone in scheme D55-W400: length_unit 'cm' "
+        "where 'mm' was meant?",)
+    assert warning_rows(engine) == [("D55-W40-R3", "unit_slip", "test.toml", None, "mass_unit"),
+                                    ("D55-W400-R1", "unit_slip", "test.toml", None, "length_unit")]
+
+
+def test_the_sample_data_stored_together_raise_no_unit_slip(engine):
+    outcomes, out, _ = ingest(engine, SAMPLE_DATA)
+    assert len(outcomes) == 18 and not any(o.warnings for o in outcomes)

@@ -84,3 +84,24 @@ def test_kinds_are_the_schema_kinds():
     from models import WARNING_KINDS
 
     assert tuple(KINDS) == tuple(WARNING_KINDS)
+
+
+def test_unit_slips_compare_with_agreeing_stored_tests_only(tmp_path):
+    from pipeline.labfiles.plausibility import StoredScale, unit_slips
+
+    record = read_test_folder(write_test_folder(tmp_path, markers=PLAUSIBLE, draws=DRAWS))  # 12 kg, top 0.3 m
+    same = [StoredScale("A", "D55-W40", 12.1, 0.3), StoredScale("B", "D55-W40", 11.9, 0.3)]
+    assert unit_slips(record, "D55-W40", same) == []
+    assert unit_slips(record, "D55-W40", []) == []
+    # the stored tests disagree among themselves (one of them slipped): no reference to judge by
+    assert unit_slips(record, "D55-W40", [StoredScale("A", "D55-W40", 0.012, 0.3), *same]) == []
+    # ten times the scheme's mass: no mass unit makes a factor 10, so no unit is named
+    (warning,) = unit_slips(record, "D55-W40", [StoredScale("A", "D55-W40", 1.2, 0.3)])
+    assert warning.kind == "unit_slip" and warning.field == "mass_unit"
+    assert warning.message == ("total mass 12 kg is 10 times its scheme's other tests (1.2 kg): a unit slip or a "
+                               "typing error? (mass_unit is 'kg')")
+    # another scheme's tests are the reference only when the test's own scheme has none
+    (warning,) = unit_slips(record, "D55-W40", [StoredScale("C", "D55-W32", 12.0, 3.0)])
+    assert warning.message == ("markers reach 0.3 m above the drawpoint, 1/10 of the tests of dip 55 in scheme "
+                               "D55-W32 (3 m), and the test is alone in scheme D55-W40: length_unit 'mm' where 'cm' "
+                               "was meant?")

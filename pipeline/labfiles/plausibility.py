@@ -17,25 +17,36 @@ data raise none) are described in docs/format.md, "Plausibility warnings":
   B leaves first; A is flagged when the mass drawn when it left is below
   1/``INCONSISTENT_FACTOR`` of the mass drawn when B left (B never drawn: of the total).
 
+- ``unit_slip`` (``unit_slips``, against the stored tests that ``pipeline.store.ingest``
+  looks up): the test's total mass, or its highest marker, is near 10, 100 or 1000 times (or
+  as small a part of) that of its scheme's other tests (none: of the tests of its dip),
+  within a factor 10**``SLIP_TOLERANCE``, the stored tests agreeing within
+  ``CONSISTENT``; the unit that would explain it is named.
+
 The duplicate-repetition check needs the database and lives in ``pipeline.store.ingest``.
 Lengths in m, masses in kg.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.core.units import LENGTH_UNITS
-from pipeline.labfiles.reader import DRAWS_FILE, MARKERS_FILE, TestRecord
+from pipeline.core.units import LENGTH_UNITS, MASS_UNITS
+from pipeline.labfiles.reader import DRAWS_FILE, MARKERS_FILE, TEST_FILE, TestRecord
 
 KINDS = ("none_drawn", "all_drawn", "step_mass", "outside_model", "inconsistent_step", "duplicate_repetition",
-         "scheme_joined")
+         "scheme_joined", "unit_slip")
 STEP_MASS_FACTOR = 10.0
 RAY_ANGLE_DEG = 2.0
 RAY_NEAR_FRACTION = 0.7
 INCONSISTENT_FACTOR = 5.0
+SLIP_POWERS = (1, 2, 3)  # a unit slip multiplies by 10, 100 or 1000
+SLIP_TOLERANCE = 0.2  # [log10]: a ratio within a factor 1.6 of 10**k
+CONSISTENT = 3.0  # the stored tests compared must agree within this factor
 
 
 @dataclass(frozen=True)
@@ -151,6 +162,74 @@ def _inconsistent_steps(record: TestRecord) -> list[PlausibilityWarning]:
     return [PlausibilityWarning("inconsistent_step", reason, MARKERS_FILE, _line(record.marker_lines, first), "step")]
 
 
+@dataclass(frozen=True)
+class StoredScale:
+    """How large a stored test's numbers are, in SI: what a new test's are compared with."""
+
+    test_id: str
+    scheme: str  # its label
+    total_mass_kg: float
+    top_marker_m: float  # the highest marker's z0
+
+
+def unit_slips(record: TestRecord, scheme: str, stored: Sequence[StoredScale]) -> list[PlausibilityWarning]:
+    """``unit_slip`` warnings of ``record`` (of scheme ``scheme``) against ``stored``: the other
+    stored tests of its dip. Its scheme's own tests are the reference; without them, every
+    test of the dip. Names the slip, e.g. "mass_unit 'g' where 'kg' was meant?", taking the
+    stored tests to be right."""
+    own = [s for s in stored if s.scheme == scheme]
+    group = own or list(stored)
+    if not group:
+        return []
+    others = sorted({s.scheme for s in group})
+    where = ("its scheme's other tests" if own else
+             f"the tests of dip {record.dip_deg:g} in scheme{'s' if len(others) > 1 else ''} {', '.join(others)}")
+    found = []
+    total = float(record.cumulative_mass_kg[-1]) if record.cumulative_mass_kg.size else 0.0
+    mass = _slip(total, [s.total_mass_kg for s in group], MASS_UNITS, record.mass_unit)
+    if mass is not None:
+        k, unit, ref = mass
+        found.append(PlausibilityWarning("unit_slip", f"total mass {total:.3g} kg is {_times(k)} {where} "
+                                         f"({ref:.3g} kg): {_guess('mass_unit', record.mass_unit, unit)}",
+                                         TEST_FILE, None, "mass_unit"))
+    top = float(np.max(record.z0_m)) if record.z0_m.size else 0.0
+    length = _slip(top, [s.top_marker_m for s in group], LENGTH_UNITS, record.length_unit)
+    if length is not None:
+        k, unit, ref = length
+        alone = "" if own else f", and the test is alone in scheme {scheme}"
+        found.append(PlausibilityWarning("unit_slip", f"markers reach {top:.3g} m above the drawpoint, {_times(k)} "
+                                         f"{where} ({ref:.3g} m){alone}: "
+                                         f"{_guess('length_unit', record.length_unit, unit)}",
+                                         TEST_FILE, None, "length_unit"))
+    return found
+
+
+def _slip(value: float, stored: list[float], units: dict[str, float], declared: str) -> tuple[int, str | None, float] | None:
+    """(k, unit, reference) when ``value`` is near 10**k times the stored tests' median (k != 0),
+    with the unit whose reading of the file's numbers gives the reference (None: no unit does)."""
+    stored = [v for v in stored if v is not None and v > 0]
+    if not stored or not value > 0 or max(stored) > CONSISTENT * min(stored):
+        return None
+    ref = float(np.median(stored))
+    power = math.log10(value / ref)
+    k = round(power)
+    if abs(k) not in SLIP_POWERS or abs(power - k) > SLIP_TOLERANCE:
+        return None
+    # the numbers written are value x units[declared]; read in u they are value x units[declared] / units[u]
+    unit = next((u for u, per in units.items() if math.isclose(per, units[declared] * 10.0**k, rel_tol=1e-9)), None)
+    return k, unit, ref
+
+
+def _times(k: int) -> str:
+    return f"{10 ** k} times" if k > 0 else f"1/{10 ** -k} of"
+
+
+def _guess(field: str, declared: str, meant: str | None) -> str:
+    if meant is None:
+        return f"a unit slip or a typing error? ({field} is '{declared}')"
+    return f"{field} '{declared}' where '{meant}' was meant?"
+
+
 def _pairs_along_rays(angle: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
     """Index pairs (a, b), a != b, whose directions from the drawpoint differ by at most
     ``tolerance`` (radians); found in angle order, so the cost follows the pairs found."""
@@ -166,4 +245,5 @@ def _pairs_along_rays(angle: np.ndarray, tolerance: float) -> tuple[np.ndarray, 
     return order[a_sorted[keep]], order[b_sorted[keep]]
 
 
-__all__ = ["INCONSISTENT_FACTOR", "KINDS", "STEP_MASS_FACTOR", "PlausibilityWarning", "check_test"]
+__all__ = ["INCONSISTENT_FACTOR", "KINDS", "STEP_MASS_FACTOR", "PlausibilityWarning", "StoredScale", "check_test",
+           "unit_slips"]

@@ -19,13 +19,13 @@ from itertools import chain
 from pathlib import Path
 from typing import Literal, get_args
 
-from sqlalchemy import Engine, Table, bindparam, delete, insert, select, update
+from sqlalchemy import Engine, Table, bindparam, delete, func, insert, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from models import DrawStep, Marker, RefusedInput, Scheme, Test, TestWarning, scheme_label
 from models.tables import utc_now
-from pipeline.labfiles.plausibility import PlausibilityWarning, check_test
+from pipeline.labfiles.plausibility import PlausibilityWarning, StoredScale, check_test, unit_slips
 from pipeline.labfiles.reader import TEST_FILE, RecordError, TestRecord, find_test_folders, read_test_folder
 from pipeline.store.db import session_factory
 
@@ -185,7 +185,8 @@ def store_record(
         status = "replaced"
     _insert_markers(session, test_pk, record)
     _insert_draws(session, test_pk, record)
-    warnings = [*check_test(record), *joined, *_duplicate_repetition(session, record, scheme_id, test_pk)]
+    warnings = [*check_test(record), *joined, *_duplicate_repetition(session, record, scheme_id, test_pk),
+                *_unit_slips(session, record, scheme_id, test_pk)]
     if warnings:
         rows = [{"test_pk": test_pk, "kind": w.kind, "file": w.file, "line": w.line, "field": w.field,
                  "message": w.message} for w in warnings]
@@ -219,6 +220,24 @@ def _duplicate_repetition(
     return [PlausibilityWarning("duplicate_repetition", reason, TEST_FILE, None, "repetition")]
 
 
+
+
+_TOTAL_MASS = (select(func.max(DrawStep.__table__.c.cumulative_mass_kg))
+               .where(DrawStep.__table__.c.test_pk == _TESTS.c.id).scalar_subquery())
+_TOP_MARKER = select(func.max(Marker.__table__.c.z0_m)).where(Marker.__table__.c.test_pk == _TESTS.c.id).scalar_subquery()
+_SELECT_SCALES = (select(_TESTS.c.test_id, _SCHEMES.c.label, _TOTAL_MASS, _TOP_MARKER)
+                  .join(_SCHEMES, _SCHEMES.c.id == _TESTS.c.scheme_id).where(_TESTS.c.id != bindparam("test_pk")))
+
+
+def _unit_slips(session: Session, record: TestRecord, scheme_id: int, test_pk: int) -> list[PlausibilityWarning]:
+    """``unit_slip`` warnings against the stored tests: the scheme's own, or, when it has no
+    other, every test of its dip (a slipped length unit makes a scheme of its own)."""
+    scales = session.execute(_SELECT_SCALES.where(_TESTS.c.scheme_id == scheme_id), {"test_pk": test_pk}).all()
+    if not scales:
+        dip = session.execute(select(_SCHEMES.c.dip_deg).where(_SCHEMES.c.id == scheme_id)).scalar_one()
+        scales = session.execute(_SELECT_SCALES.where(_SCHEMES.c.dip_deg == dip), {"test_pk": test_pk}).all()
+    label = session.execute(select(_SCHEMES.c.label).where(_SCHEMES.c.id == scheme_id)).scalar_one()
+    return unit_slips(record, label, [StoredScale(*row) for row in scales])
 
 
 def mark_stale(session: Session, test_ids: Iterable[str]) -> None:
