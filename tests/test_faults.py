@@ -509,8 +509,16 @@ def copied_alone(db: Path, where: Path) -> Path:
     return Path(shutil.copy2(db, where / db.name))
 
 
+def rollback_mode_alone(db: Path) -> bool:
+    """The file is in rollback-journal mode (header bytes 18, 19 = 1; WAL: 2), nothing beside it:
+    it opens anywhere, read-only media included."""
+    side = [p for p in db.parent.iterdir() if p.name.startswith(db.name + "-")]
+    return db.read_bytes()[18:20] == b"\x01\x01" and not side
+
+
 def test_after_run_and_ingest_the_database_file_alone_holds_every_row(batch, work_dir, clean_run):
     db = clean_run  # a finished drawlab run's database
+    assert rollback_mode_alone(db)
     copy = copied_alone(db, work_dir / "mailed-run")
     rows = table_rows(copy)
     assert rows == table_rows(db)  # the copy has what the database has, side files or not
@@ -521,6 +529,7 @@ def test_after_run_and_ingest_the_database_file_alone_holds_every_row(batch, wor
     stored = subprocess.run([DRAWLAB, "ingest", str(one), "--db", f"sqlite:///{ingest_db}"], capture_output=True,
                             text=True, timeout=RUN_TIMEOUT_S)
     assert stored.returncode == 0, stored.stderr
+    assert rollback_mode_alone(ingest_db)
     rows = table_rows(copied_alone(ingest_db, work_dir / "mailed-ingest"))
     assert rows["test"] == 1 and rows["marker"] == expected_counts(batch)[one.name][0]
 

@@ -26,7 +26,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
-from urllib.parse import quote
 
 from pipeline.publish.tables import FORMATS, write_rows
 from pipeline.store.readonly import (
@@ -324,7 +323,7 @@ def run_sqlite_query(path: Path, sql: str, fmt: str = "table", out: TextIO | Non
     """``run_query`` for a SQLite file through sqlite3 alone (``mode=ro``, ``query_only``)."""
     import sqlite3
 
-    from pipeline.store.defaults import SQLITE_BUSY_TIMEOUT_S
+    from pipeline.store.defaults import SQLITE_BUSY_TIMEOUT_S, sqlite_read_uri
 
     out = sys.stdout if out is None else out
     if fmt not in FORMATS:
@@ -334,7 +333,7 @@ def run_sqlite_query(path: Path, sql: str, fmt: str = "table", out: TextIO | Non
     except RefusedSQL as exc:
         return _error(str(exc), EXIT_REFUSED)
     limit = timeout_s if timeout_s and timeout_s > 0 else None
-    uri = "file:" + quote(str(path.resolve())) + "?mode=ro"
+    uri = sqlite_read_uri(path)  # immutable on read-only media when the file is in WAL mode
     try:
         connection = sqlite3.connect(uri, uri=True, timeout=SQLITE_BUSY_TIMEOUT_S, isolation_level=None)
     except sqlite3.Error as exc:

@@ -58,6 +58,18 @@ def run_url(db: str | None) -> str:
     return absolute_url(dbmod.resolve_url(db))
 
 
+def _read_only_database(url: str) -> str | None:
+    """Why a run cannot write the SQLite file ``url`` names (None: it can, or not SQLite)."""
+    from pipeline.store.defaults import plain_sqlite_path, sqlite_unwritable
+
+    path = plain_sqlite_path(url)
+    why = None if path is None else sqlite_unwritable(path)
+    if why is None:
+        return None
+    return (f"database {path} cannot be written: {why}; copy it to writable storage or give another --db "
+            "(query, tests, schemes, report and export read it where it is)")
+
+
 def _unwritable(folder: Path) -> str | None:
     """Why files cannot be written under ``folder`` (None if they can); creates it if missing."""
     import os
@@ -118,6 +130,9 @@ def run_command(data: Path, db: str | None, out: Path, *, replace: bool, fit_uni
     if dask:
         from prefect_dask import DaskTaskRunner  # a missing extra is said before anything starts
     url = run_url(db)
+    if not show_plan and (problem := _read_only_database(url)):
+        _say(f"error: {problem}", err=True)
+        return Launched(2)
     if not data.is_dir():
         _say(f"error: data folder {data} does not exist (looked for {data.resolve()}; give one with --data)", err=True)
         return Launched(2)
@@ -196,7 +211,7 @@ def run_command(data: Path, db: str | None, out: Path, *, replace: bool, fit_uni
 def report_run(url: str, result: dict) -> int:
     """The run's summary and the fitted parameters on stdout; the exit code."""
     from pipeline.run.plan import scheme_fit_rows
-    from pipeline.store import db as dbmod
+    from pipeline.store.readonly import read_only_engine
 
     steps = result["steps"]
     if result.get("found_dead"):
@@ -204,7 +219,7 @@ def report_run(url: str, result: dict) -> int:
         _say(f"run{'s' if len(dead) > 1 else ''} {', '.join(map(str, dead))} had stopped without finishing "
                    "(process gone): recorded as interrupted")
     _say(run_summary(steps))
-    summary_engine = dbmod.make_engine(url)
+    summary_engine = read_only_engine(url)  # a writable engine would put the file back in WAL mode
     try:
         with summary_engine.connect() as connection:
             from sqlalchemy.orm import Session

@@ -3,8 +3,11 @@
 SQLite engines are set up for several processes writing one file: foreign keys on,
 WAL journal (synchronous=NORMAL), a 30 s busy timeout, and every transaction opened
 with ``BEGIN IMMEDIATE`` (so a read-then-write transaction never dies with "database
-is locked"). Storage functions take a ``Session`` and never commit; their caller owns
-the transaction.
+is locked"). A command that wrote ends with ``close_engine``: the log copied into the file
+and the file put back in rollback-journal mode, so the ``.db`` alone can be copied, mailed
+and read from read-only media (a WAL file there cannot be opened: SQLite would need to
+create ``-shm``/``-wal`` beside it). Storage functions take a ``Session`` and never commit;
+their caller owns the transaction.
 """
 
 from __future__ import annotations
@@ -145,6 +148,15 @@ def make_engine(url: str, **engine_kwargs) -> Engine:
             cursor.execute("PRAGMA synchronous = NORMAL")
         cursor.close()
 
+    if not read_only:
+        @event.listens_for(engine, "close")
+        def _rollback_journal_when_last(dbapi_connection, _connection_record) -> None:
+            # The last connection to the file, of any process, leaves it in rollback mode
+            # (see checkpoint); SQLite refuses at once while another connection has it open.
+            with contextlib.suppress(sqlite3.Error):
+                if not dbapi_connection.in_transaction:
+                    dbapi_connection.execute("PRAGMA journal_mode = DELETE")
+
     @event.listens_for(engine, "begin")
     def _begin_immediate(connection: Connection) -> None:
         reading = read_only or connection.get_execution_options().get(READING_OPTION)
@@ -167,11 +179,15 @@ _WRITABLE_SQLITE: weakref.WeakSet[Engine] = weakref.WeakSet()
 
 
 def checkpoint(engine: Engine) -> bool:
-    """Copy a SQLite database's WAL into its main file and empty the WAL.
+    """Copy a SQLite database's WAL into its main file, empty it, and leave the file in
+    rollback-journal mode (``journal_mode=DELETE``).
 
     Afterwards the ``.db`` file alone holds every committed row (it can be copied or
-    mailed). True when done; False when another process kept the WAL busy (that process
-    checkpoints when it closes) or for databases other than SQLite files.
+    mailed) and opens anywhere, on read-only media too, with no ``-wal``/``-shm`` beside it;
+    the next writer puts it in WAL mode again as it connects. True when done; False when
+    another process kept the WAL busy or still has the database open (SQLite then refuses
+    the switch: the file stays in WAL mode, and that process settles it when it closes),
+    or for databases other than SQLite files.
     """
     if engine.dialect.name != "sqlite" or engine not in _WRITABLE_SQLITE:
         return False
@@ -183,9 +199,13 @@ def checkpoint(engine: Engine) -> bool:
                                             isolation_level=None)) as connection:
         try:
             busy, _, _ = connection.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchone()
-        except sqlite3.OperationalError:  # locked past the timeout
+            if busy:
+                return False
+            # refused at once ("database is locked") while any other connection has it open
+            mode = connection.execute("PRAGMA journal_mode = DELETE").fetchone()[0]
+        except sqlite3.OperationalError:  # locked past the timeout, or open elsewhere
             return False
-    return busy == 0
+    return mode == "delete"
 
 
 def close_engine(engine: Engine) -> None:

@@ -4,6 +4,7 @@ builds on them."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from urllib.parse import quote, unquote
 
@@ -13,6 +14,9 @@ SQLITE_BUSY_TIMEOUT_S = 30.0
 SQLITE_SUFFIXES = (".db", ".sqlite", ".sqlite3", ".db3")  # a plain --db path with one is a SQLite file
 SQLITE_HEADER = b"SQLite format 3\x00"  # the first 16 bytes of every SQLite database file
 _SQLITE_PREFIX = "sqlite:///"
+#: Bytes 18 and 19 of a SQLite file's header, its file format versions: 1 for a rollback
+#: journal, 2 for a write-ahead log (https://www.sqlite.org/fileformat.html).
+JOURNAL_BYTE_OFFSET, ROLLBACK_FORMAT, WAL_FORMAT = 18, 1, 2
 
 
 def sqlite_file_url(path: Path) -> str:
@@ -32,3 +36,52 @@ def plain_sqlite_path(url: str) -> Path | None:
         return None
     path = Path(database)
     return path if sqlite_file_url(path) == url else None
+
+
+def sqlite_in_wal_mode(path: Path) -> bool:
+    """Whether the SQLite file at ``path`` is in write-ahead-log mode (its header says so)."""
+    try:
+        with open(path, "rb") as file:
+            file.seek(JOURNAL_BYTE_OFFSET)
+            return file.read(1) == bytes([WAL_FORMAT])
+    except OSError:
+        return False
+
+
+def sqlite_unwritable(path: Path) -> str | None:
+    """Why this process cannot write the SQLite file at ``path`` (None: it can, or it does not
+    exist yet): the file itself is read-only, or its folder is (SQLite writes its journal,
+    or its log, beside the file). A read-only mount, an immutable file or folder, or missing
+    permissions alike."""
+    path = Path(path)
+    if path.exists() and not os.access(path, os.W_OK):
+        return "the file is read-only"
+    if path.exists() and not os.access(path.parent, os.W_OK):
+        return f"its folder {path.parent} is read-only (SQLite writes its journal beside the file)"
+    return None
+
+
+def sqlite_read_options(path: Path, *, untouched: bool = False) -> dict[str, str]:
+    """The URI options that open the SQLite file at ``path`` read-only: ``mode=ro``.
+
+    With ``immutable=1`` besides when no write-ahead log lies beside the file and either
+    ``untouched`` (not a byte written beside it) or the file is in WAL mode on storage this
+    process cannot write (a read-only mount, CD, shared folder): a WAL reader must otherwise
+    create ``-shm``/``-wal`` files, which there fails as "unable to open database file"
+    (https://www.sqlite.org/wal.html, read-only databases). Nothing writes such a file
+    (a writer would need the same folder), so reading it as immutable is safe. A file in
+    rollback mode, as every writing drawlab command leaves it, needs neither: ``mode=ro``
+    reads it anywhere and creates nothing beside it.
+    """
+    path = Path(path)
+    options = {"mode": "ro"}
+    if not Path(f"{path}-wal").exists() and (
+            untouched or (sqlite_in_wal_mode(path) and sqlite_unwritable(path) is not None)):
+        options["immutable"] = "1"
+    return options
+
+
+def sqlite_read_uri(path: Path, *, untouched: bool = False) -> str:
+    """The ``file:`` URI for sqlite3 (``uri=True``) with ``sqlite_read_options``."""
+    options = sqlite_read_options(path, untouched=untouched)
+    return "file:" + quote(str(Path(path).resolve())) + "?" + "&".join(f"{k}={v}" for k, v in options.items())

@@ -11,10 +11,14 @@ flows' own sessions). The SQL is plain text with ``:name`` parameters, which bot
 understand; rows come back as tuples. Nothing here writes, commits or decides a
 transaction beyond its own read (rolled back).
 
-SQLite note: a database in WAL mode needs its ``-wal``/``-shm`` side files to be read, so
-a reader may create them (empty) when they are missing; the database file itself is never
-written. ``untouched`` readers open a file with no log beside it ``immutable``, so SQLite
-creates nothing beside it either.
+SQLite note: every writing command leaves the file in rollback-journal mode
+(``pipeline.store.db.checkpoint``), which a ``mode=ro`` reader reads anywhere, read-only
+media included, creating nothing beside it. A file still in WAL mode (a run that could not
+switch it back, an older copy) needs its ``-wal``/``-shm`` side files to be read: a reader
+creates them where it may, and opens the file ``immutable`` where it may not (a read-only
+folder or file, no log beside it: ``pipeline.store.defaults.sqlite_read_options``).
+``untouched`` readers open a file with no log beside it ``immutable`` in any case, so SQLite
+creates nothing beside it either. The database file itself is never written.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 from urllib.parse import quote, unquote
 
-from pipeline.store.defaults import SQLITE_BUSY_TIMEOUT_S, plain_sqlite_path
+from pipeline.store.defaults import SQLITE_BUSY_TIMEOUT_S, plain_sqlite_path, sqlite_read_options, sqlite_read_uri
 
 if TYPE_CHECKING:  # SQLAlchemy loads only off the sqlite3 route (0.4 s of imports)
     from sqlalchemy import Engine
@@ -68,7 +72,7 @@ def read_only_engine(url: str) -> Engine:
         raise FileNotFoundError(f"no database file {path} (run `drawlab run` or give --db)")
     # make_url decodes the database part once and SQLite decodes the URI again: quote twice
     ro_url = URL.create("sqlite", database="file:" + quote(str(path.resolve())),
-                        query={"mode": "ro", "uri": "true"})
+                        query={**sqlite_read_options(path), "uri": "true"})
     engine = make_engine(ro_url.render_as_string(hide_password=False))
 
     @event.listens_for(engine, "connect")
@@ -184,16 +188,15 @@ class SqliteReader:
 
     ``untouched``: when no write-ahead log lies beside the file, it is opened ``immutable``,
     so SQLite creates no ``-wal``/``-shm`` files either (with a log beside it: read-only as
-    usual, which needs the log). Raises FileNotFoundError when there is no such file (and
-    creates none).
+    usual, which needs the log); otherwise as ``sqlite_read_options`` says. Raises
+    FileNotFoundError when there is no such file (and creates none).
     """
 
     def __init__(self, path: Path, *, untouched: bool = False) -> None:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"no database file {path}")
-        immutable = untouched and not Path(f"{path}-wal").exists()
-        uri = "file:" + quote(str(path.resolve())) + "?mode=ro" + ("&immutable=1" if immutable else "")
+        uri = sqlite_read_uri(path, untouched=untouched)
         self._connection = sqlite3.connect(uri, uri=True, timeout=SQLITE_BUSY_TIMEOUT_S, isolation_level=None)
         self._connection.execute("PRAGMA query_only = ON")
         self._connection.execute("BEGIN")
@@ -253,7 +256,7 @@ def _untouched_engine(db_url: str):
     if path is None or not path.is_file() or Path(f"{path}-wal").exists():
         return read_only_engine(db_url)
     url = URL.create("sqlite", database="file:" + quote(str(path.resolve())),
-                     query={"mode": "ro", "immutable": "1", "uri": "true"})
+                     query={**sqlite_read_options(path, untouched=True), "uri": "true"})
     return make_engine(url.render_as_string(hide_password=False))
 
 
