@@ -132,6 +132,28 @@ def test_run_command_against_the_api_ingests_fits_and_summarises(batch, tmp_path
     assert missing.returncode == 2 and "does not exist" in missing.stderr
 
 
+def test_a_forced_run_says_which_results_of_the_old_fit_it_removed_and_removes_their_files(batch, tmp_path):
+    from prefect.settings import PREFECT_API_URL
+
+    env = {**os.environ, "PREFECT_API_URL": PREFECT_API_URL.value()}
+    db, out = str(tmp_path / "lab.db"), tmp_path / "out"
+    cmd = [DRAWLAB, "run", "--data", str(batch), "--db", db, "--out", str(out)]
+    assert subprocess.run(cmd, capture_output=True, text=True, env=env).returncode == 0
+    made = subprocess.run([DRAWLAB, "forecast", "--scheme", "D55-W32", "--db", db, "--out", str(out), "--draws", "30",
+                           "--samples", "0"], capture_output=True, text=True, env=env)
+    assert made.returncode == 0, made.stderr
+    nc = out / "forecast" / "drawlab_forecast_D55-W32_default.nc"
+    assert nc.exists()
+    forced = subprocess.run([*cmd, "--force"], capture_output=True, text=True, env=env)
+    assert forced.returncode == 0, forced.stderr
+    notes = [line.strip() for line in forced.stdout.splitlines() if line.strip().startswith("note: ")]
+    assert notes == [f"note: D55-W32: refitted (--force), so what its old fit made is removed: forecast default and "
+                     f"1 file ({nc}); drawlab forecast, stope or design makes them anew from the new fit"], forced.stdout
+    assert not nc.exists()  # rows and files agree
+    with make_engine(f"sqlite:///{db}").connect() as c:
+        assert c.execute(text("SELECT COUNT(*) FROM forecast_summary")).scalar() == 0
+
+
 @pytest.fixture
 def four_schemes(tmp_path):
     """Four schemes x 2 repetitions: 8 ingest and 4 fit tasks, enough to occupy two workers."""

@@ -4,7 +4,9 @@
 of our tasks, at its next Python instruction (a fit is Python calling numpy, so within
 moments), and from then on ``refuse_sql_when_stopping`` (a ``before_cursor_execute``
 listener) fails any SQL statement of such a thread. Every transaction they hold rolls
-back, so the main thread can record the stop. No Prefect here: ``flows`` wires it in.
+back, so the main thread can record the stop. A thread inside ``finishing`` (a commit and
+the file removals that go with it) is stopped as it leaves, not inside. No Prefect here:
+``flows`` wires it in.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ class StopRun(BaseException):
 
 _STOPPING = threading.Event()
 _TASK_THREADS: set[int] = set()
+_FINISHING: set[int] = set()  # task threads inside ``finishing``
 _TASK_THREADS_LOCK = threading.Lock()
 
 
@@ -40,6 +43,23 @@ def stoppable() -> Iterator[None]:
             _TASK_THREADS.discard(ident)
 
 
+@contextlib.contextmanager
+def finishing() -> Iterator[None]:
+    """A short step that, once begun, ends before a stop lands: a commit and the removal of
+    the files whose rows it deleted, so rows and files agree. A stop asked meanwhile is
+    raised (``StopRun``) as the block ends; ``wait_for_tasks`` still waits for the thread."""
+    ident = threading.get_ident()
+    with _TASK_THREADS_LOCK:
+        _FINISHING.add(ident)
+    try:
+        yield
+    finally:
+        with _TASK_THREADS_LOCK:
+            _FINISHING.discard(ident)
+    if _STOPPING.is_set() and ident in _TASK_THREADS:
+        raise StopRun("the run is stopping")
+
+
 def stop_tasks() -> int:
     """Stop this process's running tasks now; the number of threads told to stop.
 
@@ -49,14 +69,15 @@ def stop_tasks() -> int:
     """
     _STOPPING.set()
     with _TASK_THREADS_LOCK:
-        threads = list(_TASK_THREADS)
+        threads = list(_TASK_THREADS - _FINISHING)
     for ident in threads:
         ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(ident), ctypes.py_object(StopRun))
     return len(threads)
 
 
 def refuse_sql_when_stopping(*_args) -> None:
-    if _STOPPING.is_set() and threading.get_ident() in _TASK_THREADS:
+    ident = threading.get_ident()
+    if _STOPPING.is_set() and ident in _TASK_THREADS and ident not in _FINISHING:
         raise StopRun("the run is stopping")
 
 

@@ -145,10 +145,10 @@ def design_command(label: str, layout_paths: list[Path], raw_targets: list[str],
 def write_figure(proposals: list[Proposal], tested: AsTested, out: Path) -> Path:
     """out/design/design_SCHEME.png: each layout's markers over the fitted IEZ."""
     from pipeline.core.tempfiles import write_atomic
+    from pipeline.store.design import design_figure_path
 
-    folder = out / "design"
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"design_{tested.label}.png"
+    path = design_figure_path(out, tested.label)
+    path.parent.mkdir(parents=True, exist_ok=True)
     data = design_figure(proposals, tested.label, tested.ore_width_m / LENGTH_UNITS_M[proposals[0].point.unit])
     return write_atomic(path, data)
 

@@ -10,7 +10,6 @@ the best within the dilution limit. The maths is in ``pipeline.model.stope``.
 from __future__ import annotations
 
 import math
-import re
 import sys
 from pathlib import Path
 
@@ -26,7 +25,14 @@ from pipeline.model.stope.search import Search, describe
 from pipeline.model.stope.track import StopeRun
 from pipeline.publish.figures import AXIS, OURS, PAPER, STYLE, new_figure, png_bytes
 from pipeline.publish.forecast import parse_label
-from pipeline.store.stope import read_stope_inputs, stope_dataset, stope_path, store_stope, write_stope_file
+from pipeline.store.stope import (
+    read_stope_inputs,
+    stope_dataset,
+    stope_figure_paths,
+    stope_path,
+    store_stope,
+    write_stope_file,
+)
 
 ORE, WASTE = "#c8a03c", "#8c8c8c"
 
@@ -117,9 +123,7 @@ def front_figure(found: Search, title: str) -> bytes:
 
 
 def figure_paths(out: Path, label: str, layout_name: str) -> tuple[Path, Path]:
-    safe = re.sub(r"[^A-Za-z0-9_.-]", "_", layout_name)
-    base = Path(out) / "stope" / f"stope_{label}_{safe}"
-    return base.with_name(base.name + "_sections.png"), base.with_name(base.name + "_front.png")
+    return stope_figure_paths(out, label, layout_name)
 
 
 def stope_command(scheme: str, layout: Path, db: str | None, out: Path, *, do_search: bool, samples: int, seed: int,

@@ -300,16 +300,24 @@ def fit_step(label: str, outcome) -> StepOutcome:
 
 @task(name="analyse", task_run_name="analyse-{label}")
 def analyse_task(db_url: str, scheme_id: int, label: str, unit: str, force: bool, run_id: int,
-                 laws: tuple[str, ...] | None = None) -> list[StepOutcome]:
-    """Fit (both methods, pooled and per repetition), then contours and agreement."""
+                 laws: tuple[str, ...] | None = None, out: str | None = None) -> list[StepOutcome]:
+    """Fit (both methods, pooled and per repetition), then contours and agreement. What the
+    old fit made (forecasts, stopes, design predictions) goes, with its files under ``out``;
+    the fit step's note says so."""
+    import dataclasses
+
     from pipeline.store.analysis import analyse_one, describe
 
     with stoppable():
         logger = get_run_logger()
-        o = analyse_one(_engine(db_url), scheme_id, unit=unit, force=force, laws=laws)
+        o = analyse_one(_engine(db_url), scheme_id, unit=unit, force=force, laws=laws,
+                        out=None if out is None else Path(out))
         logger.info(describe(o))
         if o.status == "ran":
             fit = fit_step(label, o)
+            if note := o.replaced_note():
+                logger.info(note)
+                fit = dataclasses.replace(fit, notes=(note,))
             contour = StepOutcome("contour", label, "ran", "experimental and theoretical IEZ", o.contour_seconds)
             steps = [fit, contour]
         else:
@@ -445,7 +453,7 @@ def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False,
     steps += _recorded_skips(db_url, run_id, [s for s in the_plan.skipped if s.step in ("fit", "contour", "grid")])
     fits = {s.scheme_id: s.subject for s in the_plan.planned("fit")}
     grids_due = {s.scheme_id: s.subject for s in the_plan.planned("grid")}
-    analyses = {analyse_task.submit(db_url, sid, label, unit, force, run_id, laws): (sid, label)
+    analyses = {analyse_task.submit(db_url, sid, label, unit, force, run_id, laws, out): (sid, label)
                 for sid, label in fits.items()}
     for done, fut in enumerate(as_completed(list(analyses)), start=1):
         sid, label = analyses[fut]

@@ -115,7 +115,11 @@ class _Progress:
                 _say(f"  {step:<7} [{done}/{total}] {line} (why: see FAILED in the summary below)")
             elif outcome.status != "skipped" or self.verbose:  # skips are counted in the summary
                 _say(f"  {step:<7} [{done}/{total}] {line}: {outcome.reason}")
+            for note in outcome.notes:  # as it happens: a Ctrl-C later does not take it back
+                _say(f"  note: {note}")
             return
+        for note in outcome.notes:
+            self.bar.console.print(f"note: {note}", markup=False, highlight=False)
         if step not in self.tasks:
             self.tasks[step] = self.bar.add_task(step, total=total, last="")
         self.bar.update(self.tasks[step], completed=done, last=line)

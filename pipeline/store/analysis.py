@@ -6,6 +6,11 @@ with a ``SchemeAnalysis``; both take a session and never commit. ``analyse_one``
 scheme whose inputs changed (read and compute holding no write lock, then store in a short
 transaction of its own); ``analyse_database`` does every scheme. Positions are stored in
 m; parameters in the fit's length unit.
+
+A refit removes what was made from the old fit: the scheme's forecasts and stopes (by the
+foreign key on their fit row) and its design predictions. ``store_analysis`` says which
+(``Replaced``); ``analyse_one`` given the output folder removes their files under it in
+the same step as the commit (``pipeline.core.stopping.finishing``), so rows and files agree.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from sqlalchemy import Engine, delete, select, update
@@ -24,6 +30,8 @@ from models import MARKER_DISCHARGE, DrawStep, Scheme, Test
 from models.analysis import FitResult as FitRow
 from models.analysis import IEZBoundaryPoint, IEZComparison, LawFitRow, SuspectMarker
 from models.design import DesignPredictionRow
+from models.forecast import ForecastResult
+from models.stope import StopeResult
 from models.validation import HeldoutCheck, MarkerResidual
 from pipeline.analysis.comparison import LawFit
 from pipeline.analysis.heldout import SchemeValidation
@@ -136,13 +144,56 @@ def _validation_rows(data: SchemeData, v: SchemeValidation, inputs: str) -> tupl
     return checks, markers
 
 
+@dataclass(frozen=True)
+class Replaced:
+    """What a refit removed with the scheme's old fit, by name: forecasts (geometry),
+    stopes and design predictions (layout)."""
+
+    forecasts: tuple[str, ...] = ()
+    stopes: tuple[str, ...] = ()
+    designs: tuple[str, ...] = ()
+
+    def __bool__(self) -> bool:
+        return bool(self.forecasts or self.stopes or self.designs)
+
+    def files(self, out: Path, label: str) -> list[Path]:
+        """Their files under ``out`` (as ``drawlab forecast``, ``stope`` and ``design`` name them)."""
+        from pipeline.store.design import design_figure_path
+        from pipeline.store.forecasts import forecast_path
+        from pipeline.store.stope import stope_figure_paths, stope_path
+
+        paths = [forecast_path(out, label, name) for name in self.forecasts]
+        for name in self.stopes:
+            paths += [stope_path(out, label, name), *stope_figure_paths(out, label, name)]
+        if self.designs:
+            paths.append(design_figure_path(out, label))
+        return paths
+
+    def describe(self) -> str:
+        """``forecast default, stope S1, design predictions (as_tested)``."""
+        parts = [f"forecast {name}" for name in self.forecasts] + [f"stope {name}" for name in self.stopes]
+        if self.designs:
+            parts.append(f"design predictions ({', '.join(self.designs)})")
+        return ", ".join(parts)
+
+
+def _made_from_old_fit(session: Session, scheme_id: int) -> Replaced:
+    def names(column, where):
+        return tuple(session.execute(select(column).where(where).distinct().order_by(column)).scalars())
+
+    return Replaced(names(ForecastResult.geometry_name, ForecastResult.scheme_id == scheme_id),
+                    names(StopeResult.layout_name, StopeResult.scheme_id == scheme_id),
+                    names(DesignPredictionRow.layout, DesignPredictionRow.scheme_id == scheme_id))
+
+
 def store_analysis(session: Session, data: SchemeData, result: SchemeAnalysis, unit: str,
-                   laws: tuple[str, ...] | None = None) -> None:
+                   laws: tuple[str, ...] | None = None) -> Replaced:
     """Replace the scheme's derived rows with ``result`` (no commit); ``laws`` as analysed
-    (None: all), for the inputs key.
+    (None: all), for the inputs key. Returns what went with the old fit (``Replaced``).
 
     The suspect markers of every pooled fit that has them (``robust``) go to ``suspect_marker_row``.
     """
+    replaced = _made_from_old_fit(session, data.scheme_id)
     session.execute(delete(SuspectMarker).where(SuspectMarker.fit_id.in_(
         select(FitRow.id).where(FitRow.scheme_id == data.scheme_id))))
     # design predictions too: they were made from the old fit and tests (forecasts go with their fit row)
@@ -190,6 +241,7 @@ def store_analysis(session: Session, data: SchemeData, result: SchemeAnalysis, u
     if comparisons:
         session.execute(IEZComparison.__table__.insert(), comparisons)
     session.execute(update(Test).where(Test.scheme_id == data.scheme_id).values(stale=False))
+    return replaced
 
 
 def stored_inputs_sha256(session: Session, scheme_id: int) -> str | None:
@@ -218,12 +270,28 @@ class SchemeOutcome:
     fit_seconds: float = 0.0
     contour_seconds: float = 0.0
     validation_seconds: float = 0.0
+    replaced: Replaced = Replaced()  # what went with the old fit
+    removed_files: tuple[Path, ...] = ()  # their files, removed
+    forced: bool = False  # refitted for --force (else: its inputs changed)
+
+    def replaced_note(self) -> str | None:
+        """One line saying what the refit removed and why (None: nothing)."""
+        if self.status != "ran" or not self.replaced:
+            return None
+        why = "--force" if self.forced else "its tests, fit unit, laws or code changed"
+        files = f" and {len(self.removed_files)} file{'s' if len(self.removed_files) != 1 else ''} " \
+                f"({', '.join(str(p) for p in self.removed_files)})" if self.removed_files else ""
+        return (f"{self.label}: refitted ({why}), so what its old fit made is removed: {self.replaced.describe()}"
+                f"{files}; drawlab forecast, stope or design makes them anew from the new fit")
 
 
 def analyse_one(engine: Engine, scheme_id: int, *, unit: str = "dm", force: bool = False,
-                laws: tuple[str, ...] | None = None) -> SchemeOutcome:
+                laws: tuple[str, ...] | None = None, out: Path | None = None) -> SchemeOutcome:
     """Analyse one scheme, unless its inputs are unchanged: read, compute, then store in a
     short transaction of its own.
+
+    ``out``: the output folder whose forecast, stope and design files of the old fit go with
+    their rows (committed and removed together); None leaves files alone.
 
     A scheme whose stored results were made from the same test contents, unit, laws
     (None: all) and code is skipped (unless ``force``). The markers are read and the fits
@@ -233,10 +301,12 @@ def analyse_one(engine: Engine, scheme_id: int, *, unit: str = "dm", force: bool
     tests that changed meanwhile are not stored (failed, with the reason; the next run
     analyses the scheme again). An exception is reported as a failed outcome, not raised.
     """
+    from pipeline.core.stopping import finishing
     from pipeline.store.db import reading_session, session_factory
 
     t0 = time.perf_counter()
     label, dip, width = f"scheme {scheme_id}", float("nan"), float("nan")
+    removed: list[Path] = []
     try:
         with reading_session(engine) as session, session.begin():
             scheme = session.get(Scheme, scheme_id)
@@ -248,7 +318,8 @@ def analyse_one(engine: Engine, scheme_id: int, *, unit: str = "dm", force: bool
                                      time.perf_counter() - t0)
             data = load_scheme(session, scheme_id, unit)
         result = analyse_scheme(data, unit, laws=laws)
-        with session_factory(engine).begin() as session:
+        with session_factory(engine)() as session:
+            session.begin()
             # the scheme's row locked while its results are replaced (PostgreSQL; SQLite's
             # BEGIN IMMEDIATE already serialises writers)
             session.get(Scheme, scheme_id, with_for_update=True)
@@ -259,14 +330,23 @@ def analyse_one(engine: Engine, scheme_id: int, *, unit: str = "dm", force: bool
             if not force and stored_inputs_sha256(session, scheme_id) == key:
                 return SchemeOutcome(scheme_id, label, dip, width, "skipped",
                                      "analysed meanwhile from the same inputs by another run", time.perf_counter() - t0)
-            store_analysis(session, data, result, unit, laws)
+            replaced = store_analysis(session, data, result, unit, laws)
+            files = replaced.files(out, label) if out is not None else []
+            with finishing():  # the rows' commit and their files' removal, both or neither
+                session.commit()
+                for path in files:
+                    try:
+                        path.unlink()
+                        removed.append(path)
+                    except FileNotFoundError:
+                        pass
     except Exception as exc:  # one scheme's failure must not stop the others
         return SchemeOutcome(scheme_id, label, dip, width, "failed", f"{type(exc).__name__}: {exc}",
                              time.perf_counter() - t0)
     return SchemeOutcome(scheme_id, label, dip, width, "ran",
                          "; ".join(result.notes) or f"{len(data.tests)} tests", time.perf_counter() - t0,
                          result.pooled(DEFAULT_METHOD), result.fit_seconds, result.contour_seconds,
-                         result.validation_seconds)
+                         result.validation_seconds, replaced, tuple(removed), force)
 
 
 def describe(outcome: SchemeOutcome) -> str:
@@ -291,4 +371,6 @@ def analyse_database(engine: Engine, *, unit: str = "dm", force: bool = False, l
     for number, scheme_id in enumerate(ids, start=1):
         outcomes.append(analyse_one(engine, scheme_id, unit=unit, force=force, laws=laws))
         echo(f"[{number}/{len(ids)}] {describe(outcomes[-1])}")
+        if note := outcomes[-1].replaced_note():
+            echo(f"note: {note}")
     return outcomes

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from sqlalchemy import delete, select
@@ -19,6 +20,11 @@ from models.design import DesignPredictionRow
 from pipeline.model.design.information import CONTAMINATION, LOG_PARAMETERS, ModelPoint, Precision, TestPlan
 from pipeline.model.design.proposals import AsTested, DesignInputError
 from pipeline.model.theory import TwoZoneParams
+
+
+def design_figure_path(out: Path | str, label: str) -> Path:
+    """``OUT/design/design_D55-W40.png``: each layout's markers over the fitted IEZ."""
+    return Path(out) / "design" / f"design_{label}.png"
 
 
 @dataclass(frozen=True)

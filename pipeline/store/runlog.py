@@ -36,6 +36,7 @@ class StepOutcome:
     reason: str
     seconds: float
     process: int = field(default_factory=os.getpid)  # which process ran it (not stored)
+    notes: tuple[str, ...] = ()  # lines for the console as it finishes, e.g. what a refit removed (not stored)
 
 
 RUNNING, COMPLETED, WITH_FAILURES, INTERRUPTED = RUN_STATUSES

@@ -91,6 +91,13 @@ def stope_path(out_dir: Path | str, label: str, layout_name: str) -> Path:
     return Path(out_dir) / "stope" / f"drawlab_stope_{label}_{safe}.nc"
 
 
+def stope_figure_paths(out_dir: Path | str, label: str, layout_name: str) -> tuple[Path, Path]:
+    """``OUT/stope/stope_D55-W40_NAME_sections.png`` and ``..._front.png``."""
+    safe = re.sub(r"[^A-Za-z0-9_.-]", "_", layout_name)
+    base = Path(out_dir) / "stope" / f"stope_{label}_{safe}"
+    return base.with_name(base.name + "_sections.png"), base.with_name(base.name + "_front.png")
+
+
 def stope_dataset(inputs: ForecastInputs, res: Result) -> xr.Dataset:
     """The points' fate, the sublevels' figures and their increments as a CF-1.8 dataset."""
     lay, run = res.layout, res.run

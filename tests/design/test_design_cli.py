@@ -219,11 +219,17 @@ def test_a_refit_of_the_scheme_removes_its_predictions(db_path, tmp_path):
     shutil.copy(db_path, copy)
     assert run("design", "--scheme", "D55-W40", "--db", str(copy), "--out", str(tmp_path / "out"))[0] == 0
     assert rows(copy, "SELECT COUNT(*) AS n FROM design_prediction WHERE scheme = 'D55-W40'")[0]["n"] > 0
+    figure = tmp_path / "out" / "design" / "design_D55-W40.png"
+    assert figure.exists()
     engine = make_engine(f"sqlite:///{copy}")
     try:
         with engine.connect() as c:
             scheme_id = c.execute(text("SELECT id FROM scheme WHERE label = 'D55-W40'")).scalar_one()
-        analyse_one(engine, scheme_id, force=True)
+        outcome = analyse_one(engine, scheme_id, force=True, out=tmp_path / "out")
     finally:
         engine.dispose()
     assert rows(copy, "SELECT COUNT(*) AS n FROM design_prediction WHERE scheme = 'D55-W40'")[0]["n"] == 0
+    assert not figure.exists() and outcome.removed_files == (figure,)  # the figure of the rows removed
+    note = outcome.replaced_note()
+    assert note.startswith("D55-W40: refitted (--force), so what its old fit made is removed: design predictions (")
+    assert "as_tested" in note and f"and 1 file ({figure})" in note
