@@ -122,6 +122,29 @@ def test_an_unchanged_run_is_recorded_without_prefect_and_leaves_the_report_alon
     assert last_run.startswith("drawlab run 2: completed") and "skipped D50-W40: inputs and code unchanged" in last_run
 
 
+def drawlab_command(root: Path, *args: str) -> subprocess.CompletedProcess:
+    """``drawlab ARGS --db ... --out ...`` on the finished run's database and output folder."""
+    env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
+    return subprocess.run([str(Path(sys.executable).with_name("drawlab")), *args, "--db", url_of(root), "--out",
+                           str(root / "out")], capture_output=True, text=True, env=env, cwd=root, timeout=600)
+
+
+def test_after_drawlab_report_or_forecast_the_next_run_has_nothing_to_do(state):
+    report = state / "out" / "report" / "report.md"
+    done = drawlab_command(state, "report")
+    assert done.returncode == 0, done.stderr
+    assert make_plan(url_of(state), state / "batch", state / "out").empty  # the report just written is checked
+    assert "forecast" not in report.read_text().lower()
+    done = drawlab_command(state, "forecast", "--scheme", "D50-W40", "--draws", "30", "--samples", "0")
+    assert done.returncode == 0, done.stderr
+    assert "report renewed: wrote" in done.stdout  # the report shows forecasts: it is renewed, not left stale
+    assert "D50-W40" in report.read_text() and "forecast" in report.read_text().lower()
+    plan = make_plan(url_of(state), state / "batch", state / "out")
+    assert plan.empty, plan.describe()
+    proc = drawlab(state)
+    assert proc.returncode == 0 and "prefect: not started (nothing changed)" in proc.stdout, proc.stdout + proc.stderr
+
+
 def test_a_changed_test_plans_its_ingest_then_only_its_scheme(state):
     toml = state / "batch" / "D50-W40-R1" / "test.toml"
     toml.write_text(toml.read_text().replace('operator = "drawlab simulate"', 'operator = "someone else"'))

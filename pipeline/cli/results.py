@@ -104,4 +104,9 @@ def report(
     """
     from pipeline.publish.report import report_command
 
-    raise typer.Exit(report_command(out, db))
+    code = report_command(out, db)
+    if code == 0:  # the next run's plan need not check it again
+        from pipeline.run.settle import report_written
+
+        report_written(db, out)
+    raise typer.Exit(code)

@@ -16,7 +16,8 @@ SQLite file the standard library's sqlite3 (no SQLAlchemy import, so ``drawlab r
 starts quickly), elsewhere a SQLAlchemy session; ``make_plan_with``, the two verify keys
 and ``remember_verified`` take a Session or such a Reader alike. The plan imports neither
 Prefect, Alembic, numpy, matplotlib, xarray or scipy, nor SQLAlchemy on a SQLite file, and
-writes nothing (``remember_verified`` is called by the run, not by the plan).
+writes nothing (``remember_verified`` is called by the run, not by the plan; ``remember_report``
+by the commands that write the report outside a run, ``pipeline.run.settle``).
 """
 
 from __future__ import annotations
@@ -293,6 +294,24 @@ def remember_verified(session: Session | Reader, out: Path, database: str, steps
                 verified["report"] = report_verify_key(db, out, database)
             else:
                 verified.pop("report", None)
+    _write_verified(out, verified)
+
+
+def remember_report(db_url: str, out: Path) -> None:
+    """Record the report under ``out`` as checked against the database at ``db_url`` now: what a
+    command that has just written it does (``drawlab report``, and ``drawlab forecast``,
+    which renews it), so the next run's plan skips it while nothing it reads changes.
+    ``db_url`` as ``drawlab run`` names the database (``pipeline.run.launch.run_url``)."""
+    out = Path(out)
+    with open_reader(db_url) as reader:
+        key = report_verify_key(reader, out, shown_url(db_url))
+    verified = read_verified(out)
+    verified["report"] = key
+    _write_verified(out, verified)
+
+
+def _write_verified(out: Path, verified: dict[str, str]) -> None:
+    out.mkdir(parents=True, exist_ok=True)
     path = out / VERIFIED_FILE
     from pipeline.core.tempfiles import temporary_name
 
