@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import hashlib
+import os
 import re
 import shutil
 import struct
@@ -393,8 +394,16 @@ def test_a_changed_scheme_redraws_only_its_own_figures_and_the_overview(db_path,
     figures = {p.name: p.read_bytes() for p in (out / "figures").glob("*.png")}
     assert len(first) == len(figures) == 7  # overview, and iez, residuals, repeatability per scheme
 
+    def stats():  # a file left alone keeps its inode and mtime (rsync, make and file watchers see no change)
+        return {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in (out / "figures").glob("*.png")} | {
+            p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in (out / "report.md", out / "report.html")}
+
+    for path in [*(out / "figures").glob("*.png"), out / "report.md", out / "report.html"]:
+        os.utime(path, ns=(10**18, 10**18))  # a time no write here gives
+    written = stats()
     write_report(data, out)  # the same content: every figure from the cache, none drawn
     assert {p.name: p.stat().st_mtime_ns for p in cache.glob("*.png")} == first
+    assert stats() == written  # not a file rewritten
 
     changed = data.schemes[1]
     fit = {**changed.fit, **{k: changed.fit[k] * 1.02 for k in ("alpha", "alpha_ci_low", "alpha_ci_high")}}
@@ -405,3 +414,5 @@ def test_a_changed_scheme_redraws_only_its_own_figures_and_the_overview(db_path,
     assert redrawn and all(name.endswith(f"_{changed.label}.png") or name == "overview.png" for name in redrawn)
     assert "overview.png" in redrawn and f"iez_{changed.label}.png" in redrawn, redrawn
     assert len(list(cache.glob("*.png"))) == 7  # the replaced entries were pruned
+    now = stats()
+    assert {name for name in now if now[name] != written[name]} == redrawn | {"report.md", "report.html"}

@@ -51,6 +51,21 @@ def write_atomic(path: Path, data: bytes | str) -> Path:
     return Path(path)
 
 
+def write_if_changed(path: Path, data: bytes | str) -> bool:
+    """``write_atomic`` unless ``path`` already holds exactly ``data``; True when written.
+
+    A file left alone keeps its inode and mtime, so rsync, make and file watchers see only
+    the files whose content changed."""
+    raw = data.encode("utf-8") if isinstance(data, str) else data
+    try:
+        if os.path.getsize(path) == len(raw) and Path(path).read_bytes() == raw:
+            return False
+    except OSError:  # no such file yet, or unreadable: write it
+        pass
+    write_atomic(path, raw)
+    return True
+
+
 def process_alive(pid: int) -> bool:
     """Whether a process ``pid`` exists on this host (one we may not signal counts as alive)."""
     try:

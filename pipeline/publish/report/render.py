@@ -3,7 +3,8 @@
 ``report.html`` is self-contained: inline CSS, figures as base64 PNG data URIs, no
 external resource. ``report.md`` links the same figures as PNG files in ``figures/``.
 Files are written through a temporary file and a rename, figures first, the HTML (which
-carries the report key) last. The figures the cache misses are all drawn before anything
+carries the report key) last, and only those whose bytes changed (a run that changes one
+scheme leaves the other schemes' figure files as they were: same inode, same mtime). The figures the cache misses are all drawn before anything
 is rendered (``figurecache``, ``figurepool``: in worker processes when there are enough).
 """
 
@@ -20,7 +21,7 @@ import numpy as np
 
 from pipeline import __version__
 from pipeline.core.provenance import report_sources
-from pipeline.core.tempfiles import write_atomic
+from pipeline.core.tempfiles import write_if_changed
 from pipeline.publish.report.data import ReportData
 from pipeline.publish.report.document import Document, build_document
 from pipeline.publish.report.figurecache import figure_cache, png_of
@@ -118,8 +119,8 @@ def write_report(data: ReportData, out_dir: Path) -> tuple[Path, Path]:
         if stale.name not in names:
             stale.unlink()
     for image in images:
-        write_atomic(figures_dir / image.name, image.png)
+        write_if_changed(figures_dir / image.name, image.png)
     html_path, md_path = out_dir / "report.html", out_dir / "report.md"
-    write_atomic(md_path, to_markdown(doc).encode("utf-8"))
-    write_atomic(html_path, to_html(doc, key=report_key(data)).encode("utf-8"))
+    write_if_changed(md_path, to_markdown(doc))
+    write_if_changed(html_path, to_html(doc, key=report_key(data)))
     return html_path, md_path
