@@ -154,6 +154,7 @@ class PipelineRun(Base):
     code_version: Mapped[str] = mapped_column(String(64))
     pid: Mapped[int | None] = mapped_column(Integer)  # the process running it, to tell a dead run
     hostname: Mapped[str | None] = mapped_column(Text)  # where that process runs
+    out_dir: Mapped[str | None] = mapped_column(Text)  # its --out, absolute: grids under OUT/grids
 
     steps: Mapped[list[RunStep]] = relationship(back_populates="run")
 

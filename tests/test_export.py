@@ -8,6 +8,7 @@ import hashlib
 import importlib.metadata
 import json
 import math
+import shutil
 import sqlite3
 import subprocess
 import sys
@@ -284,15 +285,49 @@ def test_column_units():
     assert column_unit("dip_deg") == "degree" and column_unit("fit_time_s") == "s"
 
 
-def test_export_command_writes_under_out_export_and_reports(url, tmp_path, monkeypatch, capsys):
+def test_export_command_writes_under_out_export_and_reports(url, grids_dir, tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("DRAWLAB_DB", url)
+    shutil.copytree(grids_dir, tmp_path / "grids")
     assert export_command("csv", tmp_path, None) == 0
     out = capsys.readouterr().out
     assert f"wrote {tmp_path / 'export' / 'csv' / 'fits_default.csv'} (2 rows)" in out
-    assert "note: no theoretical grids" in out and (tmp_path / "export" / "csv" / MANIFEST_FILE).exists()
+    assert f"wrote {tmp_path / 'export' / 'csv' / GRIDS_FILE}" in out and "note: collected 2 grid files" in out
+    assert (tmp_path / "export" / "csv" / MANIFEST_FILE).exists()
     missing = tmp_path / "missing.db"
     assert export_command("csv", tmp_path, f"sqlite:///{missing}") == 2 and not missing.exists()
     assert "no database file" in capsys.readouterr().err
+
+
+def test_export_elsewhere_reads_the_grids_where_the_run_wrote_them_or_refuses(db_path, tmp_path, capsys):
+    from sqlalchemy.orm import Session
+
+    from pipeline.store.runlog import start_run
+
+    db = Path(shutil.copy(db_path, tmp_path / "lab.db"))
+    url = f"sqlite:///{db}"
+    elsewhere = tmp_path / "share"
+    assert export_command("csv", elsewhere, url) == 1  # fitted schemes, and no grid anywhere: refused
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: no theoretical grids in {elsewhere / 'grids'}: "), err
+    assert "2 fitted schemes, so nothing was exported" in err[0] and not elsewhere.exists()
+
+    run_out = tmp_path / "out"  # a run's output folder, recorded with its run as drawlab run records it
+    engine = make_engine(url)
+    try:
+        with Session(engine) as session, session.begin():
+            run_id = start_run(session, "test-code", str(run_out))
+        assert [o.status for o in write_default_grids(engine, run_out, echo=quiet)] == ["written", "written"]
+    finally:
+        engine.dispose()
+    assert export_command("netcdf", elsewhere, url) == 0
+    out = capsys.readouterr().out
+    assert f"note: grids read from {run_out / 'grids'}, where run {run_id} wrote them" in out
+    exported = elsewhere / "export" / "netcdf" / GRIDS_FILE
+    manifest = json.loads((exported.parent / MANIFEST_FILE).read_text())
+    assert {Path(g["file"]).parent for g in manifest["inputs"]["grids"]} == {run_out / "grids"}
+    for path in sorted((run_out / "grids").glob("*.nc")):
+        with xr.open_dataset(path) as own:
+            assert_identical(read_grid(exported, own.attrs["scheme"]), own.load())
 
 
 def test_fit_rows_in_the_export_match_all_fits(exports, db_path):

@@ -59,6 +59,8 @@ def test_first_run_runs_everything_and_records_each_step(batch, tmp_path, db_url
         rows = c.execute(text("SELECT step, subject, status FROM run_step WHERE run_id = 1")).all()
         assert {(r.step, r.subject) for r in rows if r.step == "fit"} == {("fit", "D55-W32"), ("fit", "D50-W40")}
         assert c.execute(text("SELECT status FROM pipeline_run WHERE run_id = 1")).scalar() == "completed"
+        # where its grids are, for drawlab export --out elsewhere
+        assert c.execute(text("SELECT out_dir FROM pipeline_run WHERE run_id = 1")).scalar() == str(tmp_path / "out")
 
 
 def test_unchanged_rerun_fits_nothing_and_says_why(batch, tmp_path, db_url):

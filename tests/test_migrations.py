@@ -201,3 +201,24 @@ def test_0003_downgrade_keeps_suspect_fits_as_boundary(engine, tmp_path):
     with engine.connect() as connection:
         assert connection.scalar(text("SELECT scheme FROM scheme_fit")) == models.scheme_label(
             *connection.execute(text("SELECT dip_deg, ore_width_m FROM scheme")).one())
+
+
+def test_0011_a_run_records_its_output_folder_and_older_runs_keep_null(engine):
+    downgrade_to(engine, "0010")
+    with engine.begin() as connection:  # 0010's shape: no out_dir yet
+        connection.execute(text("INSERT INTO pipeline_run (started_at, status, code_version) "
+                                "VALUES ('2026-01-01 00:00:00', 'completed', 'old')"))
+    upgrade_to_head(engine)
+    from sqlalchemy.orm import Session
+
+    from pipeline.store.runlog import grids_of_runs, start_run
+
+    with Session(engine) as session, session.begin():
+        new = start_run(session, "new", "/data/out")
+    with Session(engine) as session:
+        assert grids_of_runs(session) == [(new, "/data/out/grids")]  # the older run recorded no folder
+    downgrade_to(engine, "0010")
+    assert "out_dir" not in {c["name"] for c in inspect(engine).get_columns("pipeline_run")}
+    with engine.connect() as connection:
+        assert connection.scalar(text("SELECT COUNT(*) FROM pipeline_run")) == 2
+    upgrade_to_head(engine)

@@ -112,10 +112,11 @@ def test_an_unchanged_run_is_recorded_without_prefect_and_leaves_the_report_alon
     assert (report.read_bytes(), report.stat().st_mtime_ns) == before
     engine = make_engine(url_of(state))
     with engine.connect() as c:
-        run_id, status = c.execute(text("SELECT run_id, status FROM pipeline_run ORDER BY run_id DESC")).first()
+        run_id, status, out_dir = c.execute(text("SELECT run_id, status, out_dir FROM pipeline_run "
+                                                 "ORDER BY run_id DESC")).first()
         steps = c.execute(text("SELECT step, status, reason FROM run_step WHERE run_id = :r"), {"r": run_id}).all()
     engine.dispose()
-    assert status == "completed" and run_id == 2
+    assert status == "completed" and run_id == 2 and out_dir == str(state / "out")
     assert {s for _, s, _ in steps} == {"skipped"} and len(steps) == 4 + 2 * 3 + 1
     assert ("report", "skipped", "results, inputs and report code unchanged") in steps
     last_run = (state / "out" / "report" / "last_run.txt").read_text()

@@ -17,8 +17,12 @@ keeps the unit the fit was made in.
 Files (one per table, named after it): ``fits_default`` (view scheme_fit), ``fits_all``
 (scheme_fit_all), ``marker_discharge``, ``iez_points``, ``iez_agreement``, ``tests``; and
 ``theoretical_grids.nc`` (``GRIDS_LAYOUT``): every grid of ``grids_dir/*.nc`` as a netCDF
-group named after its scheme, exactly as in its own file (skipped, with a note, when there
-are none). Every table has the scheme's label in its ``scheme`` column.
+group named after its scheme, exactly as in its own file. ``drawlab export --out DIR`` reads
+them from ``DIR/grids``, else from the grids folder of the newest run that recorded one
+(``pipeline_run.out_dir``, ``locate_grids``); with fitted schemes and no grids in either
+it refuses (exit 1, nothing written), since the export could not include them; without
+fits there is nothing to grid and the file is left out with a note. Every table has the
+scheme's label in its ``scheme`` column.
 ``manifest.json`` lists the files with row counts, sha256 and the unit of every column,
 the tests' content hashes, the grid files read, the drawlab version, the (password-free)
 database URL, the time, the grids file's layout (its entry's ``layout``) and the rules
@@ -344,13 +348,59 @@ def check_format(fmt: str) -> None:
                                      f"(pip install {module}); nothing was written")
 
 
+class NoGrids(Exception):
+    """Fitted schemes, but no grid files where the export looks: it could not include them."""
+
+
+def _has_grids(folder: Path) -> bool:
+    return folder.is_dir() and any(folder.glob("*.nc"))
+
+
+def locate_grids(url: str, out: Path) -> tuple[Path, str | None]:
+    """The grids folder to export and how it was found: ``out/grids`` when it holds grid files
+    (note None), else the newest recorded run's grids folder that does (a note says which).
+
+    Raises NoGrids when neither holds any while the database has a usable default fit (its
+    grid belongs in the export); without one, ``out/grids`` is returned (nothing to grid)."""
+    from sqlalchemy import text
+    from sqlalchemy.exc import SQLAlchemyError
+    from sqlalchemy.orm import Session
+
+    from pipeline.store.readonly import read_only_engine
+    from pipeline.store.runlog import grids_of_runs
+
+    own = Path(out) / "grids"
+    if _has_grids(own):
+        return own, None
+    engine = read_only_engine(url)
+    try:
+        with Session(engine) as session:
+            fitted = session.execute(text("SELECT COUNT(*) FROM scheme_fit WHERE status <> 'failed'")).scalar()
+            try:
+                runs = grids_of_runs(session)
+            except SQLAlchemyError:  # a database from before runs recorded their folder (read as it is)
+                runs = []
+            session.rollback()
+    finally:
+        engine.dispose()
+    for run_id, folder in runs:
+        if _has_grids(Path(folder)):
+            return Path(folder), f"grids read from {folder}, where run {run_id} wrote them (none in {own})"
+    if fitted:
+        looked = ", ".join(dict.fromkeys([str(own), *(folder for _, folder in runs)]))
+        raise NoGrids(f"no theoretical grids in {looked}: {GRIDS_FILE} cannot be written for the {fitted} fitted "
+                      f"scheme{'s' if fitted != 1 else ''}, so nothing was exported (drawlab run --out {out} or "
+                      f"drawlab grid --out {out} writes them)")
+    return own, None
+
+
 def export_all(url: str, out_dir: Path, fmt: str = "csv", grids_dir: Path | None = None,
-               length_unit: str | None = None) -> list[Path]:
+               length_unit: str | None = None, grids_note: str | None = None) -> list[Path]:
     """Write every export table in ``fmt`` (csv|parquet|netcdf), the grids and the manifest.
 
     Checks the format's requirements and reads the database (read-only) before it creates
     anything; every file is written whole or not at all. Returns the paths written,
-    ``manifest.json`` last.
+    ``manifest.json`` last. ``grids_note``: how ``grids_dir`` was found, for the manifest's notes.
     """
     from pipeline.store.readonly import read_only_engine
 
@@ -363,7 +413,7 @@ def export_all(url: str, out_dir: Path, fmt: str = "csv", grids_dir: Path | None
     grid_index_ds, groups, grid_files, note = collect_grids(grids_dir)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    written, entries, notes = [], [], [note]
+    written, entries, notes = [], [], [grids_note, note] if grids_note else [note]
     for name, df in tables.items():
         path = out_dir / f"{name}{FORMATS[fmt]}"
         with replacing(path) as tmp:
@@ -400,10 +450,11 @@ def export_all(url: str, out_dir: Path, fmt: str = "csv", grids_dir: Path | None
 
 
 def export_command(fmt: str, out: Path, db: str | None) -> int:
-    """CLI entry: export to ``out/export/<fmt>/`` reading grids from ``out/grids/``; exit code.
+    """CLI entry: export to ``out/export/<fmt>/`` with the grids ``locate_grids`` finds; exit code.
 
     2: nothing was written (unknown format, a missing package, no such database);
-    1: the database or a file failed.
+    1: the database or a file failed, or the grids of the fitted schemes are nowhere to be
+    found (nothing written).
     """
     from sqlalchemy.exc import SQLAlchemyError
 
@@ -412,10 +463,15 @@ def export_command(fmt: str, out: Path, db: str | None) -> int:
     url = resolve_url(db)
     target = Path(out) / "export" / fmt
     try:
-        paths = export_all(url, target, fmt, grids_dir=Path(out) / "grids")
+        check_format(fmt)  # a mistake in the options is said before the database is read
+        grids_dir, grids_note = locate_grids(url, Path(out))
+        paths = export_all(url, target, fmt, grids_dir=grids_dir, grids_note=grids_note)
     except (FileNotFoundError, MissingRequirement, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except NoGrids as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     except (SQLAlchemyError, ImportError, OSError) as exc:
         if isinstance(exc, OSError) and (problem := unwritable(exc)) is not None:
             print(f"error: {problem}", file=sys.stderr)  # the user's --out, not a failure of ours

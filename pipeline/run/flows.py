@@ -436,7 +436,7 @@ def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False,
     sessions = session_factory(engine)
     with sessions.begin() as session:
         found_dead = mark_dead_runs(session)
-        run_id = start_run(session, code_version())
+        run_id = start_run(session, code_version(), str(Path(out).resolve()))
     removed = remove_leftovers(Path(out))
     if found_dead:
         logger.info(f"runs {', '.join(map(str, found_dead))} had stopped (process gone): marked interrupted")

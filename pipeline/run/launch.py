@@ -253,7 +253,7 @@ def run_without_tasks(url: str, out: Path, plan) -> int:
             dbmod.upgrade_to_head(engine)
         try:
             with dbmod.session_factory(engine).begin() as session:
-                run_id, status, dead = record_run_without_tasks(session, code_version(), steps)
+                run_id, status, dead = record_run_without_tasks(session, code_version(), steps, str(out))
         except KeyboardInterrupt:  # the transaction rolled back: no run recorded, nothing changed
             _say("interrupted (Ctrl-C): nothing recorded, nothing changed", err=True)
             return 130

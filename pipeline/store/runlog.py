@@ -46,9 +46,11 @@ def this_host() -> str:
     return socket.gethostname()
 
 
-def start_run(session: Session, code_version: str) -> int:
-    """A new run of this process on this host; its run_id grows with each run."""
-    run = PipelineRun(status=RUNNING, code_version=code_version, pid=os.getpid(), hostname=this_host())
+def start_run(session: Session, code_version: str, out_dir: str | None = None) -> int:
+    """A new run of this process on this host, writing under ``out_dir`` (absolute); its
+    run_id grows with each run."""
+    run = PipelineRun(status=RUNNING, code_version=code_version, pid=os.getpid(), hostname=this_host(),
+                      out_dir=out_dir)
     session.add(run)
     session.flush()
     return run.run_id
@@ -117,13 +119,21 @@ def last_run_text(run_id: int, status: str, steps: list[StepOutcome]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def record_run_without_tasks(session: Session, code_version: str,
-                             steps: list[StepOutcome]) -> tuple[int, str, list[int]]:
+def record_run_without_tasks(session: Session, code_version: str, steps: list[StepOutcome],
+                             out_dir: str | None = None) -> tuple[int, str, list[int]]:
     """A whole run whose every step was decided by the plan (nothing to execute): the run,
     its steps and its end, in ``session`` (no commit). Returns (run_id, status, runs found dead)."""
     found_dead = mark_dead_runs(session)
-    run_id = start_run(session, code_version)
+    run_id = start_run(session, code_version, out_dir)
     for outcome in steps:
         record_step(session, run_id, outcome)
     session.flush()
     return run_id, finish_run(session, run_id), found_dead
+
+
+def grids_of_runs(session: Session) -> list[tuple[int, str]]:
+    """(run_id, grids folder) of the runs that recorded their output folder, newest first:
+    where ``drawlab run`` wrote the grids (``OUT/grids``)."""
+    rows = session.execute(select(PipelineRun.run_id, PipelineRun.out_dir).where(
+        PipelineRun.out_dir.is_not(None)).order_by(PipelineRun.run_id.desc())).all()
+    return [(run_id, os.path.join(out_dir, "grids")) for run_id, out_dir in rows]
