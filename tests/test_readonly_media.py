@@ -87,8 +87,16 @@ def on_read_only_media(db: Path, folder: Path):
 
 @pytest.fixture(scope="module")
 def analysed(tmp_path_factory) -> Path:
-    """One analysed scheme, as the library's writing functions leave it."""
-    return analysed_database(tmp_path_factory.mktemp("media"), [table1_schemes()[0]])
+    """One analysed scheme, as the library's writing functions leave it, its grid in ``grids/``."""
+    from pipeline.store.grids import write_default_grids
+
+    db = analysed_database(tmp_path_factory.mktemp("media"), [table1_schemes()[0]])
+    engine = make_engine(f"sqlite:///{db}")
+    try:
+        assert [o.status for o in write_default_grids(engine, db.parent, echo=quiet)] == ["written"]
+    finally:
+        engine.dispose()
+    return db
 
 
 def test_a_writing_command_leaves_the_file_in_rollback_mode_with_nothing_beside_it(analysed, tmp_path):
@@ -154,12 +162,14 @@ def test_the_read_only_commands_read_a_database_on_read_only_media_and_create_no
         before = db.read_bytes()
         for number, command in enumerate(READ_COMMANDS):
             out = tmp_path / f"out{number}"
+            if command[0] == "export":  # the grid the export includes
+                shutil.copytree(analysed.parent / "grids", out / "grids")
             done = drawlab(*[part.format(out=out) for part in command], "--db", db, cwd=tmp_path)
             assert done.returncode == 0, (command, done.stderr)
             assert "D55-W40" in done.stdout or command[0] in ("report", "export"), (command, done.stdout)
             assert sorted(p.name for p in db.parent.iterdir()) == [db.name], command  # no -wal, no -shm
         assert (tmp_path / "out4" / "report" / "report.html").exists()
-        assert (tmp_path / "out5" / "export" / "csv" / "fits_default.csv").exists()
+        assert (tmp_path / "out5" / "export" / "csv" / "theoretical_grids.nc").exists()
         if mode == "rollback":  # what other programs read too: pandas, the sqlite3 CLI
             with contextlib.closing(sqlite3.connect(db)) as plain:
                 assert plain.execute("SELECT COUNT(*) FROM scheme").fetchone() == (1,)
