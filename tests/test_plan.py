@@ -136,6 +136,14 @@ def test_after_drawlab_report_or_forecast_the_next_run_has_nothing_to_do(state):
     assert done.returncode == 0, done.stderr
     assert make_plan(url_of(state), state / "batch", state / "out").empty  # the report just written is checked
     assert "forecast" not in report.read_text().lower()
+    other = state.with_name("other")  # another database beside the same output folder: its report is not ours
+    other.mkdir(exist_ok=True)
+    shutil.copy(state / "run.db", other / "run.db")
+    before = report.stat().st_mtime_ns
+    done = subprocess.run([str(Path(sys.executable).with_name("drawlab")), "forecast", "--scheme", "D50-W40",
+                           "--draws", "30", "--samples", "0", "--db", url_of(other), "--out", str(state / "out")],
+                          capture_output=True, text=True, cwd=state, timeout=600)
+    assert done.returncode == 0 and "report" not in done.stdout and report.stat().st_mtime_ns == before, done.stdout
     done = drawlab_command(state, "forecast", "--scheme", "D50-W40", "--draws", "30", "--samples", "0")
     assert done.returncode == 0, done.stderr
     assert "report renewed: wrote" in done.stdout  # the report shows forecasts: it is renewed, not left stale

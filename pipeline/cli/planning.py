@@ -45,18 +45,18 @@ def forecast(
     ] = None,
     db: DbOption = None,
     out: Annotated[Path, typer.Option(
-        "--out", help="The netCDF goes to OUT/forecast/; a report in OUT/report/ is renewed.")] = Path("out"),
+        "--out", help="The netCDF goes to OUT/forecast/; an up-to-date report in OUT/report/ is renewed.")] = Path("out"),
     draws: Annotated[int, typer.Option("--draws", help="Points of the curves.")] = 400,
     samples: Annotated[int, typer.Option("--samples", help="Parameter samples for the 5/50/95 % bands (0: none).")] = 200,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the parameter samples.")] = 0,
 ) -> None:
     """Ore recovery and dilution against the drawn quantity, from the scheme's default fit (docs/forecast.md)."""
     from pipeline.publish.forecast import forecast_command
+    from pipeline.run.settle import renew_report, report_is_current
 
+    current = report_is_current(db, out)
     code = forecast_command(scheme, geometry, db, out, draws=draws, samples=samples, seed=seed, echo=typer.echo)
-    if code == 0:  # the report shows forecasts: renewed, so the next run has nothing to do
-        from pipeline.run.settle import renew_report
-
+    if code == 0 and current:  # the report shows forecasts: renewed, so the next run has nothing to do
         renew_report(db, out, echo=typer.echo)
     raise typer.Exit(code)
 

@@ -273,6 +273,7 @@ class SchemeOutcome:
     replaced: Replaced = Replaced()  # what went with the old fit
     removed_files: tuple[Path, ...] = ()  # their files, removed
     forced: bool = False  # refitted for --force (else: its inputs changed)
+    kept_files: tuple[str, ...] = ()  # their files that could not be removed, with why
 
     def replaced_note(self) -> str | None:
         """One line saying what the refit removed and why (None: nothing)."""
@@ -281,8 +282,9 @@ class SchemeOutcome:
         why = "--force" if self.forced else "its tests, fit unit, laws or code changed"
         files = f" and {len(self.removed_files)} file{'s' if len(self.removed_files) != 1 else ''} " \
                 f"({', '.join(str(p) for p in self.removed_files)})" if self.removed_files else ""
+        kept = f"; could not remove {', '.join(self.kept_files)}" if self.kept_files else ""
         return (f"{self.label}: refitted ({why}), so what its old fit made is removed: {self.replaced.describe()}"
-                f"{files}; drawlab forecast, stope or design makes them anew from the new fit")
+                f"{files}{kept}; drawlab forecast, stope or design makes them anew from the new fit")
 
 
 def analyse_one(engine: Engine, scheme_id: int, *, unit: str = "dm", force: bool = False,
@@ -307,6 +309,7 @@ def analyse_one(engine: Engine, scheme_id: int, *, unit: str = "dm", force: bool
     t0 = time.perf_counter()
     label, dip, width = f"scheme {scheme_id}", float("nan"), float("nan")
     removed: list[Path] = []
+    kept: list[str] = []
     try:
         with reading_session(engine) as session, session.begin():
             scheme = session.get(Scheme, scheme_id)
@@ -340,13 +343,15 @@ def analyse_one(engine: Engine, scheme_id: int, *, unit: str = "dm", force: bool
                         removed.append(path)
                     except FileNotFoundError:
                         pass
+                    except OSError as exc:  # the rows are gone all the same: said in the note
+                        kept.append(f"{path} ({exc.strerror or exc})")
     except Exception as exc:  # one scheme's failure must not stop the others
         return SchemeOutcome(scheme_id, label, dip, width, "failed", f"{type(exc).__name__}: {exc}",
                              time.perf_counter() - t0)
     return SchemeOutcome(scheme_id, label, dip, width, "ran",
                          "; ".join(result.notes) or f"{len(data.tests)} tests", time.perf_counter() - t0,
                          result.pooled(DEFAULT_METHOD), result.fit_seconds, result.contour_seconds,
-                         result.validation_seconds, replaced, tuple(removed), force)
+                         result.validation_seconds, replaced, tuple(removed), force, tuple(kept))
 
 
 def describe(outcome: SchemeOutcome) -> str:

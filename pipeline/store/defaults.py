@@ -49,14 +49,14 @@ def sqlite_in_wal_mode(path: Path) -> bool:
 
 
 def sqlite_unwritable(path: Path) -> str | None:
-    """Why this process cannot write the SQLite file at ``path`` (None: it can, or it does not
-    exist yet): the file itself is read-only, or its folder is (SQLite writes its journal,
-    or its log, beside the file). A read-only mount, an immutable file or folder, or missing
-    permissions alike."""
+    """Why this process cannot write the SQLite file at ``path`` (None: it can): the file
+    itself is read-only, or its folder is (SQLite creates the file there, and its journal or
+    log beside it). A read-only mount, an immutable file or folder, or missing permissions
+    alike; a folder that does not exist is for the caller to say."""
     path = Path(path)
     if path.exists() and not os.access(path, os.W_OK):
         return "the file is read-only"
-    if path.exists() and not os.access(path.parent, os.W_OK):
+    if path.parent.is_dir() and not os.access(path.parent, os.W_OK):
         return f"its folder {path.parent} is read-only (SQLite writes its journal beside the file)"
     return None
 
