@@ -112,14 +112,46 @@ def test_an_unchanged_run_is_recorded_without_prefect_and_leaves_the_report_alon
     assert (report.read_bytes(), report.stat().st_mtime_ns) == before
     engine = make_engine(url_of(state))
     with engine.connect() as c:
-        run_id, status = c.execute(text("SELECT run_id, status FROM pipeline_run ORDER BY run_id DESC")).first()
+        run_id, status, out_dir = c.execute(text("SELECT run_id, status, out_dir FROM pipeline_run "
+                                                 "ORDER BY run_id DESC")).first()
         steps = c.execute(text("SELECT step, status, reason FROM run_step WHERE run_id = :r"), {"r": run_id}).all()
     engine.dispose()
-    assert status == "completed" and run_id == 2
+    assert status == "completed" and run_id == 2 and out_dir == str(state / "out")
     assert {s for _, s, _ in steps} == {"skipped"} and len(steps) == 4 + 2 * 3 + 1
     assert ("report", "skipped", "results, inputs and report code unchanged") in steps
     last_run = (state / "out" / "report" / "last_run.txt").read_text()
     assert last_run.startswith("drawlab run 2: completed") and "skipped D50-W40: inputs and code unchanged" in last_run
+
+
+def drawlab_command(root: Path, *args: str) -> subprocess.CompletedProcess:
+    """``drawlab ARGS --db ... --out ...`` on the finished run's database and output folder."""
+    env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
+    return subprocess.run([str(Path(sys.executable).with_name("drawlab")), *args, "--db", url_of(root), "--out",
+                           str(root / "out")], capture_output=True, text=True, env=env, cwd=root, timeout=600)
+
+
+def test_after_drawlab_report_or_forecast_the_next_run_has_nothing_to_do(state):
+    report = state / "out" / "report" / "report.md"
+    done = drawlab_command(state, "report")
+    assert done.returncode == 0, done.stderr
+    assert make_plan(url_of(state), state / "batch", state / "out").empty  # the report just written is checked
+    assert "forecast" not in report.read_text().lower()
+    other = state.with_name("other")  # another database beside the same output folder: its report is not ours
+    other.mkdir(exist_ok=True)
+    shutil.copy(state / "run.db", other / "run.db")
+    before = report.stat().st_mtime_ns
+    done = subprocess.run([str(Path(sys.executable).with_name("drawlab")), "forecast", "--scheme", "D50-W40",
+                           "--draws", "30", "--samples", "0", "--db", url_of(other), "--out", str(state / "out")],
+                          capture_output=True, text=True, cwd=state, timeout=600)
+    assert done.returncode == 0 and "report" not in done.stdout and report.stat().st_mtime_ns == before, done.stdout
+    done = drawlab_command(state, "forecast", "--scheme", "D50-W40", "--draws", "30", "--samples", "0")
+    assert done.returncode == 0, done.stderr
+    assert "report renewed: wrote" in done.stdout  # the report shows forecasts: it is renewed, not left stale
+    assert "D50-W40" in report.read_text() and "forecast" in report.read_text().lower()
+    plan = make_plan(url_of(state), state / "batch", state / "out")
+    assert plan.empty, plan.describe()
+    proc = drawlab(state)
+    assert proc.returncode == 0 and "prefect: not started (nothing changed)" in proc.stdout, proc.stdout + proc.stderr
 
 
 def test_a_changed_test_plans_its_ingest_then_only_its_scheme(state):
