@@ -11,9 +11,9 @@ robust fit's z_L profile is made three ways on the same grid (``candidate_levels
   starts from all ~N optima the profile found anywhere).
 
 It prints, per scheme, how far the walk and drawlab lie above the multi-start reference
-(the largest gap over the levels, in -ln L), and the profile's roughness: the largest jump
-between neighbouring grid levels of the reference, split into steps that cross a marker's
-height and steps that do not. A fine scan (``--fine``) around the reference's best level then
+(the largest gap over the levels, in -ln L), and the profile's roughness: the largest
+departure of a level of the reference from the line through its two neighbours, split
+into levels whose neighbours straddle a marker's height and levels whose do not. A fine scan (``--fine``) around the reference's best level then
 tells a kink from a jump: with local optima gone, a profile that is still jagged where z_L
 crosses a marker's height is rough in the data (markers change zone), not in the search.
 
@@ -23,7 +23,6 @@ crosses a marker's height is rough in the data (markers change zone), not in the
 from __future__ import annotations
 
 import argparse
-import itertools
 
 import numpy as np
 
@@ -66,15 +65,20 @@ def study(obs: MarkerObservations, fine: float) -> dict:
     fitted = np.isfinite(many)  # levels where no fit exists (a zone without markers) are left out
     with np.errstate(invalid="ignore"):
         walk_gap, drawlab_gap = (np.where(fitted, v - many, np.nan) for v in (walk, on_grid))
-    steps = np.where(fitted[1:] & fitted[:-1], np.abs(np.diff(np.where(fitted, many, 0.0))), np.nan)
-    crosses = np.array([np.any((levels > a) & (levels <= b)) for a, b in itertools.pairwise(grid)])
+    # roughness: how far a level lies above (or below) the line through its neighbours
+    m = np.where(fitted, many, np.nan)
+    t = (grid[1:-1] - grid[:-2]) / (grid[2:] - grid[:-2])
+    steps = np.abs(m[1:-1] - ((1 - t) * m[:-2] + t * m[2:]))
+    crosses = np.array([np.any((levels > a) & (levels <= b)) for a, b in zip(grid[:-2], grid[2:])])
     out = {
         "z_l": best.z_l, "z_l_low": best.z_l_low, "z_l_high": best.z_l_high, "message": best.message,
         "walk_gap": float(np.nanmax(walk_gap)), "drawlab_gap": float(np.nanmax(drawlab_gap)),
         "drawlab_levels_above": int(np.sum(drawlab_gap > 1e-3)), "levels": int(fitted.sum()),
         "jump_crossing": float(np.nanmax(steps[crosses])) if crosses.any() else np.nan,
         "jump_between": float(np.nanmax(steps[~crosses])) if (~crosses).any() else np.nan,
-        "best_level": float(grid[np.argmin(many)]),
+        "best_level": float(grid[np.nanargmin(np.where(fitted, many, np.nan))]),
+        "gap_at": float(grid[np.nanargmax(drawlab_gap)]),
+        "gap_above_best": float(many[np.nanargmax(drawlab_gap)] - np.nanmin(np.where(fitted, many, np.nan))),
     }
     if fine > 0:  # a fine scan across the marker levels nearest the best
         near = levels[np.argsort(np.abs(levels - out["best_level"]))[:2]]
@@ -104,9 +108,10 @@ def main() -> None:
         print(f"{data.label}: z_L {r['z_l']:.3f} dm [{r['z_l_low']:.3f}, {r['z_l_high']:.3f}] "
               f"(reference best level {r['best_level']:.3f}); {r['message'] or ''}")
         print(f"  above the multi-start reference (-ln L): walk {r['walk_gap']:.2f}, "
-              f"drawlab {r['drawlab_gap']:.3f} ({r['drawlab_levels_above']} of {r['levels']} levels)")
-        print(f"  largest jump between grid neighbours: crossing a marker level {r['jump_crossing']:.2f}, "
-              f"not crossing {r['jump_between']:.2f}")
+              f"drawlab {r['drawlab_gap']:.3f} ({r['drawlab_levels_above']} of {r['levels']} levels; the largest at "
+              f"{r['gap_at']:.3f} dm, where the reference lies {r['gap_above_best']:.2f} above its best)")
+        print(f"  largest departure of a level from the line through its neighbours (-ln L): where z_L crosses a "
+              f"marker's height {r['jump_crossing']:.2f}, elsewhere {r['jump_between']:.2f}")
         for z, o, level in r.get("fine", ()):
             print(f"    fine z_L {z:.3f} (marker level {level:.3f}): -ln L {o:.3f}")
 
