@@ -50,7 +50,7 @@ def help_text(*args: str) -> str:
 
     result = CliRunner().invoke(app, [*args, "--help"], env={"COLUMNS": "240", "NO_COLOR": "1", "TERM": "dumb"})
     assert result.exit_code == 0, result.output
-    return result.output
+    return " ".join(result.output.split())  # click rewraps help: a value may span two lines
 
 
 def flag_claims(usage: str) -> list[tuple[str, list[str]]]:

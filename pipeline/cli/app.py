@@ -14,8 +14,11 @@ import typer
 
 from pipeline import __version__
 from pipeline.cli import bench, data, planning, results, run, server
+from pipeline.cli.options import DrawlabCommand, DrawlabGroup
 
 app = typer.Typer(
+    cls=DrawlabGroup,  # a mistake in the options: one line, exit status 2
+    rich_markup_mode=None,  # plain help: brackets in help texts stay text, paragraphs rewrap
     help=(
         "drawlab: ingest isolated draw tests, fit the two-zone stochastic-medium model, "
         "and publish the results.\n\nEvery command that touches the database brings it to "
@@ -24,6 +27,7 @@ app = typer.Typer(
     ),
     no_args_is_help=True,
     add_completion=False,
+    context_settings={"max_content_width": 100},  # a wide terminal gets wider help (click's default: 80)
 )
 
 
@@ -44,10 +48,10 @@ def main(
 
 for command in (data.init, data.ingest, run.run, results.grid, results.query, results.export, results.tests,
                 results.schemes, results.report, bench.bench):
-    app.command()(command)
+    app.command(cls=DrawlabCommand)(command)
 app.add_typer(server.server_app, name="server")
 for command in (run.serve, data.simulate, planning.design, planning.forecast, planning.stope):
-    app.command()(command)
+    app.command(cls=DrawlabCommand)(command)
 
 
 def _unreachable(err: Exception):

@@ -12,14 +12,14 @@ def bench(
     quick: Annotated[bool, typer.Option("--quick", help="A short run of every case but the pipeline: 35-40 s on a loaded 2-core machine.")] = False,
     case: Annotated[
         Optional[list[str]],
-        typer.Option("--case", help="Run only this case (repeatable): discharge, outline, fit, scaling, pipeline, forecast, design, "
+        typer.Option("--case", metavar="NAME", help="Run only this case (repeatable): discharge, outline, fit, scaling, pipeline, forecast, design, "
                      "and, only when asked, scale (minutes of drawlab runs on 30 and 100 simulated schemes) and dem "
                      "(the DEM twin on LAMMPS: wall time at 1,000/4,000/10,000 grains, ~25 min; --quick ~2 min)."),
     ] = None,
-    json_path: Annotated[Optional[Path], typer.Option("--json", help="Write the rows as JSON here.")] = None,
-    out: Annotated[Path, typer.Option("--out", help="Folder for the PNG plots.")] = Path("out/bench"),
+    json_path: Annotated[Optional[Path], typer.Option("--json", metavar="FILE", help="Write the rows as JSON here.")] = None,
+    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Folder for the PNG plots.")] = Path("out/bench"),
     scale_sizes: Annotated[Optional[str], typer.Option(
-        "--scale-sizes", help="The scale case's numbers of schemes, e.g. 30,100 (--quick: 6,12).")] = None,
+        "--scale-sizes", metavar="N,N", help="The scale case's numbers of schemes, e.g. 30,100 (--quick: 6,12).")] = None,
 ) -> None:
     """Benchmark run time against error: discharge, outline, fit, scaling, and the pipeline's runs.
 

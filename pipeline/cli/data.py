@@ -24,7 +24,7 @@ def init(db: DbOption = None) -> None:
 
 
 def ingest(
-    paths: Annotated[list[Path], typer.Argument(help="Test folders, or batch folders holding test folders (nested).")],
+    paths: Annotated[list[Path], typer.Argument(metavar="PATH", help="Test folders, or batch folders holding test folders (nested).")],
     db: DbOption = None,
     replace: Annotated[
         bool, typer.Option("--replace", help="Replace a stored test whose content changed (marks its results stale).")
@@ -76,21 +76,21 @@ def _given(ctx: typer.Context, name: str) -> bool:
 def simulate(
     ctx: typer.Context,
     out: Annotated[Optional[Path], typer.Argument(
-        help="Folder to write the batch into (created if missing); not needed with --repose.")] = None,
+        metavar="OUT", help="Folder to write the batch into (created if missing); not needed with --repose.")] = None,
     engine: Annotated[str, typer.Option(
-        help="'model': tests from drawlab's own flow law and known parameters (the default; how sample_data/ was "
+        metavar="ENGINE", help="'model': tests from drawlab's own flow law and known parameters (the default; how sample_data/ was "
              "made); 'dem': a granular physics twin of the lab model run by LAMMPS (docs/dem.md; needs the 'dem' "
              "extra).")] = "model",
-    preset: Annotated[str, typer.Option(help="Schemes to simulate: 'table1' (the paper's six schemes).")] = "table1",
-    repetitions: Annotated[int, typer.Option(min=1, help="Tests per scheme (dem: seeds SEED, SEED+1, ...).")] = 3,
-    seed: Annotated[int, typer.Option(help="Seed of every random stream.")] = 2018,
-    sigma: Annotated[float, typer.Option(min=0.0, help="Log-normal scatter of each marker's discharge.")] = 0.12,
-    step_mass: Annotated[float, typer.Option(min=1e-6, help="Nominal mass of a draw step \\[kg].")] = 2.0,
-    step_cv: Annotated[float, typer.Option(min=0.0, help="Log-normal scatter of a step's mass.")] = 0.05,
+    preset: Annotated[str, typer.Option(metavar="NAME", help="Schemes to simulate: 'table1' (the paper's six schemes).")] = "table1",
+    repetitions: Annotated[int, typer.Option(min=1, metavar="N", help="Tests per scheme (dem: seeds SEED, SEED+1, ...).")] = 3,
+    seed: Annotated[int, typer.Option(metavar="N", help="Seed of every random stream.")] = 2018,
+    sigma: Annotated[float, typer.Option(min=0.0, metavar="X", help="Log-normal scatter of each marker's discharge.")] = 0.12,
+    step_mass: Annotated[float, typer.Option(min=1e-6, metavar="KG", help="Nominal mass of a draw step [kg].")] = 2.0,
+    step_cv: Annotated[float, typer.Option(min=0.0, metavar="X", help="Log-normal scatter of a step's mass.")] = 0.05,
     scheme: Annotated[
         Optional[list[str]],
         typer.Option(
-            help="Custom scheme 'dip_deg,width_mm,alpha,beta,alpha1,beta1,f,z_l' with lengths in dm "
+            metavar="SPEC", help="Custom scheme 'dip_deg,width_mm,alpha,beta,alpha1,beta1,f,z_l' with lengths in dm "
             "(repeatable; replaces the preset)."
         ),
     ] = None,
@@ -98,49 +98,49 @@ def simulate(
         bool, typer.Option("--overwrite", help="Replace test folders that already exist (refused otherwise).")
     ] = False,
     dip: Annotated[Optional[float], typer.Option(
-        help="dem: footwall dip \\[degrees from horizontal], above the repose angle, at most 90 (default 55).",
+        metavar="DEG", help="dem: footwall dip [degrees from horizontal], above the repose angle, at most 90 (default 55).",
         rich_help_panel="--engine dem")] = None,
     drawpoint_width: Annotated[Optional[float], typer.Option(
-        help="dem: width of the drawpoint in the floor \\[length unit] (default 8 grain sizes; at 6 the grains "
+        metavar="LENGTH", help="dem: width of the drawpoint in the floor [length unit] (default 8 grain sizes; at 6 the grains "
              "arch).", rich_help_panel="--engine dem")] = None,
     ore_width: Annotated[Optional[float], typer.Option(
-        help="dem: a hanging wall parallel to the footwall at this horizontal distance \\[length unit], at least "
+        metavar="LENGTH", help="dem: a hanging wall parallel to the footwall at this horizontal distance [length unit], at least "
              "the drawpoint's width (default: none, a vertical side wall at 0.8 x the height left of the "
              "drawpoint).", rich_help_panel="--engine dem")] = None,
     height: Annotated[Optional[float], typer.Option(
-        help="dem: height of the levelled fill \\[length unit] (default: what --grains needs).",
+        metavar="LENGTH", help="dem: height of the levelled fill [length unit] (default: what --grains needs).",
         rich_help_panel="--engine dem")] = None,
     grains: Annotated[Optional[int], typer.Option(
-        help="dem: about this many grains in the settled bed; sets the height (default 4000, --quick 400; not "
+        metavar="N", help="dem: about this many grains in the settled bed; sets the height (default 4000, --quick 400; not "
              "with --height).", rich_help_panel="--engine dem")] = None,
     grain_size: Annotated[Optional[float], typer.Option(
-        help="dem: mean grain diameter d \\[length unit] (default 5 mm); diameters uniform in 0.8-1.2 d.",
+        metavar="LENGTH", help="dem: mean grain diameter d [length unit] (default 5 mm); diameters uniform in 0.8-1.2 d.",
         rich_help_panel="--engine dem")] = None,
     draw_share: Annotated[Optional[float], typer.Option(
-        help="dem: share of the grains drawn before the test stops, above 0, at most 1 (default 0.3).",
+        metavar="SHARE", help="dem: share of the grains drawn before the test stops, above 0, at most 1 (default 0.3).",
         rich_help_panel="--engine dem")] = None,
     step_grains: Annotated[Optional[int], typer.Option(
-        help="dem: grains per draw step (default 25); a step's mass from the grains' area, the model thickness "
+        metavar="N", help="dem: grains per draw step (default 25); a step's mass from the grains' area, the model thickness "
              "and the bulk density.", rich_help_panel="--engine dem")] = None,
     marker_spacing: Annotated[Optional[float], typer.Option(
-        help="dem: distance of the marker grid's points along a level \\[length unit] (default 15 mm).",
+        metavar="LENGTH", help="dem: distance of the marker grid's points along a level [length unit] (default 15 mm).",
         rich_help_panel="--engine dem")] = None,
     level_spacing: Annotated[Optional[float], typer.Option(
-        help="dem: distance of the marker levels \\[length unit], the first at half of it (default 50 mm, --quick "
+        metavar="LENGTH", help="dem: distance of the marker levels [length unit], the first at half of it (default 50 mm, --quick "
              "25 mm).", rich_help_panel="--engine dem")] = None,
     friction: Annotated[Optional[float], typer.Option(
-        help="dem: Coulomb friction coefficient of the grains and walls (default 0.5).",
+        metavar="MU", help="dem: Coulomb friction coefficient of the grains and walls (default 0.5).",
         rich_help_panel="--engine dem")] = None,
     rolling_friction: Annotated[Optional[float], typer.Option(
-        help="dem: rolling resistance coefficient (default 0.15).", rich_help_panel="--engine dem")] = None,
+        metavar="MU", help="dem: rolling resistance coefficient (default 0.15).", rich_help_panel="--engine dem")] = None,
     length_unit: Annotated[Optional[str], typer.Option(
-        help="dem: unit of the lengths given here and written in the tests: mm, cm, dm or m (default mm).",
+        metavar="UNIT", help="dem: unit of the lengths given here and written in the tests: mm, cm, dm or m (default mm).",
         rich_help_panel="--engine dem")] = None,
     walls: Annotated[Optional[str], typer.Option(
-        help="dem: 'grains' (rows of frozen grains, rough; the default, faster) or 'region' (LAMMPS granular "
+        metavar="KIND", help="dem: 'grains' (rows of frozen grains, rough; the default, faster) or 'region' (LAMMPS granular "
              "region walls, flat).", rich_help_panel="--engine dem")] = None,
     repose_angle: Annotated[Optional[float], typer.Option(
-        help="dem: write this angle of repose \\[degrees] instead of running the heap test.",
+        metavar="DEG", help="dem: write this angle of repose [degrees] instead of running the heap test.",
         rich_help_panel="--engine dem")] = None,
     repose: Annotated[bool, typer.Option(
         "--repose", help="dem: only run the heap test of the grains (with --friction, --rolling-friction, --seed, "

@@ -11,18 +11,18 @@ from pipeline.cli.options import DbOption
 
 
 def design(
-    scheme: Annotated[str, typer.Option("--scheme", help="The scheme, e.g. D55-W40 (drawlab schemes lists them).")],
+    scheme: Annotated[str, typer.Option("--scheme", metavar="LABEL", help="The scheme, e.g. D55-W40 (drawlab schemes lists them).")],
     layout: Annotated[
-        Optional[list[Path]], typer.Option("--layout", help="A layout file (TOML, docs/design.md); repeatable.")
+        Optional[list[Path]], typer.Option("--layout", metavar="FILE", help="A layout file (TOML, docs/design.md); repeatable.")
     ] = None,
     target: Annotated[
-        Optional[list[str]], typer.Option("--target", help="NAME=REL_SE, e.g. alpha1=0.10 for 10 %; repeatable.")
+        Optional[list[str]], typer.Option("--target", metavar="NAME=REL_SE", help="A parameter and the relative standard error to reach, e.g. alpha1=0.10 for 10 %; repeatable.")
     ] = None,
     budget_markers: Annotated[
-        Optional[int], typer.Option("--budget-markers", help="Markers a test of the greedy design may hold.")
+        Optional[int], typer.Option("--budget-markers", metavar="N", help="Markers a test of the greedy design may hold.")
     ] = None,
     db: DbOption = None,
-    out: Annotated[Path, typer.Option("--out", help="The figure goes to OUT/design/.")] = Path("out"),
+    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="The figure goes to OUT/design/.")] = Path("out"),
 ) -> None:
     """Predicted standard errors of the default fit for the layout as tested and proposed layouts.
 
@@ -39,15 +39,15 @@ def design(
 
 
 def forecast(
-    scheme: Annotated[str, typer.Option("--scheme", help="Scheme label such as D55-W40.")],
+    scheme: Annotated[str, typer.Option("--scheme", metavar="LABEL", help="Scheme label such as D55-W40.")],
     geometry: Annotated[
-        Optional[Path], typer.Option("--geometry", help="Ore geometry TOML (docs/forecast.md); default: the scheme's band.")
+        Optional[Path], typer.Option("--geometry", metavar="FILE", help="Ore geometry TOML (docs/forecast.md); default: the scheme's band.")
     ] = None,
     db: DbOption = None,
-    out: Annotated[Path, typer.Option("--out", help="The netCDF goes to OUT/forecast/.")] = Path("out"),
-    draws: Annotated[int, typer.Option("--draws", help="Points of the curves.")] = 400,
-    samples: Annotated[int, typer.Option("--samples", help="Parameter samples for the 5/50/95 % bands (0: none).")] = 200,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the parameter samples.")] = 0,
+    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="The netCDF goes to OUT/forecast/.")] = Path("out"),
+    draws: Annotated[int, typer.Option("--draws", metavar="N", help="Points of the curves.")] = 400,
+    samples: Annotated[int, typer.Option("--samples", metavar="N", help="Parameter samples for the 5/50/95 % bands (0: none).")] = 200,
+    seed: Annotated[int, typer.Option("--seed", metavar="N", help="Seed of the parameter samples.")] = 0,
 ) -> None:
     """Ore recovery and dilution against the drawn quantity, from the scheme's default fit (docs/forecast.md)."""
     from pipeline.publish.forecast import forecast_command
@@ -57,15 +57,15 @@ def forecast(
 
 
 def stope(
-    scheme: Annotated[str, typer.Option("--scheme", help="Scheme label such as D55-W40.")],
-    layout: Annotated[Path, typer.Option("--layout", help="Stope layout TOML: ore body, sublevels, drifts (docs/stope.md).")],
+    scheme: Annotated[str, typer.Option("--scheme", metavar="LABEL", help="Scheme label such as D55-W40.")],
+    layout: Annotated[Path, typer.Option("--layout", metavar="FILE", help="Stope layout TOML: ore body, sublevels, drifts (docs/stope.md).")],
     search: Annotated[
         bool, typer.Option("--search", help="Try the layout file's grid of intervals, offsets and cut-offs first.")
     ] = False,
     db: DbOption = None,
-    out: Annotated[Path, typer.Option("--out", help="The netCDF and figures go to OUT/stope/.")] = Path("out"),
-    samples: Annotated[int, typer.Option("--samples", help="Parameter samples for the 5/50/95 % bands (0: none).")] = 200,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the parameter samples.")] = 0,
+    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="The netCDF and figures go to OUT/stope/.")] = Path("out"),
+    samples: Annotated[int, typer.Option("--samples", metavar="N", help="Parameter samples for the 5/50/95 % bands (0: none).")] = 200,
+    seed: Annotated[int, typer.Option("--seed", metavar="N", help="Seed of the parameter samples.")] = 0,
 ) -> None:
     """Recovery, dilution and ore left per sublevel of a stope layout, from the scheme's default fit (docs/stope.md).
 

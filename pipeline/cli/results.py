@@ -12,17 +12,17 @@ from pipeline.cli.options import CatalogFormat, DbOption
 
 def grid(
     scheme: Annotated[
-        Optional[str], typer.Option("--scheme", help="Scheme label such as D55-W40 (default: every fitted scheme).")
+        Optional[str], typer.Option("--scheme", metavar="LABEL", help="Scheme label such as D55-W40 (default: every fitted scheme).")
     ] = None,
-    scene: Annotated[Optional[Path], typer.Option("--scene", help="TOML file describing the grid (docs/grids.md).")] = None,
+    scene: Annotated[Optional[Path], typer.Option("--scene", metavar="FILE", help="TOML file describing the grid (docs/grids.md).")] = None,
     db: DbOption = None,
-    out: Annotated[Path, typer.Option("--out", help="Grids go to OUT/grids/.")] = Path("out"),
-    x_count: Annotated[Optional[int], typer.Option(help="Cells along x (overrides the scene).")] = None,
-    z_count: Annotated[Optional[int], typer.Option(help="Cells along z (overrides the scene).")] = None,
+    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Grids go to OUT/grids/.")] = Path("out"),
+    x_count: Annotated[Optional[int], typer.Option(metavar="N", help="Cells along x (overrides the scene).")] = None,
+    z_count: Annotated[Optional[int], typer.Option(metavar="N", help="Cells along z (overrides the scene).")] = None,
     variables: Annotated[
-        Optional[str], typer.Option(help="Comma-separated: log_discharge,zone,velocity_x,velocity_z,iez.")
+        Optional[str], typer.Option(metavar="NAMES", help="Comma-separated: log_discharge,zone,velocity_x,velocity_z,iez.")
     ] = None,
-    heights: Annotated[Optional[str], typer.Option(help="Comma-separated draw heights for IEZ outlines (fit unit).")] = None,
+    heights: Annotated[Optional[str], typer.Option(metavar="HEIGHTS", help="Comma-separated draw heights for IEZ outlines (fit unit).")] = None,
 ) -> None:
     """Write the theoretical grid (CF netCDF) of fitted schemes; unchanged files are left alone."""
     from pipeline.publish.grids import grid_command
@@ -39,11 +39,11 @@ def grid(
 
 
 def query(
-    sql: Annotated[Optional[str], typer.Argument(help="One read-only SQL statement; omit to list the views.")] = None,
+    sql: Annotated[Optional[str], typer.Argument(metavar="SQL", help="One read-only SQL statement; omit to list the views.")] = None,
     db: DbOption = None,
-    fmt: Annotated[str, typer.Option("--format", help="table, csv or json.")] = "table",
+    fmt: Annotated[str, typer.Option("--format", metavar="FORMAT", help="table, csv or json.")] = "table",
     timeout: Annotated[
-        float, typer.Option("--timeout", min=0.0, help="Stop the query after this many seconds (0: no limit).")
+        float, typer.Option("--timeout", min=0.0, metavar="SECONDS", help="Stop the query after this many seconds (0: no limit).")
     ] = 30.0,
 ) -> None:
     """Run one read-only SQL query on the results (writes, ATTACH, PRAGMA and a second statement are refused).
@@ -56,8 +56,8 @@ def query(
 
 
 def export(
-    fmt: Annotated[str, typer.Option("--format", help="csv, parquet or netcdf.")] = "csv",
-    out: Annotated[Path, typer.Option("--out", help="Exports go to OUT/export/FORMAT/.")] = Path("out"),
+    fmt: Annotated[str, typer.Option("--format", metavar="FORMAT", help="csv, parquet or netcdf.")] = "csv",
+    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Exports go to OUT/export/FORMAT/.")] = Path("out"),
     db: DbOption = None,
 ) -> None:
     """Export fits, marker discharges, IEZ points and agreement as tidy tables, plus every grid as a netCDF group."""
@@ -67,7 +67,7 @@ def export(
 
 
 def tests(
-    test_id: Annotated[Optional[str], typer.Argument(help="One test's detail, e.g. D55-W40-R1.")] = None,
+    test_id: Annotated[Optional[str], typer.Argument(metavar="TEST_ID", help="One test's detail, e.g. D55-W40-R1.")] = None,
     db: DbOption = None,
     fmt: CatalogFormat = "table",
 ) -> None:
@@ -80,7 +80,7 @@ def tests(
 
 
 def schemes(
-    label: Annotated[Optional[str], typer.Argument(help="One scheme's detail, e.g. D55-W40.")] = None,
+    label: Annotated[Optional[str], typer.Argument(metavar="LABEL", help="One scheme's detail, e.g. D55-W40.")] = None,
     db: DbOption = None,
     fmt: CatalogFormat = "table",
 ) -> None:
@@ -93,7 +93,7 @@ def schemes(
 
 
 def report(
-    out: Annotated[Path, typer.Option("--out", help="The report goes to OUT/report/.")] = Path("out"),
+    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="The report goes to OUT/report/.")] = Path("out"),
     db: DbOption = None,
 ) -> None:
     """Write the HTML and Markdown report: Table 1 beside the paper, IEZ figures, residuals, provenance.

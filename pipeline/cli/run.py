@@ -17,22 +17,22 @@ EXIT_AT_ONCE: list[int] = []
 
 
 def run(
-    data: Annotated[Path, typer.Option("--data", help="Folder of test folders to ingest.")] = Path("sample_data"),
+    data: Annotated[Path, typer.Option("--data", metavar="DIR", help="Folder of test folders to ingest.")] = Path("sample_data"),
     db: DbOption = None,
-    out: Annotated[Path, typer.Option("--out", help="Folder for grids and reports.")] = Path("out"),
+    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Folder for grids and reports.")] = Path("out"),
     replace: Annotated[bool, typer.Option("--replace", help="Replace stored tests whose content changed.")] = False,
     fit_unit: FitUnitOption = "dm",
     force: Annotated[bool, typer.Option("--force", help="Re-analyse schemes even if their inputs are unchanged.")] = False,
     dask: Annotated[
         Optional[str],
-        typer.Option("--dask", help="Run per-scheme tasks on Dask: a scheduler ADDRESS, or 'local' for a local cluster."),
+        typer.Option("--dask", metavar="ADDRESS", help="Run per-scheme tasks on Dask: a scheduler ADDRESS, or 'local' for a local cluster."),
     ] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Show Prefect's own log lines too.")] = False,
     show_plan: Annotated[
         bool, typer.Option("--plan", help="Print what would run and why, and change nothing (no file, no row).")
     ] = False,
     models: Annotated[Optional[str], typer.Option(
-        "--models", help="Flow laws to compare, e.g. two_zone,one_zone,... (default: all of two_zone, one_zone, kinematic, "
+        "--models", metavar="LAWS", help="Flow laws to compare, e.g. two_zone,one_zone,... (default: all of two_zone, one_zone, kinematic, "
                              "ellipse); two_zone, the default fit, is always fitted.")] = None,
 ) -> None:
     """The main job, as a Prefect flow: ingest DATA, fit every changed scheme, write grids and the report.
@@ -44,10 +44,7 @@ def run(
     refused or any step failed.
     """
     from pipeline.core.names import chosen_laws
-    from pipeline.core.units import LENGTH_UNITS
 
-    if fit_unit not in LENGTH_UNITS:
-        raise typer.BadParameter(f"{fit_unit!r} is not one of {', '.join(LENGTH_UNITS)}", param_hint="--fit-unit")
     try:
         laws = chosen_laws(models)
     except ValueError as exc:
@@ -63,10 +60,10 @@ def run(
 
 
 def serve(
-    inbox: Annotated[Path, typer.Option("--inbox", help="Folder where new test folders are dropped.")],
-    cron: Annotated[str, typer.Option("--cron", help="When to run, as a cron expression (server time).")] = "0 2 * * *",
+    inbox: Annotated[Path, typer.Option("--inbox", metavar="DIR", help="Folder where new test folders are dropped.")],
+    cron: Annotated[str, typer.Option("--cron", metavar="CRON", help="When to run, as a cron expression (server time).")] = "0 2 * * *",
     db: DbOption = None,
-    out: Annotated[Path, typer.Option("--out", help="Folder for grids and reports.")] = Path("out"),
+    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Folder for grids and reports.")] = Path("out"),
     fit_unit: FitUnitOption = "dm",
 ) -> None:
     """Serve a scheduled deployment that ingests the inbox and runs the pipeline (blocks).

@@ -6,7 +6,11 @@ from typing import Annotated, Optional
 
 import typer
 
+from pipeline.cli.options import DrawlabCommand, DrawlabGroup
+
 server_app = typer.Typer(
+    cls=DrawlabGroup,
+    rich_markup_mode=None,
     help=(
         "A warm local Prefect server that `drawlab run` uses while it is up (127.0.0.1 only; state "
         "under ~/.local/share/drawlab/server or $DRAWLAB_SERVER_HOME). Without one each run starts "
@@ -16,9 +20,9 @@ server_app = typer.Typer(
 )
 
 
-@server_app.command("start")
+@server_app.command("start", cls=DrawlabCommand)
 def server_start(
-    port: Annotated[Optional[int], typer.Option("--port", help="TCP port (default 4200, or a free one).")] = None,
+    port: Annotated[Optional[int], typer.Option("--port", metavar="PORT", help="TCP port (default 4200, or a free one).")] = None,
 ) -> None:
     """Start the server in the background unless it is up; prints where."""
     from pipeline.run.localserver import ServerError, start
@@ -32,7 +36,7 @@ def server_start(
     typer.echo(_runner_line())
 
 
-@server_app.command("stop")
+@server_app.command("stop", cls=DrawlabCommand)
 def server_stop() -> None:
     """Stop the server (no server running is not an error)."""
     from pipeline.run.localserver import ServerError, stop
@@ -45,7 +49,7 @@ def server_stop() -> None:
     typer.echo(f"stopped the Prefect server (pid {state.pid})" if state else "no drawlab server was running")
 
 
-@server_app.command("status")
+@server_app.command("status", cls=DrawlabCommand)
 def server_status() -> None:
     """Whether the server is up and answering; exit status 0 if so, 3 if not."""
     from pipeline.run.localserver import healthy, read_state
