@@ -97,6 +97,26 @@ def test_every_flag_and_value_in_the_command_table_is_in_the_commands_help():
     assert not problems, "\n".join(problems)
 
 
+def test_a_groups_row_gives_each_flag_to_the_command_it_follows():
+    """``server start [--port 4200]|stop|status``: --port is start's; stop and status have none."""
+    import typer.main
+
+    from pipeline.cli import app
+
+    groups = typer.main.get_command(app).commands
+    problems = []
+    for command, usage in command_table():
+        if not hasattr(groups[command], "commands"):
+            continue
+        for piece in re.split(r"\|(?=[a-z]+\b)", usage.strip()):
+            sub = piece.split()[0]
+            assert sub in groups[command].commands, (command, sub)
+            text = help_text(command, sub)
+            problems += [f"drawlab {command} {sub}: no {flag} in its --help" for flag, _ in flag_claims(piece)
+                         if not re.search(rf"(?<![\w-]){re.escape(flag)}(?![\w-])", text)]
+    assert not problems, "\n".join(problems)
+
+
 def test_the_flag_parser_reads_placeholders_alternatives_and_quoted_values():
     assert flag_claims('[--data DIR] [--format table|csv|json] [--cron "0 2 * * *"] [--force] [--dask ADDRESS|local]') \
         == [("--data", []), ("--format", ["table", "csv", "json"]), ("--cron", ["0 2 * * *"]), ("--force", []),
