@@ -40,6 +40,19 @@ FitUnitOption = Annotated[
 ]
 
 
+def scheme_label(ctx: typer.Context, param: typer.CallbackParam, value: str | None) -> str | None:
+    """A ``--scheme`` (or LABEL) callback: the canonical label (``d55-w40`` is ``D55-W40``), the
+    one rule of ``pipeline.core.names.require_scheme_label``; a BadParameter when it is none."""
+    from pipeline.core.names import require_scheme_label
+
+    if value is None:
+        return None
+    try:
+        return require_scheme_label(value)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint=_param_name(param)) from None
+
+
 CatalogFormat = Annotated[str, typer.Option("--format", metavar="FORMAT", help="table, csv or json.")]
 
 #: click's exceptions, wherever this typer keeps its click (a copy of its own, or the click package)

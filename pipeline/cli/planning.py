@@ -7,16 +7,18 @@ from typing import Annotated, Optional
 
 import typer
 
-from pipeline.cli.options import DbOption
+from pipeline.cli.options import DbOption, scheme_label
 
 
 def design(
-    scheme: Annotated[str, typer.Option("--scheme", metavar="LABEL", help="The scheme, e.g. D55-W40 (drawlab schemes lists them).")],
+    scheme: Annotated[str, typer.Option("--scheme", metavar="LABEL", callback=scheme_label,
+                                        help="The scheme, e.g. D55-W40 (drawlab schemes lists them).")],
     layout: Annotated[
         Optional[list[Path]], typer.Option("--layout", metavar="FILE", help="A layout file (TOML, docs/design.md); repeatable.")
     ] = None,
     target: Annotated[
-        Optional[list[str]], typer.Option("--target", metavar="NAME=REL_SE", help="A parameter and the relative standard error to reach, e.g. alpha1=0.10 for 10 %; repeatable.")
+        Optional[list[str]], typer.Option("--target", metavar="NAME=REL_SE", help=(
+            "A parameter and the relative standard error to reach, e.g. alpha1=0.10 for 10 %; repeatable."))
     ] = None,
     budget_markers: Annotated[
         Optional[int], typer.Option("--budget-markers", metavar="N", help="Markers a test of the greedy design may hold.")
@@ -39,7 +41,8 @@ def design(
 
 
 def forecast(
-    scheme: Annotated[str, typer.Option("--scheme", metavar="LABEL", help="Scheme label such as D55-W40.")],
+    scheme: Annotated[str, typer.Option("--scheme", metavar="LABEL", callback=scheme_label,
+                                        help="Scheme label such as D55-W40.")],
     geometry: Annotated[
         Optional[Path], typer.Option("--geometry", metavar="FILE", help="Ore geometry TOML (docs/forecast.md); default: the scheme's band.")
     ] = None,
@@ -57,7 +60,8 @@ def forecast(
 
 
 def stope(
-    scheme: Annotated[str, typer.Option("--scheme", metavar="LABEL", help="Scheme label such as D55-W40.")],
+    scheme: Annotated[str, typer.Option("--scheme", metavar="LABEL", callback=scheme_label,
+                                        help="Scheme label such as D55-W40.")],
     layout: Annotated[Path, typer.Option("--layout", metavar="FILE", help="Stope layout TOML: ore body, sublevels, drifts (docs/stope.md).")],
     search: Annotated[
         bool, typer.Option("--search", help="Try the layout file's grid of intervals, offsets and cut-offs first.")

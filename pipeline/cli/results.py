@@ -7,12 +7,13 @@ from typing import Annotated, Optional
 
 import typer
 
-from pipeline.cli.options import CatalogFormat, DbOption
+from pipeline.cli.options import CatalogFormat, DbOption, scheme_label
 
 
 def grid(
     scheme: Annotated[
-        Optional[str], typer.Option("--scheme", metavar="LABEL", help="Scheme label such as D55-W40 (default: every fitted scheme).")
+        Optional[str], typer.Option("--scheme", metavar="LABEL", callback=scheme_label,
+                                    help="Scheme label such as D55-W40 (default: every fitted scheme).")
     ] = None,
     scene: Annotated[Optional[Path], typer.Option("--scene", metavar="FILE", help="TOML file describing the grid (docs/grids.md).")] = None,
     db: DbOption = None,
@@ -80,7 +81,8 @@ def tests(
 
 
 def schemes(
-    label: Annotated[Optional[str], typer.Argument(metavar="LABEL", help="One scheme's detail, e.g. D55-W40.")] = None,
+    label: Annotated[Optional[str], typer.Argument(
+        metavar="LABEL", callback=scheme_label, help="One scheme's detail, e.g. D55-W40 (any case).")] = None,
     db: DbOption = None,
     fmt: CatalogFormat = "table",
 ) -> None:

@@ -28,6 +28,16 @@ def parse_scheme_label(text: str) -> str | None:
     return scheme_label(float(m.group(1)), float(m.group(2)) / 100)
 
 
+def require_scheme_label(text: str) -> str:
+    """``parse_scheme_label`` for what a user gave: the canonical label, or ValueError saying
+    what a label looks like. Every command that takes a scheme label goes through it."""
+    label = parse_scheme_label(text)
+    if label is None:
+        raise ValueError(f"{text!r} is not a scheme label like D55-W40 (dip in degrees, ore width in cm, "
+                         "in any case)")
+    return label
+
+
 def default_grid_name(dip_deg: float, width_m: float) -> str:
     """The default scene's grid file name (``pipeline.store.grids.grid_path`` puts it in its folder)."""
     width = f"{width_m:.2f}" if round(width_m, 2) == width_m else f"{width_m:g}"

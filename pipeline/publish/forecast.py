@@ -9,7 +9,7 @@ from pathlib import Path
 from sqlalchemy.orm import Session
 
 from pipeline.core.errors import UserError
-from pipeline.core.names import parse_scheme_label
+from pipeline.core.names import require_scheme_label
 from pipeline.model.forecast.defaults import default_geometry
 from pipeline.model.forecast.geometry import GeometryError, OreGeometry, load_geometry
 from pipeline.model.forecast.scheme import ForecastInputs, compute, not_finite, status_of
@@ -24,10 +24,10 @@ from pipeline.store.forecasts import (
 
 def parse_label(scheme: str) -> str:
     """The scheme label ``--scheme`` names; UserError when it is not one."""
-    label = parse_scheme_label(scheme)
-    if label is None:
-        raise UserError(f"--scheme {scheme!r} is not a label like D55-W40 (dip in degrees, ore width in cm)")
-    return label
+    try:
+        return require_scheme_label(scheme)
+    except ValueError as exc:
+        raise UserError(f"--scheme: {exc}") from None
 
 
 def load_geometry_option(path: Path | None, inputs: ForecastInputs) -> OreGeometry:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from pipeline.core.names import parse_scheme_label
+from pipeline.core.names import require_scheme_label
 from pipeline.grids.scene import SceneError
 from pipeline.store.grids import read_all_inputs, write_default_grids
 
@@ -25,9 +25,10 @@ def grid_command(scheme: str | None, scene_file: Path | None, db: str | None, ou
     def err(message: str) -> None:
         print(f"error: {message}", file=sys.stderr)
 
-    label = None if scheme is None else parse_scheme_label(scheme)
-    if scheme is not None and label is None:
-        err(f"--scheme {scheme!r} is not a label like D55-W40 (dip in degrees, ore width in cm)")
+    try:
+        label = None if scheme is None else require_scheme_label(scheme)
+    except ValueError as exc:
+        err(f"--scheme: {exc}")
         return 2
     if scene_file is not None and not Path(scene_file).is_file():
         err(f"scene file {scene_file} does not exist")

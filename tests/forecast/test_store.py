@@ -174,7 +174,7 @@ def test_unknown_scheme_and_a_scheme_without_fit_are_refused(sqlite_engine, tmp_
     code, _, stderr = run_exe("forecast", "--scheme", "D50-W40", "--db", url)
     assert code == 2 and "has no default fit" in stderr and stderr.count("\n") == 1
     code, _, stderr = run_exe("forecast", "--scheme", "55/40", "--db", url)
-    assert code == 2 and "not a label" in stderr
+    assert code == 2 and "not a scheme label" in stderr
     for seed in (-1, 2**31):  # numpy refuses the first, PostgreSQL's integer column the second
         code, _, stderr = run_exe("forecast", "--scheme", "D50-W40", "--db", url, "--seed", seed)
         assert code == 2 and "--seed must be between 0 and" in stderr and stderr.count("\n") == 1, stderr
