@@ -393,6 +393,31 @@ def test_excel_and_locale_mistakes_say_what_to_do(tmp_path, case):
     assert "\n" not in str(err)
 
 
+TOML_CASES = {
+    # name: (test.toml's bytes from the default text, line, field, the reason)
+    "latin-1": (lambda text: text.replace('"A. Tester"', '"Jos\xe9"').encode("latin-1"), 14, None,
+                "is not UTF-8 or UTF-16 text (byte b'\\xe9' at offset 273); save it as UTF-8 text (a text editor's "
+                "encoding UTF-8; see docs/format.md)"),
+    "utf-16 without bom": (lambda text: text.encode("utf-16-le"), None, None,
+                           "looks like UTF-16 text without a byte-order mark; save it as UTF-8 text (a text editor's "
+                           "encoding UTF-8; see docs/format.md)"),
+    "a typo of a key": (lambda text: text.replace("ore_width =", "ore_widht =").encode(), 3, "ore_widht",
+                        "unknown key (did you mean 'ore_width'? see docs/format.md for the keys of test.toml)"),
+    "a key of its own": (lambda text: text + 'colour = "red"\n', 16, "colour",
+                         "unknown key (a typo? see docs/format.md for the keys of test.toml)"),
+}
+
+
+@pytest.mark.parametrize("case", list(TOML_CASES), ids=list(TOML_CASES))
+def test_test_toml_mistakes_say_what_to_do_for_a_toml_file(tmp_path, case):
+    from tests.labfiles import DEFAULT_META, render_toml
+
+    change, line, field, reason = TOML_CASES[case]
+    err = read_error(write_test_folder(tmp_path, "folder", toml_text=change(render_toml(DEFAULT_META))))
+    assert (err.file, err.line, err.field, err.reason) == (T, line, field, reason), str(err)
+    assert "CSV" not in str(err)
+
+
 def test_docs_format_names_every_key_and_messages_point_at_it():
     from pipeline.labfiles import reader as labformat
 

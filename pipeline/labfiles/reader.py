@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import datetime as dt
+import difflib
 import hashlib
 import math
 import re
@@ -231,6 +232,14 @@ def _read_bytes(path: Path, name: str, test_id: str | None) -> bytes:
     raise RecordError(path, name, None, None, reason, test_id)
 
 
+def _save_as(name: str) -> str:
+    """How to save a file again so that it reads: Excel's "CSV UTF-8" for a table, an
+    editor's UTF-8 for test.toml (TOML is UTF-8 text)."""
+    if name.endswith(".csv"):
+        return f'save it as "CSV UTF-8" (see {FORMAT_DOC})'
+    return f"save it as UTF-8 text (a text editor's encoding UTF-8; see {FORMAT_DOC})"
+
+
 def _decode(path: Path, name: str, data: bytes, test_id: str | None) -> str:
     """The file's text, no NUL characters: UTF-8 (with or without a byte-order mark) or
     UTF-16 with a byte-order mark (what Excel's "Unicode text" writes)."""
@@ -241,13 +250,10 @@ def _decode(path: Path, name: str, data: bytes, test_id: str | None) -> str:
         encoding = "UTF-16 (it starts with a UTF-16 byte-order mark)" if utf16 else "UTF-8 or UTF-16"
         line = None if utf16 else data[: err.start].count(b"\n") + 1
         byte = data[err.start : err.start + 1]
-        reason = (
-            f"is not {encoding} text (byte {byte!r} at offset {err.start}); "
-            f'save it as "CSV UTF-8" (see {FORMAT_DOC})'
-        )
+        reason = f"is not {encoding} text (byte {byte!r} at offset {err.start}); {_save_as(name)}"
         raise RecordError(path, name, line, None, reason, test_id) from None
     if "\0" in text and data.count(b"\0") * 3 >= len(data):  # every other byte: UTF-16 sans BOM
-        reason = f'looks like UTF-16 text without a byte-order mark; save it as "CSV UTF-8" (see {FORMAT_DOC})'
+        reason = f"looks like UTF-16 text without a byte-order mark; {_save_as(name)}"
         raise RecordError(path, name, None, None, reason, test_id)
     if "\0" in text:
         line = text[: text.index("\0")].count("\n") + 1
@@ -413,7 +419,9 @@ def _parse_test_toml(path: Path, data: bytes) -> dict[str, Any]:
     known = set(_REQUIRED_KEYS) | set(_OPTIONAL_KEYS)
     unknown = sorted((k for k in doc if k not in known), key=lambda k: key_lines.get(k, 0))
     if unknown:
-        raise fields.fail(unknown[0], f"unknown key (a typo? see {FORMAT_DOC} for the keys of test.toml)")
+        close = difflib.get_close_matches(unknown[0], TEST_KEYS, n=1, cutoff=0.6)
+        guess = f"did you mean {close[0]!r}? " if close and close[0] not in doc else ""
+        raise fields.fail(unknown[0], f"unknown key ({guess or 'a typo? '}see {FORMAT_DOC} for the keys of test.toml)")
     for key in _REQUIRED_KEYS:
         if key not in doc:
             raise fields.fail(key, "required key is missing")
