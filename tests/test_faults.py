@@ -619,6 +619,29 @@ def servers_of(prefect_home: str) -> list[int]:
     return found
 
 
+def test_ctrl_c_while_the_temporary_server_starts_records_nothing_and_says_so(batch, work_dir):
+    """The run is recorded by the flow, after the temporary server is up: a Ctrl-C before
+    that leaves no run to mark, and the message says so (no "run - recorded")."""
+    db, out, home = work_dir / "ctrl-c-start.db", work_dir / "ctrl-c-start-out", work_dir / "start-prefect-home"
+    home.mkdir()
+    env = {**user_env(work_dir), "PREFECT_HOME": str(home), "DRAWLAB_SERVER_HOME": str(work_dir / "no-warm-server")}
+    assert subprocess.run([DRAWLAB, "init", "--db", as_url(db)], capture_output=True, timeout=120).returncode == 0
+    proc = subprocess.Popen(command(batch, db, out), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, start_new_session=True)
+    deadline = time.monotonic() + RUN_TIMEOUT_S  # a limit, not a measurement
+    while not servers_of(str(home)) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)  # the temporary server's process is there: drawlab waits for it to answer
+    os.killpg(proc.pid, signal.SIGINT)
+    text, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130, text[-3000:]
+    assert "interrupted (Ctrl-C) before the run started: nothing recorded, no step ran" in text, text[-3000:]
+    assert "recorded as interrupted" not in text and "Traceback" not in text, text[-3000:]
+    assert run_status(db) == []
+    while servers_of(str(home)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not servers_of(str(home)), "the temporary Prefect server outlived drawlab"
+
+
 def test_a_second_ctrl_c_exits_at_once_and_the_next_run_marks_the_run_interrupted(prefect_env, big_batch,
                                                                                    work_dir):
     db, out = work_dir / "ctrl-c-twice.db", work_dir / "ctrl-c-twice-out"

@@ -4,6 +4,7 @@ Prefect schedules fire only with a real server, so this test starts one, serves 
 deployment in a subprocess, checks its cron schedule and triggers a run of it.
 """
 
+import datetime
 import os
 import socket
 import subprocess
@@ -95,6 +96,45 @@ def test_serve_registers_the_cron_schedule_and_a_triggered_run_ingests_the_inbox
     finally:
         served.terminate()
         served.wait(30)
+
+
+def test_ctrl_c_stops_serve_with_exit_status_130(prefect_server, tmp_path):
+    """Prefect's serve returns as if it had ended after a Ctrl-C: drawlab still says it was
+    stopped and exits 130, as a shell expects of a Ctrl-C."""
+    import signal
+
+    polled_since = ("import asyncio, datetime, sys\n"
+                    "from prefect.client.orchestration import get_client\n"
+                    "async def main():\n"
+                    "    async with get_client() as c:\n"
+                    "        d = await c.read_deployment_by_name('drawlab-inbox/nightly')\n"
+                    "        since = datetime.datetime.fromisoformat(sys.argv[1])\n"
+                    "        print(d.last_polled is not None and d.last_polled > since)\n"
+                    "asyncio.run(main())\n")
+    started = datetime.datetime.now(datetime.timezone.utc).isoformat()
+    served = subprocess.Popen([str(BIN / "drawlab"), "serve", "--inbox", str(tmp_path / "inbox"),
+                               "--db", f"sqlite:///{tmp_path / 'served.db'}", "--out", str(tmp_path / "out")],
+                              env={**prefect_server, "PYTHONUNBUFFERED": "1"}, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    seen = []
+    for line in served.stdout:  # Prefect's own line once the deployment is served
+        seen.append(line)
+        if "is being served" in line:
+            break
+    else:
+        pytest.fail("drawlab serve ended before serving:\n" + "".join(seen))
+
+    def polling():  # the runner asks the server for due runs: Prefect's serve loop is running
+        done = subprocess.run([sys.executable, "-c", polled_since, started], env=prefect_server,
+                              capture_output=True, text=True)
+        return done.stdout.strip() == "True"
+
+    wait_for(polling, 120, "the runner's first poll")
+    os.killpg(served.pid, signal.SIGINT)
+    rest, _ = served.communicate(timeout=120)  # a limit, not a measurement
+    text = "".join(seen) + rest
+    assert served.returncode == 130, text
+    assert "stopped serving (Ctrl-C)" in text and "Traceback" not in text, text
 
 
 def test_serve_without_a_server_refuses_clearly(tmp_path):

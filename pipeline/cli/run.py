@@ -90,4 +90,10 @@ def serve(
 
     typer.echo(f"serving deployment drawlab-inbox/{flows.DEPLOYMENT_NAME} on cron {cron!r}: inbox {inbox}, "
                f"database {dbmod.display_url(url)}")
-    flows.serve_inbox(str(inbox.resolve()), url, str(out.resolve()), cron, fit_unit)
+    try:
+        stopped = flows.serve_inbox(str(inbox.resolve()), url, str(out.resolve()), cron, fit_unit)
+    except KeyboardInterrupt:  # before Prefect's serve was there to catch it
+        stopped = True
+    if stopped:
+        typer.echo("stopped serving (Ctrl-C)", err=True)
+        raise typer.Exit(130)

@@ -75,3 +75,36 @@ def wait_for_tasks(timeout_s: float) -> bool:
 
 def stopping() -> bool:
     return _STOPPING.is_set()
+
+
+_RUN_BEGUN = threading.Event()
+
+
+def note_run_begun() -> None:
+    """Called as a run's flow begins, before it records the run: a stop from then on may find
+    a run of this process to mark; a stop before it (the Prefect server still starting) has none."""
+    _RUN_BEGUN.set()
+
+
+def run_begun() -> bool:
+    return _RUN_BEGUN.is_set()
+
+
+@contextlib.contextmanager
+def noticing_ctrl_c() -> Iterator[list[int]]:
+    """Inside, a Ctrl-C (SIGINT) is noted in the yielded list and then raises KeyboardInterrupt
+    as usual: for a callee that catches it and returns as if it had ended (Prefect's
+    ``serve``), so the caller can still exit 130. Main thread only."""
+    import signal
+
+    noticed: list[int] = []
+
+    def on_sigint(signum, frame) -> None:
+        noticed.append(signum)
+        signal.default_int_handler(signum, frame)
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield noticed
+    finally:
+        signal.signal(signal.SIGINT, previous)

@@ -41,7 +41,16 @@ os.environ.setdefault("DO_NOT_TRACK", "1")  # Prefect's client: no first-run usa
 from prefect import flow, get_run_logger, task  # noqa: E402
 from prefect.futures import as_completed  # noqa: E402
 
-from pipeline.core.stopping import refuse_sql_when_stopping, stop_tasks, stoppable, stopping, wait_for_tasks
+from pipeline.core.stopping import (
+    note_run_begun,
+    noticing_ctrl_c,
+    refuse_sql_when_stopping,
+    run_begun,
+    stop_tasks,
+    stoppable,
+    stopping,
+    wait_for_tasks,
+)
 from pipeline.store.runlog import StepOutcome  # noqa: E402
 
 #: Called as hook(step, done, total, outcome) when a step finishes; set by the CLI.
@@ -165,7 +174,7 @@ def stop_on_ctrl_c(db_url: str, out: Path, say: Callable[[str], object], quiet: 
         wait_for_tasks(STOP_WAIT_S)
         release_transactions()
         unrecorded = ""
-        for _attempt in range(2):
+        for _attempt in range(2 if run_begun() else 0):  # before the flow began, no run to mark (nor a database)
             try:
                 runs, unrecorded = record_interrupted(db_url), ""
                 break
@@ -180,8 +189,11 @@ def stop_on_ctrl_c(db_url: str, out: Path, say: Callable[[str], object], quiet: 
             remove_leftovers(out, own=True)
         with contextlib.suppress(Exception):
             close_engines()
-        say(f"interrupted ({why}): run {', '.join(map(str, runs)) or '-'} recorded as interrupted{unrecorded}; "
-            "finished steps are kept, unfinished ones rolled back")
+        if runs or unrecorded:
+            say(f"interrupted ({why}): run {', '.join(map(str, runs)) or '-'} recorded as interrupted{unrecorded}; "
+                "finished steps are kept, unfinished ones rolled back")
+        else:  # stopped before the flow recorded its run (the temporary server was starting, say)
+            say(f"interrupted ({why}) before the run started: nothing recorded, no step ran")
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(EXIT_INTERRUPTED)
@@ -420,6 +432,7 @@ def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False,
     from pipeline.store.db import display_url, session_factory
     from pipeline.store.runlog import finish_run, last_run_text, mark_dead_runs, start_run
 
+    note_run_begun()  # a Ctrl-C from now on may find a run of this process to mark
     laws = None if laws is None else tuple(laws)  # the flow laws to compare (None: all; law_names.chosen_laws)
     options = dict(unit=unit, force=force, grids=grids, report=report, laws=laws)
     the_plan = Plan.from_dict(plan) if plan is not None else make_plan(db_url, Path(data), Path(out), **options)
@@ -550,7 +563,11 @@ def _own_session_dying_with_parent() -> None:
 DEPLOYMENT_NAME = "nightly"
 
 
-def serve_inbox(inbox: str, db_url: str, out: str, cron: str, unit: str = "dm") -> None:
-    """Serve the inbox flow on ``cron`` (blocks). Needs a real Prefect server (PREFECT_API_URL)."""
-    drawlab_inbox.serve(name=DEPLOYMENT_NAME, cron=cron,
-                        parameters={"inbox": inbox, "db_url": db_url, "out": out, "unit": unit})
+def serve_inbox(inbox: str, db_url: str, out: str, cron: str, unit: str = "dm") -> bool:
+    """Serve the inbox flow on ``cron`` until stopped (blocks); whether a Ctrl-C stopped it
+    (Prefect's ``serve`` returns alike after a Ctrl-C and after SIGTERM). Needs a real
+    Prefect server (PREFECT_API_URL)."""
+    with noticing_ctrl_c() as ctrl_c:
+        drawlab_inbox.serve(name=DEPLOYMENT_NAME, cron=cron,
+                            parameters={"inbox": inbox, "db_url": db_url, "out": out, "unit": unit})
+    return bool(ctrl_c)

@@ -170,7 +170,11 @@ def run_command(data: Path, db: str | None, out: Path, *, replace: bool, fit_uni
             warm_note = " (its warm runner has older code: drawlab server start renews it)"
     where = "server " + server + warm_note if server else "temporary local server (none running: see drawlab server)"
     _say(f"prefect: {where}")
-    from pipeline.run import flows
+    try:
+        from pipeline.run import flows  # Prefect's imports take seconds
+    except KeyboardInterrupt:
+        _say("interrupted (Ctrl-C) before the run started: nothing recorded, nothing changed", err=True)
+        return Launched(130)
 
     flow_fn = flows.drawlab_run
     if dask:
