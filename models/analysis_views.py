@@ -203,3 +203,14 @@ MODEL_COMPARISON_V2 = MODEL_COMPARISON_V1.replace(
     "    lf.preferred AS preferred,\n", "    lf.preferred AS preferred,\n    lf.indistinct_from AS indistinct_from,\n", 1)
 
 COMPARISON_VIEWS_V2 = (("model_comparison", MODEL_COMPARISON_V2),)
+
+
+# V4 (schema 0011b): one name each, as the exports have them: the fit's time and time stamp
+# with their units (``fit_time_s``, ``created_at_utc``; were ``seconds``, ``created_at``).
+_FIT_COLUMNS_V4 = _FIT_COLUMNS_V3.replace("    fr.seconds AS seconds,\n", "    fr.seconds AS fit_time_s,\n", 1).replace(
+    "    fr.created_at AS created_at\n", "    fr.created_at AS created_at_utc\n", 1)
+
+SCHEME_FIT_ALL_V4 = "CREATE VIEW scheme_fit_all AS\nSELECT" + _FIT_COLUMNS_V4 + "\n"
+
+SCHEME_FIT_V4 = ("CREATE VIEW scheme_fit AS\nSELECT" + _FIT_COLUMNS_V4
+                 + "\nWHERE fr.test_pk IS NULL AND fr.is_default = TRUE\n")

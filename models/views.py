@@ -162,6 +162,10 @@ VIEWS_V2 = (("test_summary", TEST_SUMMARY_V2), ("marker_discharge", MARKER_DISCH
             ("test_warning", TEST_WARNING_V1))
 
 
+# V3 (schema 0011b): the ingest time with its unit in its name, as the export has it.
+TEST_SUMMARY_V3 = TEST_SUMMARY_V2.replace("    t.ingested_at AS ingested_at\n", "    t.ingested_at AS ingested_at_utc\n", 1)
+
+
 def drop_view_sql(name: str) -> str:
     """The portable statement that drops view ``name`` if it exists."""
     return f"DROP VIEW IF EXISTS {name}"
@@ -182,7 +186,7 @@ TEST_SUMMARY = Table(
     Column("n_warnings", Integer),
     Column("stale", Boolean),
     Column("content_sha256", String),
-    Column("ingested_at", DateTime(timezone=True)),
+    Column("ingested_at_utc", DateTime(timezone=True)),
 )
 
 MARKER_DISCHARGE = Table(
@@ -206,6 +210,7 @@ __all__ = [
     "MARKER_DISCHARGE_V1",
     "TEST_SUMMARY",
     "TEST_SUMMARY_V1",
+    "TEST_SUMMARY_V3",
     "VIEWS_V1",
     "VIEWS_V2",
     "VIEW_METADATA",

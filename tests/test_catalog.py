@@ -88,7 +88,7 @@ def test_schemes_lists_status_z_l_and_when_analysed(session, db_path):
         row, fit = rows[label], fits[label]
         assert row["n_tests"] == 2 and row["method"] == "robust" and row["status"] == fit["status"]
         assert row["z_l"] == fit["z_l"] and row["z_l_source"] == fit["z_l_source"] and row["length_unit"] == "dm"
-        assert row["last_analysed_utc"].endswith("Z") and row["last_analysed_utc"][:10] == fit["created_at"][:10]
+        assert row["last_analysed_utc"].endswith("Z") and row["last_analysed_utc"][:10] == fit["created_at_utc"][:10]
     assert rows["D55-W40"]["z_l_source"] == "given" and rows["D45-W40"]["z_l_source"] == "estimated"
     unanalysed = rows["D40-W30"]
     assert unanalysed["status"] == NOT_ANALYSED and unanalysed["n_tests"] == 1

@@ -27,6 +27,7 @@ from pipeline.publish.catalog import recorded_decimals
 from pipeline.publish.export import (
     GRIDS_FILE,
     GRIDS_LAYOUT,
+    INT_FILL,
     MANIFEST_FILE,
     TABLE_SQL,
     VALUE_RULES,
@@ -301,6 +302,38 @@ def test_fit_rows_in_the_export_match_all_fits(exports, db_path):
     pooled = fits_all[fits_all["repetition"].isna()]
     assert len(pooled) == 6 and pooled["is_default"].sum() == 2
     assert all(math.isfinite(v) for v in fits_all["alpha"])
+
+
+def test_repetition_is_an_integer_in_both_fits_files_with_the_pooled_fit_as_its_fill(exports):
+    """fits_default holds only pooled fits (no repetition at all), fits_all both kinds: one type."""
+    import pyarrow.parquet as pq
+
+    for name in ("fits_default", "fits_all"):
+        path = next(p for p in exports["netcdf"] if p.name == f"{name}.nc")
+        with xr.open_dataset(path, mask_and_scale=False) as ds:
+            repetition, pooled = ds["repetition"], ds["test_id"].values == ""
+            assert repetition.dtype == np.int64 and repetition.attrs["_FillValue"] == INT_FILL, name
+            assert "marks a pooled fit" in repetition.attrs["comment"] and repetition.attrs["units"] == "1"
+            assert pooled.any() and (repetition.values[pooled] == INT_FILL).all()
+            assert (repetition.values[~pooled] >= 1).all()
+        schema = pq.read_schema(next(p for p in exports["parquet"] if p.name == f"{name}.parquet"))
+        assert str(schema.field("repetition").type) == "int64", name
+
+
+FOR_THE_UNIT = {"length_unit", "z_l", "z_l_low", "z_l_high"} | {
+    f"{beta}{stat}" for beta in ("beta", "beta1") for stat in ("", "_se", "_ci_low", "_ci_high")}
+
+
+def test_a_column_has_one_name_in_the_views_and_the_exports(exports, db_path):
+    """Only the parameters whose unit is the export's get another name there (z_l -> z_l_dm)."""
+    paths = {p.name: p for p in exports["csv"]}
+    for table, view in VIEW_COUNTS.items():
+        in_view = set(sql_rows(db_path, f"SELECT * FROM {view} LIMIT 1")[0])
+        exported = set(pd.read_csv(paths[f"{table}.csv"], nrows=1).columns)
+        renamed = FOR_THE_UNIT if table.startswith("fits") else set()
+        assert in_view - exported == renamed & in_view, table
+    assert {"fit_time_s", "created_at_utc"} <= set(sql_rows(db_path, "SELECT * FROM scheme_fit_all LIMIT 1")[0])
+    assert "ingested_at_utc" in sql_rows(db_path, "SELECT * FROM test_summary LIMIT 1")[0]
 
 
 # --- values as recorded (sample data) and the formats' requirements -------------------

@@ -201,3 +201,27 @@ def test_0003_downgrade_keeps_suspect_fits_as_boundary(engine, tmp_path):
     with engine.connect() as connection:
         assert connection.scalar(text("SELECT scheme FROM scheme_fit")) == models.scheme_label(
             *connection.execute(text("SELECT dip_deg, ore_width_m FROM scheme")).one())
+
+
+def test_0011b_names_times_with_their_units_and_0010_gets_the_old_names_back(engine, tmp_path):
+    write_batch(tmp_path / "batch", 2)
+    ingest_paths(engine, [tmp_path / "batch"], echo=quiet)
+
+    def columns(view):
+        with engine.connect() as connection:
+            return set(connection.execute(text(f"SELECT * FROM {view} WHERE 1 = 0")).keys())
+
+    def names():
+        return {view: columns(view) & {"seconds", "created_at", "ingested_at", "fit_time_s", "created_at_utc",
+                                       "ingested_at_utc"} for view in ("scheme_fit", "scheme_fit_all", "test_summary")}
+
+    new = {"scheme_fit": {"fit_time_s", "created_at_utc"}, "scheme_fit_all": {"fit_time_s", "created_at_utc"},
+           "test_summary": {"ingested_at_utc"}}
+    assert names() == new
+    downgrade_to(engine, "0010")
+    assert names() == {"scheme_fit": {"seconds", "created_at"}, "scheme_fit_all": {"seconds", "created_at"},
+                       "test_summary": {"ingested_at"}}
+    upgrade_to_head(engine)
+    assert names() == new
+    with engine.connect() as connection:
+        assert connection.scalar(text("SELECT COUNT(*) FROM test_summary WHERE ingested_at_utc IS NOT NULL")) == 2

@@ -189,7 +189,7 @@ def describe_scheme(session: Session, label: str) -> list[Section]:
                            ("parameter", "value", "se", "ci_low", "ci_high", "unit")))
     about = {k: fit.get(k) for k in ("method", "status", "message", "failed_checks", "z_l_source", "n_markers",
                                      "n_drawn", "r_a", "r_b", "code_version") if k in fit}
-    about["created_at_utc"] = utc_text(fit["created_at"])
+    about["created_at_utc"] = utc_text(fit["created_at_utc"])
     sections.append(_record("fit", about))
     agreement = _rows(session, "SELECT height_m, n_levels, mean_distance_m, max_distance_m, overlap FROM iez_agreement "
                                "WHERE scheme = :label AND method = :method ORDER BY height_m",

@@ -25,7 +25,8 @@ database URL, the time, the grids file's layout (its entry's ``layout``) and the
 below (``values``).
 
 Values as recorded (``VALUE_RULES``): integer columns stay integers (a NULL is an empty
-CSV cell, a nullable integer in Parquet, a fill value in netCDF); masses in kg, which the
+CSV cell, a nullable integer in Parquet, the ``_FillValue`` in netCDF: the pooled fits'
+``repetition`` in both fits files, said in its ``comment``); masses in kg, which the
 database holds as running sums of the step masses, are rounded to the decimals of the
 test's recorded step masses, so a CSV shows ``78.806`` where the sum was
 ``78.80599999999998``.
@@ -64,15 +65,24 @@ GRIDS_LAYOUT = (
     "values; read one with xarray.open_dataset(path, group='D55-W40') or all with xarray.open_datatree(path). "
     "The root group lists them on dimension scheme: label (the group's name), source_file, length_unit, dip_deg, "
     "ore_width_m.")
+INT_FILL = np.int64(-2147483647)  # netCDF's default int fill: NULL in an integer column
+#: Columns that are integers in the database: integers in every file even when all NULL (the
+#: pooled fits of fits_default have no repetition), not text.
+INTEGER_COLUMNS = frozenset({"repetition", "step", "drawn", "n_tests", "n_markers", "n_drawn", "n_steps",
+                             "n_warnings", "n_levels"})
+#: What an integer column's NULL means, said in its netCDF ``comment`` (CF: the _FillValue).
+FILL_MEANINGS = {"repetition": "the _FillValue marks a pooled fit (over every repetition of the scheme), "
+                               "which has no repetition"}
 VALUE_RULES = {
-    "integers": "integer columns are written as integers; NULL is an empty CSV cell, a null in Parquet "
-                "(nullable int64) and the variable's _FillValue in netCDF",
+    "integers": "integer columns are written as integers (repetition too, also where every row is a pooled "
+                "fit); NULL is an empty CSV cell, a null in Parquet (nullable int64) and the variable's "
+                f"_FillValue ({int(INT_FILL)}) in netCDF, which xarray decodes to NaN in floats unless opened "
+                "with mask_and_scale=False",
     "masses": "columns ending in _kg are rounded to the decimals of the test's recorded step masses "
               f"(at most {MASS_DECIMALS_MAX} decimals): the database keeps cumulative masses as running sums, "
               "whose binary float noise the rounding removes",
     "other_floats": "written as the shortest decimal that reads back to the same float",
 }
-INT_FILL = np.int64(-2147483647)  # netCDF's default int fill: NULL in an integer column
 FLAG_COLUMNS = frozenset({"stale", "is_default"})
 GRIDS_FILE = "theoretical_grids.nc"
 MANIFEST_FILE = "manifest.json"
@@ -98,8 +108,9 @@ _SUFFIX_UNITS = {"_m2": "m2", "_m": "m", "_kg": "kg", "_deg": "degree", "_s": "s
 def read_table(engine: Engine, sql: str) -> pd.DataFrame:
     """Rows of ``sql`` as a DataFrame (a read-only transaction, rolled back).
 
-    A column whose values are all integers (or NULL) becomes a nullable ``Int64`` column,
-    so a NULL step does not turn the others into floats.
+    A column whose values are all integers (or NULL), and an ``INTEGER_COLUMNS`` column even
+    when every value is NULL, becomes a nullable ``Int64`` column, so a NULL step does not
+    turn the others into floats nor an all-NULL repetition into text.
     """
     from pipeline.store.readonly import read_only_rows
 
@@ -107,7 +118,8 @@ def read_table(engine: Engine, sql: str) -> pd.DataFrame:
     df = pd.DataFrame.from_records(rows, columns=columns)
     for i, name in enumerate(columns):
         values = [row[i] for row in rows if row[i] is not None]
-        if values and all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+        if (values or name in INTEGER_COLUMNS) and all(isinstance(v, int) and not isinstance(v, bool)
+                                                       for v in values):
             df[name] = pd.array([row[i] for row in rows], dtype="Int64")
     return df
 
@@ -146,7 +158,7 @@ def tidy_fits(fits: pd.DataFrame, unit: str) -> pd.DataFrame:
     if df.empty:
         df["length_unit"] = pd.Series(dtype=object)
     factor = df["length_unit"].map(lambda u: LENGTH_UNITS_M.get(u, np.nan) / LENGTH_UNITS_M[unit]).astype(float)
-    renames = {"length_unit": "fit_length_unit", "seconds": "fit_time_s", "created_at": "created_at_utc",
+    renames = {"length_unit": "fit_length_unit", "seconds": "fit_time_s", "created_at": "created_at_utc",  # pre-0011b
                "z_l": f"z_l_{unit}", "z_l_low": f"z_l_ci_low_{unit}", "z_l_high": f"z_l_ci_high_{unit}"}
     for column in ("z_l", "z_l_low", "z_l_high"):
         df[column] = df[column].astype(float) * factor
@@ -166,7 +178,7 @@ def read_tables(engine: Engine, unit: str | None = None) -> tuple[dict[str, pd.D
         raise ValueError(f"unknown length unit {unit!r}; known: {', '.join(LENGTH_UNITS_M)}")
     for name in ("fits_default", "fits_all"):
         tables[name] = tidy_fits(tables[name], unit)
-    tables["tests"] = tables["tests"].rename(columns={"ingested_at": "ingested_at_utc"})
+    tables["tests"] = tables["tests"].rename(columns={"ingested_at": "ingested_at_utc"})  # a view before 0011b
     decimals = mass_decimals(engine)
     for name, df in tables.items():
         for flag in FLAG_COLUMNS.intersection(df.columns):  # SQLite gives 0/1, PostgreSQL booleans
@@ -214,6 +226,8 @@ def _for_netcdf(df: pd.DataFrame) -> xr.Dataset:
     for name in df.columns:
         if isinstance(df[name].dtype, pd.Int64Dtype) and df[name].isna().any():
             ds[name].encoding["_FillValue"] = INT_FILL
+            if name in FILL_MEANINGS:
+                ds[name].attrs["comment"] = FILL_MEANINGS[name]
     for name in df.columns:
         if (unit := column_unit(name, _is_numeric(df[name]))) is not None:
             ds[name].attrs["units"] = unit

@@ -283,9 +283,9 @@ def load_report_data(session, database: str, grids_dir: Path | None = None) -> R
         refused=_rows(session, "SELECT test_id, path, file, line, field, reason, MAX(refused_at) AS last_refused_at, "
                                "COUNT(*) AS times FROM refused_input GROUP BY test_id, path, file, line, field, "
                                f"reason ORDER BY MAX(refused_at) DESC LIMIT {LIST_LIMIT}"),
-        code_versions=_rows(session, "SELECT code_version, COUNT(*) AS fits, MIN(created_at) AS first_fit, "
-                                     "MAX(created_at) AS last_fit FROM scheme_fit_all GROUP BY code_version "
-                                     "ORDER BY MAX(created_at) DESC"),
+        code_versions=_rows(session, "SELECT code_version, COUNT(*) AS fits, MIN(created_at_utc) AS first_fit, "
+                                     "MAX(created_at_utc) AS last_fit FROM scheme_fit_all GROUP BY code_version "
+                                     "ORDER BY MAX(created_at_utc) DESC"),
         grid_files=sorted(Path(grids_dir).glob("*.nc")) if grids_dir and Path(grids_dir).is_dir() else [],
         generated_at=dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
         warnings=_optional_view(session, "test_warning", WARNING_COLUMNS, "scheme, test_id, file, line",

@@ -389,7 +389,7 @@ def _provenance(data: ReportData) -> list[Table]:
     tables = [plain_table(data.code_versions, ["code_version", "fits", "first_fit", "last_fit"],
                           "Code that made the stored fits (fit_result.code_version) and when (UTC).")]
     tables.append(plain_table(data.tests, ["test_id", "repetition", "source", "n_markers", "n_drawn",
-                                           "total_mass_kg", "content_sha256", "ingested_at"],
+                                           "total_mass_kg", "content_sha256", "ingested_at_utc"],
                               "Inputs: every stored test, its source (from its operator and notes: a lab test, a "
                               "simulation from drawlab's flow law by drawlab simulate, or the DEM twin by drawlab "
                               "simulate --engine dem on LAMMPS, docs/dem.md) and the SHA-256 of its files as "
