@@ -218,6 +218,11 @@ STALE_V2 = """    (EXISTS (SELECT 1 FROM test ts WHERE ts.scheme_id = fr.scheme_
 assert STALE_V1 in _FIT_COLUMNS_V3
 _FIT_COLUMNS_V4 = _FIT_COLUMNS_V3.replace(STALE_V1, STALE_V2, 1)
 
+# V5 (schema 0013): one name each, as the exports have them: the fit's time and time stamp
+# with their units (``fit_time_s``, ``created_at_utc``; were ``seconds``, ``created_at``).
+_FIT_COLUMNS_V5 = _FIT_COLUMNS_V4.replace("    fr.seconds AS seconds,\n", "    fr.seconds AS fit_time_s,\n", 1).replace(
+    "    fr.created_at AS created_at\n", "    fr.created_at AS created_at_utc\n", 1)
+
 SCHEME_FIT_ALL_V4 = "CREATE VIEW scheme_fit_all AS\nSELECT" + _FIT_COLUMNS_V4 + "\n"
 
 SCHEME_FIT_V4 = ("CREATE VIEW scheme_fit AS\nSELECT" + _FIT_COLUMNS_V4
@@ -225,3 +230,11 @@ SCHEME_FIT_V4 = ("CREATE VIEW scheme_fit AS\nSELECT" + _FIT_COLUMNS_V4
 
 FIT_VIEWS_V3 = (("scheme_fit_all", SCHEME_FIT_ALL_V3), ("scheme_fit", SCHEME_FIT_V3))
 FIT_VIEWS_V4 = (("scheme_fit_all", SCHEME_FIT_ALL_V4), ("scheme_fit", SCHEME_FIT_V4))
+
+SCHEME_FIT_ALL_V5 = "CREATE VIEW scheme_fit_all AS\nSELECT" + _FIT_COLUMNS_V5 + "\n"
+
+SCHEME_FIT_V5 = ("CREATE VIEW scheme_fit AS\nSELECT" + _FIT_COLUMNS_V5
+                 + "\nWHERE fr.test_pk IS NULL AND fr.is_default = TRUE\n")
+
+assert "fit_time_s" in _FIT_COLUMNS_V5 and "created_at_utc" in _FIT_COLUMNS_V5
+FIT_VIEWS_V5 = (("scheme_fit_all", SCHEME_FIT_ALL_V5), ("scheme_fit", SCHEME_FIT_V5))

@@ -252,3 +252,27 @@ def test_0012_a_run_records_its_output_folder_and_older_runs_keep_null(engine):
     with engine.connect() as connection:
         assert connection.scalar(text("SELECT COUNT(*) FROM pipeline_run")) == 2
     upgrade_to_head(engine)
+
+
+def test_0013_names_times_with_their_units_and_0012_gets_the_old_names_back(engine, tmp_path):
+    write_batch(tmp_path / "batch", 2)
+    ingest_paths(engine, [tmp_path / "batch"], echo=quiet)
+
+    def columns(view):
+        with engine.connect() as connection:
+            return set(connection.execute(text(f"SELECT * FROM {view} WHERE 1 = 0")).keys())
+
+    def names():
+        return {view: columns(view) & {"seconds", "created_at", "ingested_at", "fit_time_s", "created_at_utc",
+                                       "ingested_at_utc"} for view in ("scheme_fit", "scheme_fit_all", "test_summary")}
+
+    new = {"scheme_fit": {"fit_time_s", "created_at_utc"}, "scheme_fit_all": {"fit_time_s", "created_at_utc"},
+           "test_summary": {"ingested_at_utc"}}
+    assert names() == new
+    downgrade_to(engine, "0012")
+    assert names() == {"scheme_fit": {"seconds", "created_at"}, "scheme_fit_all": {"seconds", "created_at"},
+                       "test_summary": {"ingested_at"}}
+    upgrade_to_head(engine)
+    assert names() == new
+    with engine.connect() as connection:
+        assert connection.scalar(text("SELECT COUNT(*) FROM test_summary WHERE ingested_at_utc IS NOT NULL")) == 2

@@ -50,7 +50,7 @@ def help_text(*args: str) -> str:
 
     result = CliRunner().invoke(app, [*args, "--help"], env={"COLUMNS": "240", "NO_COLOR": "1", "TERM": "dumb"})
     assert result.exit_code == 0, result.output
-    return result.output
+    return " ".join(result.output.split())  # click rewraps help: a value may span two lines
 
 
 def flag_claims(usage: str) -> list[tuple[str, list[str]]]:
@@ -94,6 +94,26 @@ def test_every_flag_and_value_in_the_command_table_is_in_the_commands_help():
             if not re.search(rf"(?<![\w-]){re.escape(flag)}(?![\w-])", text):
                 problems.append(f"drawlab {command}: no {flag} in its --help")
             problems += [f"drawlab {command} {flag}: value {v!r} not in its --help" for v in values if v not in text]
+    assert not problems, "\n".join(problems)
+
+
+def test_a_groups_row_gives_each_flag_to_the_command_it_follows():
+    """``server start [--port 4200]|stop|status``: --port is start's; stop and status have none."""
+    import typer.main
+
+    from pipeline.cli import app
+
+    groups = typer.main.get_command(app).commands
+    problems = []
+    for command, usage in command_table():
+        if not hasattr(groups[command], "commands"):
+            continue
+        for piece in re.split(r"\|(?=[a-z]+\b)", usage.strip()):
+            sub = piece.split()[0]
+            assert sub in groups[command].commands, (command, sub)
+            text = help_text(command, sub)
+            problems += [f"drawlab {command} {sub}: no {flag} in its --help" for flag, _ in flag_claims(piece)
+                         if not re.search(rf"(?<![\w-]){re.escape(flag)}(?![\w-])", text)]
     assert not problems, "\n".join(problems)
 
 
