@@ -128,7 +128,11 @@ class DrawStep(Base):
 
 
 class RefusedInput(Base):
-    """One refused test folder (or path) and why: kept even though the test is not stored."""
+    """One refused test folder (or path) and why: kept even though the test is not stored.
+
+    ``superseded_at``: when a later ingest of the same folder (stored, skipped or refused
+    again) or a later store of the same test id answered it; NULL while it is current.
+    """
 
     __tablename__ = "refused_input"
 
@@ -140,6 +144,7 @@ class RefusedInput(Base):
     field: Mapped[str | None] = mapped_column(Text)
     reason: Mapped[str] = mapped_column(Text)
     refused_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utc_now)
+    superseded_at: Mapped[dt.datetime | None] = mapped_column(DateTime(timezone=True))
 
 
 class PipelineRun(Base):

@@ -126,6 +126,40 @@ def test_refusal_is_recorded_and_nothing_of_the_test_is_stored(engine, tmp_path)
     ]
 
 
+def current_refusals(engine) -> list[tuple]:
+    with engine.connect() as connection:
+        return [tuple(r) for r in connection.execute(text(
+            "SELECT test_id, reason FROM refused_input WHERE superseded_at IS NULL ORDER BY id"))]
+
+
+def test_a_fixed_folder_ingested_again_supersedes_its_refusals_which_stay_recorded(engine, tmp_path):
+    bad_markers = "marker_id,x0,z0,step\nA,1,50,\nB,1,abc,\n"
+    folder = write_test_folder(tmp_path / "batch", "t1", test_id="T1", markers_text=bad_markers)
+    ingest(engine, tmp_path / "batch")
+    ingest(engine, folder)  # refused again, the same way: the newer refusal is the current one
+    assert current_refusals(engine) == [("T1", "'abc' is not a number")]
+    write_test_folder(tmp_path / "batch", "t1", test_id="T1")  # fixed
+    outcomes, _, _ = ingest(engine, tmp_path / "batch")
+    assert [o.status for o in outcomes] == ["stored"]
+    assert current_refusals(engine) == []
+    with engine.connect() as connection:  # the history stays
+        assert connection.scalar(text("SELECT COUNT(*) FROM refused_input WHERE superseded_at IS NOT NULL")) == 2
+    ingest(engine, tmp_path / "nowhere")
+    (tmp_path / "nowhere").mkdir()
+    ingest(engine, tmp_path / "nowhere")  # there now (empty): its "no such file" refusal is answered
+    assert current_refusals(engine) == []
+
+
+def test_a_refusal_stays_current_until_its_own_folder_or_test_id_is_ingested(engine, tmp_path):
+    write_test_folder(tmp_path / "a", "t", test_id="A", markers_text="marker_id,x0,z0,step\nA,1,x,\n")
+    write_test_folder(tmp_path / "b", "t", test_id="B")
+    ingest(engine, tmp_path / "a", tmp_path / "b")
+    assert current_refusals(engine) == [("A", "'x' is not a number")]
+    write_test_folder(tmp_path / "copy", "t", test_id="A")  # fixed in a copy elsewhere: the same test id
+    ingest(engine, tmp_path / "copy")
+    assert current_refusals(engine) == []
+
+
 def test_missing_path_and_empty_folder(engine, tmp_path):
     (tmp_path / "empty").mkdir()
     outcomes, out, err = ingest(engine, tmp_path / "nowhere", tmp_path / "empty")

@@ -201,3 +201,27 @@ def test_0003_downgrade_keeps_suspect_fits_as_boundary(engine, tmp_path):
     with engine.connect() as connection:
         assert connection.scalar(text("SELECT scheme FROM scheme_fit")) == models.scheme_label(
             *connection.execute(text("SELECT dip_deg, ore_width_m FROM scheme")).one())
+
+
+def test_0011_marks_the_refusals_later_ingests_answered_and_downgrades(engine, tmp_path):
+    write_batch(tmp_path / "batch", 1)
+    ingest_paths(engine, [tmp_path / "batch"], echo=quiet)
+    downgrade_to(engine, "0010")
+    with engine.begin() as connection:  # 0010's shape: every refusal is current
+        test_id = connection.scalar(text("SELECT test_id FROM test"))
+        rows = [("A", None, "2000-01-01 00:00:00"),  # its test stored later
+                ("B", "elsewhere", "2000-01-01 00:00:00"), ("C", "elsewhere", "2000-01-02 00:00:00"),  # refused again
+                ("D", None, "2999-01-01 00:00:00")]  # after the test was stored: still current
+        for reason, path, at in rows:
+            connection.execute(text("INSERT INTO refused_input (test_id, path, reason, refused_at) "
+                                    "VALUES (:t, :p, :r, :at)"),
+                               {"t": test_id if path is None else None, "p": path or "x", "r": reason, "at": at})
+    upgrade_to_head(engine)
+    with engine.connect() as connection:
+        current = connection.execute(text("SELECT reason FROM refused_input WHERE superseded_at IS NULL "
+                                          "ORDER BY reason")).scalars().all()
+    assert current == ["C", "D"]
+    downgrade_to(engine, "0010")
+    with engine.connect() as connection:
+        assert connection.scalar(text("SELECT COUNT(*) FROM refused_input")) == 4
+    upgrade_to_head(engine)

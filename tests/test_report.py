@@ -145,6 +145,26 @@ def test_an_empty_database_gives_a_report_that_says_so(tmp_path):
     assert "No fits stored yet" in md_path.read_text() and "<img" not in html_path.read_text()
 
 
+def test_a_refusal_superseded_by_a_later_ingest_of_its_folder_is_not_listed(tmp_path):
+    from pipeline.store.ingest import ingest_paths
+    from tests.labfiles import write_test_folder
+
+    url = f"sqlite:///{tmp_path / 'lab.db'}"
+    engine = make_engine(url)
+    upgrade_to_head(engine)
+    quiet = lambda _: None  # noqa: E731
+    write_test_folder(tmp_path / "batch", "t1", test_id="T1", markers_text="marker_id,x0,z0,step\nA,1,seven,\n")
+    write_test_folder(tmp_path / "batch", "t2", test_id="T2", markers_text="marker_id,x0,z0,step\nA,1,nine,\n")
+    ingest_paths(engine, [tmp_path / "batch"], echo=quiet, echo_err=quiet)
+    write_test_folder(tmp_path / "batch", "t1", test_id="T1")  # T1 fixed, T2 not
+    ingest_paths(engine, [tmp_path / "batch"], echo=quiet, echo_err=quiet)
+    engine.dispose()
+    html_path, md_path = build_report(url, tmp_path / "report")
+    for doc in (md_path.read_text(), html_path.read_text()):
+        assert "nine" in doc and "seven" not in doc
+        assert "1 earlier refusal was superseded by a later ingest" in doc
+
+
 def test_report_command_writes_under_out_report(tmp_path, capsys):
     engine = make_engine(f"sqlite:///{tmp_path / 'empty.db'}")
     upgrade_to_head(engine)

@@ -2,7 +2,9 @@
 
 A test is stored whole or not at all. Identical content already stored is skipped;
 other content under a stored ``test_id`` is refused unless ``replace=True``. Every
-refusal is reported in one line and recorded in ``refused_input``. A stored test's
+refusal is reported in one line and recorded in ``refused_input``, where it stays: a later
+ingest of the same folder (whatever its outcome), or a later store of the same test id,
+marks it superseded (``superseded_at``) instead of deleting it. A stored test's
 plausibility warnings (``pipeline.labfiles.plausibility``, plus a repetition number used twice in
 one scheme) are stored with it in ``ingest_warning``, in the same transaction, and
 printed one line each after the test's line; they never refuse a test. Masses in kg,
@@ -19,7 +21,7 @@ from itertools import chain
 from pathlib import Path
 from typing import Literal, get_args
 
-from sqlalchemy import Engine, Table, bindparam, delete, insert, select, update
+from sqlalchemy import Engine, Table, bindparam, delete, insert, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -93,6 +95,8 @@ def ingest_paths(
                 outcomes.append(outcome)
                 echo_err(outcome.message)
                 continue
+            with session.begin():  # the path is there now: its "no such file" refusals are answered
+                supersede_refusals(session, path)
             folders = list(find_test_folders([path]))
             if not folders:
                 echo_err(f"warning: no test folders (with {TEST_FILE}) under {path}")
@@ -137,6 +141,7 @@ def ingest_folder(
                 status, message, warnings = store_record(
                     session, record, replace=replace, source_path=source_path
                 )
+                supersede_refusals(session, folder, record.test_id if status != "skipped" else None)
             lines = tuple(w.describe(record.test_id) for w in warnings)
             return IngestOutcome(record.test_id, folder, status, message, lines)
         except RecordError as err:
@@ -350,9 +355,26 @@ def _source_path(absolute: Path, source_root: Path | str | None) -> str:
     return str(absolute)
 
 
+_REFUSALS = RefusedInput.__table__
+
+
+def supersede_refusals(session: Session, path: Path, test_id: str | None = None) -> None:
+    """Mark the current refusals of ``path`` (as given or resolved), and those naming
+    ``test_id`` when given, as superseded by this ingest (no commit). A refusal of a copy
+    elsewhere is answered by its test id only when that test is stored or replaced."""
+    paths = {str(path), str(path.absolute()), str(path.resolve())}
+    answered = _REFUSALS.c.path.in_(sorted(paths))
+    if test_id is not None:
+        answered = or_(answered, _REFUSALS.c.test_id == test_id)
+    session.execute(update(_REFUSALS).where(_REFUSALS.c.superseded_at.is_(None), answered)
+                    .values(superseded_at=utc_now()))
+
+
 def _refuse(session: Session, err: RecordError) -> IngestOutcome:
-    """Record the refusal in its own transaction; the outcome's message is one line."""
+    """Record the refusal in its own transaction, superseding the folder's earlier ones;
+    the outcome's message is one line."""
     with session.begin():
+        supersede_refusals(session, err.path)
         session.add(
             RefusedInput(
                 test_id=err.test_id,

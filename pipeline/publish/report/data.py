@@ -193,6 +193,24 @@ def _optional_view(session, name: str, columns: tuple[str, ...], order: str, whe
     return _rows(session, f"SELECT {', '.join(columns)} FROM {name} WHERE {where} ORDER BY {order}{tail}")
 
 
+_REFUSAL_KEY = "test_id, path, file, line, field, reason"
+
+
+def _current_refusals(session, counts: dict[str, int]) -> list[dict]:
+    """Up to ``LIST_LIMIT`` refusals no later ingest superseded, newest first, each once with
+    ``times``, how often it was recorded; ``counts["refused_superseded"]``: the refusals that
+    later ingests answered (kept in ``refused_input``; before schema 0011 every one is current)."""
+    columns = {c["name"] for c in inspect(session.connection()).get_columns("refused_input")}
+    current = "COUNT(superseded_at) < COUNT(*)" if "superseded_at" in columns else "TRUE"
+    superseded = "COUNT(superseded_at) = COUNT(*)" if "superseded_at" in columns else "FALSE"
+    counts["refused_superseded"] = session.execute(text(
+        f"SELECT COUNT(*) FROM (SELECT 1 FROM refused_input GROUP BY {_REFUSAL_KEY} HAVING {superseded}) g"
+    )).scalar_one()
+    return _rows(session, f"SELECT {_REFUSAL_KEY}, MAX(refused_at) AS last_refused_at, COUNT(*) AS times "
+                          f"FROM refused_input GROUP BY {_REFUSAL_KEY} HAVING {current} "
+                          f"ORDER BY MAX(refused_at) DESC LIMIT {LIST_LIMIT}")
+
+
 def _walls(session) -> dict[str, tuple[float | None, float | None]]:
     """Per scheme label: (footwall_x0, hanging_wall_x0) [m], the mean of the tests that record
     them (nothing before schema 0008)."""
@@ -280,9 +298,7 @@ def load_report_data(session, database: str, grids_dir: Path | None = None) -> R
         schemes=_scheme_reports(session),
         tests=_with_sources(session, _rows(session, "SELECT * FROM test_summary ORDER BY dip_deg DESC, ore_width_m DESC, "
                                                     "repetition")),
-        refused=_rows(session, "SELECT test_id, path, file, line, field, reason, MAX(refused_at) AS last_refused_at, "
-                               "COUNT(*) AS times FROM refused_input GROUP BY test_id, path, file, line, field, "
-                               f"reason ORDER BY MAX(refused_at) DESC LIMIT {LIST_LIMIT}"),
+        refused=_current_refusals(session, counts),
         code_versions=_rows(session, "SELECT code_version, COUNT(*) AS fits, MIN(created_at) AS first_fit, "
                                      "MAX(created_at) AS last_fit FROM scheme_fit_all GROUP BY code_version "
                                      "ORDER BY MAX(created_at) DESC"),

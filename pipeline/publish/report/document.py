@@ -351,14 +351,24 @@ def _shown(data: ReportData, view: str) -> str:
     return f"{total} in all, the first {LIST_LIMIT} shown" if total > LIST_LIMIT else f"{total} in all"
 
 
+def _superseded_note(data: ReportData) -> str:
+    n = data.counts.get("refused_superseded", 0)
+    if not n:
+        return ""
+    return (f" {n} earlier refusal{'s were' if n > 1 else ' was'} superseded by a later ingest of the same folder "
+            "or test (kept in table refused_input, with superseded_at).")
+
+
 def _list_sections(data: ReportData) -> list[Section]:
     sections = [
         Section("Refused inputs",
                 plain_table(data.refused, ["test_id", "path", "file", "line", "field", "reason", "times",
                                            "last_refused_at"],
-                            f"Newest refusals first (up to {LIST_LIMIT}); 'times' counts repeated refusals.")
+                            f"Refusals no later ingest of the same folder superseded, newest first (up to "
+                            f"{LIST_LIMIT}); 'times' counts repeated refusals.{_superseded_note(data)}")
                 if data.refused else None,
-                "None: every input offered was stored."),
+                ("None current." if data.counts.get("refused_superseded") else
+                 "None: every input offered was stored.") + _superseded_note(data)),
     ]
     if data.warnings is not None:
         sections.append(Section(
@@ -410,7 +420,7 @@ def build_document(data: ReportData) -> Document:
                                             PAPER_LENGTH_UNIT))
     table, note = table1(schemes) if schemes else (None, "")
     cards = [(str(len(data.tests)), "tests stored"), (f"{len(ok)}/{len(schemes)}", "schemes fitted ok"),
-             (str(sum(r["times"] for r in data.refused)), "refusals recorded")]
+             (str(len(data.refused)), "refusals current")]
     if data.warnings is not None:
         cards.append((str(data.counts.get("test_warning", len(data.warnings))), "ingest warnings"))
     return Document(
