@@ -259,42 +259,103 @@ def residual_figure(title: str, unit: str, level: np.ndarray, residual: np.ndarr
         return png_bytes(fig)
 
 
-def repeatability_figure(title: str, unit: str, repetitions: list[dict], pooled: dict | None,
-                         paper: dict | None, names: Sequence[str] = PARAMETERS) -> bytes:
-    """Per-repetition estimates with 95 % intervals beside the pooled fit (and the paper's value).
+def robust_limits(points: Sequence[float | None], intervals: Sequence[tuple[float | None, float | None]] = (),
+                  reach: float = 10.0) -> tuple[float, float]:
+    """Axis limits that one absurd value cannot stretch.
 
-    ``repetitions``: dicts with "repetition" and, per parameter, the value and its
-    "<name>_ci_low"/"<name>_ci_high"; ``pooled`` the same for the pooled fit.
+    The window is the median of ``points`` (estimates) ± ``reach`` robust spreads (1.4826 ×
+    their median absolute deviation, at least a tenth of the median's size); the limits
+    span the points and the ``intervals``' ends inside it, with a margin. Values outside
+    are for the caller to mark at the edge (``outside``).
+    """
+    pts = np.array([p for p in points if p is not None and np.isfinite(p)], float)
+    ends = np.array([e for pair in intervals for e in pair if e is not None and np.isfinite(e)], float)
+    if pts.size == 0:
+        pts = ends
+    if pts.size == 0:
+        return 0.0, 1.0
+    centre = float(np.median(pts))
+    spread = max(1.4826 * float(np.median(np.abs(pts - centre))), 0.1 * abs(centre))
+    if spread == 0.0:  # every estimate at zero: the intervals' own size, else unit size
+        widths = [abs(e) for e in ends if e != 0.0]
+        spread = float(np.median(widths)) if widths else 1.0
+    values = np.concatenate([pts, ends])
+    shown = values[np.abs(values - centre) <= reach * spread]
+    low, high = float(shown.min()), float(shown.max())
+    pad = 0.15 * (high - low) if high > low else spread
+    return low - pad, high + pad
+
+
+def repeatability_plot(title: str, unit: str, repetitions: list[dict], pooled: dict | None,
+                       paper: dict | None, names: Sequence[str] = PARAMETERS) -> Figure:
+    """The figure of ``repeatability_figure`` (a ``Figure``, to inspect its axes).
+
+    Each axis has ``robust_limits``: an estimate beyond them is a triangle at the edge with
+    its value as text, an interval beyond them runs to the edge.
     """
     with matplotlib.rc_context(STYLE):
         fig = new_figure(2.0 * len(names) + 0.6, 3.1)
         axes = fig.subplots(1, len(names))
         for ax, name in zip(np.atleast_1d(axes), names):
             labels = [f"R{r['repetition']}" for r in repetitions] + ["pooled"]
-            for i, row in enumerate([*repetitions, pooled]):
-                if row is None or row.get(name) is None:
+            rows = [*repetitions, pooled]
+            reference = paper.get(name) if paper else None
+            points = [row.get(name) for row in rows if row is not None] + [reference]
+            intervals = [(row.get(f"{name}_ci_low"), row.get(f"{name}_ci_high")) for row in rows if row is not None]
+            bottom, top = robust_limits(points, intervals)
+            for i, row in enumerate(rows):
+                if row is None or row.get(name) is None or np.isnan(row[name]):
                     continue
                 value = row[name]
-                lo, hi = row.get(f"{name}_ci_low"), row.get(f"{name}_ci_high")
-                err = None if lo is None or hi is None else [[value - lo], [hi - value]]
                 is_pooled = i == len(repetitions)
+                colour = OURS if is_pooled else "0.25"
+                if not bottom <= value <= top:
+                    _mark_outside(ax, i, value, bottom, top, colour)
+                    continue
+                lo, hi = row.get(f"{name}_ci_low"), row.get(f"{name}_ci_high")
+                lo, hi = (None, None) if lo is None or hi is None else (max(min(lo, value), bottom), min(max(hi, value), top))
+                err = None if lo is None else [[value - lo], [hi - value]]
                 ax.errorbar([i], [value], yerr=err, fmt="D" if is_pooled else "o", ms=6 if is_pooled else 5,
-                            color=OURS if is_pooled else "0.25", capsize=3, lw=1.3)
+                            color=colour, capsize=3, lw=1.3)
                 if is_pooled and err is not None:
                     ax.axhspan(lo, hi, color=OURS, alpha=0.10, zorder=0)
-            if paper and paper.get(name) is not None:
-                ax.axhline(paper[name], color=PAPER, ls="--", lw=1.1, label="paper")
+            if reference is not None and bottom <= reference <= top:
+                ax.axhline(reference, color=PAPER, ls="--", lw=1.1, label="paper")
             ax.set_xticks(range(len(labels)), labels)
             ax.set_xlim(-0.6, len(labels) - 0.4)
+            ax.set_ylim(bottom, top)
             symbol, p_unit = SYMBOLS.get(name, name), parameter_unit(name, unit)
             ax.set_title(symbol + (f" [{p_unit}]" if p_unit else ""))
-            ax.margins(y=0.25)
         first = np.atleast_1d(axes)[0]
-        if paper:
+        if paper and first.get_legend_handles_labels()[0]:
             first.legend(loc="best")
         fig.suptitle(f"{title}: repeatability, per-repetition fits (95 % intervals) and the pooled fit",
                      fontweight="bold")
-        return png_bytes(fig)
+        return fig
+
+
+def _mark_outside(ax, x: float, value: float, bottom: float, top: float, colour) -> None:
+    """An estimate beyond the axis: a triangle at the edge it lies past, its value beside it."""
+    above = value > top
+    edge = 0.96 if above else 0.04  # in axes fractions: just inside the edge
+    at_edge = ax.get_xaxis_transform()  # x in data, y in axes fractions
+    ax.plot([x], [edge], marker="^" if above else "v", ms=8, color=colour, transform=at_edge, zorder=4,
+            linestyle="none", gid="outside")
+    ax.annotate(f"{value:.3g}", (x, edge), xycoords=at_edge, xytext=(0, -8 if above else 8),
+                textcoords="offset points", ha="center", va="top" if above else "bottom", fontsize=7.5,
+                color=colour)
+
+
+def repeatability_figure(title: str, unit: str, repetitions: list[dict], pooled: dict | None,
+                         paper: dict | None, names: Sequence[str] = PARAMETERS) -> bytes:
+    """Per-repetition estimates with 95 % intervals beside the pooled fit (and the paper's value).
+
+    ``repetitions``: dicts with "repetition" and, per parameter, the value and its
+    "<name>_ci_low"/"<name>_ci_high"; ``pooled`` the same for the pooled fit. One absurd
+    estimate or interval does not stretch an axis (``robust_limits``).
+    """
+    with matplotlib.rc_context(STYLE):
+        return png_bytes(repeatability_plot(title, unit, repetitions, pooled, paper, names))
 
 
 def overview_figure(schemes: list[str], ours: list[dict], paper: list[dict | None], unit: str,

@@ -332,7 +332,8 @@ def scheme_section(s: SchemeReport) -> SchemeSection:
         section.repeatability = Image(
             f"repeatability_{_slug(s.label)}.png",
             f"{s.label}: each repetition fitted alone (dots, 95 % intervals) beside the pooled fit (diamond, shaded "
-            "95 % interval)" + ("; the paper's value dashed." if paper else "."),
+            "95 % interval)" + ("; the paper's value dashed" if paper else "") + "; an estimate far beyond "
+            "the others is a triangle at the axis's edge with its value.",
             fg.repeatability_figure(s.label, unit, s.repetitions, fit, paper))
     return section
 
