@@ -39,6 +39,14 @@ def test_factor_reproduces_each_information(candidates):
     np.testing.assert_allclose(np.einsum("npr,nqr->npq", v, v), infos, atol=1e-9 * np.abs(infos).max())
 
 
+def test_greedy_design_among_candidates_without_information_takes_them_in_order():
+    x, z = candidate_grid(5000.0, 6000.0, 300.0, 4, 5, SPEC.params.z_l, SPEC.params.cot_dip)  # far beyond the draw
+    infos = candidate_information(x, z, CUM, PT)
+    assert not infos.any()
+    chosen = greedy_design(infos, 3)
+    assert chosen.chosen.tolist() == [0, 1, 2] and not chosen.information.any()
+
+
 def test_each_greedy_pick_is_the_brute_force_best(candidates):
     """The rank updates against ln det (D) and trace of the inverse (A) recomputed from scratch."""
     infos = candidates[2]

@@ -92,6 +92,8 @@ def test_design_stores_predictions_for_as_tested_the_layout_and_the_greedy_desig
     ("markers_per_level = 5\nmarker_spacing = 20\n", "bad.toml: levels: missing"),
     (LAYOUT + "step_mass = 2\n", "bad.toml: toml:"),
     (LAYOUT.replace("step_mass = 1.0", "step_mass = 500.0"), "bad.toml: step_mass: must not exceed total_mass"),
+    (LAYOUT.replace('"mm"', '"m"'), "bad.toml: no marker of the layout lies within the draw's reach"),  # mm meant
+    ('length_unit = "mm"\nmarkers = [[-5000, 100], [6000, 200]]\n', "bad.toml: no marker of the layout lies"),
 ])
 def test_a_bad_layout_is_one_line_naming_file_and_key(db_path, tmp_path, body, expected):
     bad = tmp_path / "bad.toml"
@@ -110,9 +112,13 @@ def test_entry_point_user_errors_exit_2_with_one_line(db_path, tmp_path):
     import subprocess
     import sys
 
+    wrong_unit = tmp_path / "metres.toml"
+    wrong_unit.write_text(LAYOUT.replace('"mm"', '"m"'))
+
     for args, needle in ((["--scheme", "D99-W1"], "--scheme: no scheme 'D99-W1'"),
                          (["--scheme", "D55-W40", "--target", "gamma=0.1"], "--target 'gamma=0.1'"),
                          (["--scheme", "D55-W40", "--layout", str(tmp_path / "none.toml")], "none.toml: cannot read"),
+                         (["--scheme", "D55-W40", "--layout", str(wrong_unit)], "is length_unit right?"),
                          (["--scheme", "D55-W40", "--target", "p_lost=0.5"], "--target p_lost: the fit holds p_lost")):
         proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "design", *args, "--db", str(db_path),
                                "--out", str(tmp_path)], capture_output=True, text=True)

@@ -59,6 +59,9 @@ def greedy_design(infos: np.ndarray, budget: int, weights=None) -> GreedyDesign:
     n, p, _ = infos.shape
     budget = int(min(budget, n))
     useful = np.flatnonzero(np.trace(infos, axis1=1, axis2=2) > 0)
+    if useful.size == 0:  # nothing to learn anywhere: the first candidates, in order
+        idx = np.arange(budget)
+        return GreedyDesign(idx, infos[idx].sum(axis=0))
     v = factor(infos[useful])
     ridge = RIDGE * max(float(np.mean(np.trace(infos[useful], axis1=1, axis2=2))) / p if useful.size else 0.0,
                         1e-300)

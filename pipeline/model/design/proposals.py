@@ -25,7 +25,14 @@ from pipeline.model.design.advice import (
     repetitions_needed,
     target_weights,
 )
-from pipeline.model.design.information import ModelPoint, Precision, TestPlan, precision, predict
+from pipeline.model.design.information import (
+    ModelPoint,
+    Precision,
+    TestPlan,
+    marker_information,
+    precision,
+    predict,
+)
 from pipeline.model.design.layout import Layout
 from pipeline.model.theory import TwoZoneParams
 
@@ -132,6 +139,27 @@ def layout_plan(layout: Layout, point: ModelPoint) -> tuple[TestPlan, float]:
     return TestPlan(x / metre, z / metre, ln_cum, layout.repetitions), ln_unit
 
 
+def _span(values) -> str:
+    return f"{float(np.min(values)):.3g} to {float(np.max(values)):.3g}"
+
+
+def check_reach(plan: TestPlan, point: ModelPoint, tested: AsTested, path: Path) -> None:
+    """Refuse a layout none of whose markers the draw can reach: each is undrawn for sure
+    under the point's law and the layout's total draw, so it tells nothing (often a layout
+    in the wrong ``length_unit``). The message gives its markers' extent beside the tested."""
+    if np.any(np.trace(marker_information(plan.x, plan.z, plan.ln_cum, point), axis1=1, axis2=2) > 0):
+        return
+    unit = point.unit
+    tested_x = np.concatenate([t.x for t in tested.plans]) if tested.plans else np.zeros(0)
+    tested_z = np.concatenate([t.z for t in tested.plans]) if tested.plans else np.zeros(0)
+    beside = (f"; the tested markers: x {_span(tested_x)}, z {_span(tested_z)} {unit}" if tested_x.size else "")
+    size = float(np.max(np.abs(plan.z)))
+    tested_size = float(np.max(np.abs(tested_z))) if tested_z.size else size
+    hint = "; is length_unit right?" if not 0.2 <= size / tested_size <= 5 else ""  # units differ by 10 or more
+    raise UserError(f"{path}: no marker of the layout lies within the draw's reach, so none would tell anything "
+                    f"(its markers: x {_span(plan.x)}, z {_span(plan.z)} {unit}{beside}){hint}")
+
+
 def advise(p: Proposal, targets: dict, x, z, ln_unit: float, total_mass_kg: float) -> None:
     """Fill in the repetitions and the largest step mass that reach ``targets``."""
     if not targets:
@@ -183,6 +211,7 @@ def design(tested: AsTested, fitted: ModelPoint | None, layouts: list[tuple[Path
         full = resolve(layout, tested, path)
         point = layout_point(full, fitted, tested.dip_deg, path)
         plan, ln_unit = layout_plan(full, point)
+        check_reach(plan, point, tested, path)
         p = Proposal(full.name, predict([plan], point), point, int(plan.x.size), plan.repetitions,
                      full.step_mass_kg, positions=(plan.x, plan.z))
         advise(p, targets, plan.x, plan.z, ln_unit, full.total_mass_kg)
