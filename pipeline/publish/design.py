@@ -175,17 +175,17 @@ def _draw_panel(ax, proposal, heights, ore_width: float | None) -> None:
         walls = ore_body_walls(zz, p.dip_deg, p.z_l, ore_width)
         ax.fill_betweenx(zz, walls["hanging"], walls["footwall"], color="0.5", alpha=0.08, lw=0, zorder=0)
     x, z = proposal.positions
-    ax.scatter(x, z, s=7, color=OURS, linewidths=0, zorder=3, label=f"markers ({len(x)} a test)")
+    ax.scatter(x, z, s=7, color=OURS, linewidths=0, zorder=3, label="markers")
     ax.set_ylim(0, top)
     ax.set_aspect("equal", adjustable="box")
     ax.set_title(f"{proposal.name}: {proposal.repetitions} × {len(x)} markers, steps {proposal.step_mass_kg:.3g} kg")
     ax.set_xlabel(f"x [{unit}]")
     ax.set_ylabel(f"z [{unit}]")
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.17), ncols=2, fontsize=7)  # below: hides no marker
 
 
-def design_figure(proposals, label: str, ore_width: float | None = None) -> bytes:
-    """PNG bytes: one panel per proposal (``command.Proposal``: name, point, positions, ...)."""
+def design_plot(proposals, label: str, ore_width: float | None = None):
+    """The ``Figure`` of ``design_figure``: one panel per proposal, one legend below them all
+    (the panels share heights and lines; the constrained layout keeps it inside the figure)."""
     shown = [p for p in proposals if p.positions is not None and len(p.positions[0])]
     z_top = max(float(np.max(p.positions[1])) for p in shown)
     heights = list(np.linspace(z_top / 4, z_top, 4))
@@ -194,5 +194,13 @@ def design_figure(proposals, label: str, ore_width: float | None = None) -> byte
         axes = fig.subplots(1, len(shown), squeeze=False)[0]
         for ax, proposal in zip(axes, shown):
             _draw_panel(ax, proposal, heights, ore_width)
+        handles, labels = axes[0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="outside lower center", ncols=min(len(labels), 4), fontsize=7.5)
         fig.suptitle(f"{label}: planned marker positions over the fitted IEZ")
-        return png_bytes(fig)
+        return fig
+
+
+def design_figure(proposals, label: str, ore_width: float | None = None) -> bytes:
+    """PNG bytes: one panel per proposal (``command.Proposal``: name, point, positions, ...)."""
+    with matplotlib.rc_context(STYLE):
+        return png_bytes(design_plot(proposals, label, ore_width))
