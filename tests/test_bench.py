@@ -92,3 +92,24 @@ def test_an_error_above_its_limit_fails_the_run(capsys):
     assert check_accuracy([good])
     assert not check_accuracy([good, dict(good, max_rel_error=1e-6)])
     assert "accuracy FAILED: outline direct" in capsys.readouterr().out
+
+
+def test_a_case_without_error_figures_plots_without_a_matplotlib_warning(tmp_path):
+    import warnings
+
+    from pipeline.bench.design import bench_design
+    from pipeline.bench.main import plot_case
+
+    rows = bench_design(quick=True)
+    assert all(r.get("max_rel_error") is None for r in rows)  # nothing to plot against an error
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        path = plot_case("design", rows, tmp_path)
+    assert path.stat().st_size > 0
+
+
+def test_quick_leaves_the_pipeline_case_out():
+    from pipeline.bench import DEFAULT_CASES, default_cases  # drawlab bench and python -m pipeline.bench
+
+    assert "pipeline" in DEFAULT_CASES and "pipeline" not in default_cases(True)
+    assert default_cases(False) == DEFAULT_CASES

@@ -75,6 +75,12 @@ REGISTRY = (
 CASES = tuple(c.name for c in REGISTRY)
 ON_REQUEST = tuple(c.name for c in REGISTRY if c.on_request)
 DEFAULT_CASES = tuple(c for c in CASES if c not in ON_REQUEST)
+QUICK_CASES = tuple(c for c in DEFAULT_CASES if c != "pipeline")  # its drawlab runs take minutes
+
+
+def default_cases(quick: bool) -> tuple[str, ...]:
+    """The cases run when no --case is given."""
+    return QUICK_CASES if quick else DEFAULT_CASES
 
 
 def case(name: str) -> Case:

@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from pipeline.bench import CASES, DEFAULT_CASES
+from pipeline.bench import CASES, default_cases
 from pipeline.bench.main import main
 
 parser = argparse.ArgumentParser(description="drawlab bench: run time against error")
@@ -26,4 +26,4 @@ if args.grid_probe:
 from pipeline.bench.scale import parse_sizes  # noqa: E402
 
 sizes = parse_sizes(args.scale_sizes) if args.scale_sizes else None
-sys.exit(main(args.quick, args.json, args.out, tuple(args.case or DEFAULT_CASES), sizes))
+sys.exit(main(args.quick, args.json, args.out, tuple(args.case or default_cases(args.quick)), sizes))

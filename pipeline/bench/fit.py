@@ -3,7 +3,8 @@
 ``paper``, ``censored`` and ``robust`` across scatter sigma and marker row spacing, a few
 seeds of three pooled repetitions each; errors are relative parameter errors against the
 truth. Then the default fit's median time, clean and with lab errors, with z_L given
-(target 150 ms) and estimated (target 2 s), and the held-out check's.
+(target 150 ms) and estimated (target 2 s), and the held-out check's. ``--quick``: two
+seeds, and one clean fit with z_L estimated (each takes seconds: most of the case's time).
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ def bench_fit(quick: bool) -> list[dict]:
                                 sigma=sigma, row_spacing_mm=spacing, seeds=n_seeds, repetitions=3,
                                 max_rel_error_alpha1=worst[1], max_rel_error_beta1=worst[2],
                                 statuses={s: statuses.count(s) for s in sorted(set(statuses))}))
-    rows += bench_default_fit_time(spec, n_seeds)
+    rows += bench_default_fit_time(spec, n_seeds, estimated_fits=1 if quick else None)
     rows += bench_heldout_time(spec, n_seeds)
     return rows
 
@@ -84,18 +85,23 @@ TARGET_FIT_GIVEN_S = 0.150  # one scheme's default fit, median, z_L given
 TARGET_FIT_ESTIMATED_S = 2.0  # the same with z_L estimated (the whole profile)
 
 
-def bench_default_fit_time(spec, n_seeds: int) -> list[dict]:
+def bench_default_fit_time(spec, n_seeds: int, estimated_fits: int | None = None) -> list[dict]:
     """Median wall and CPU time of one scheme's default fit (sample layout, three
-    repetitions), with z_L given and estimated, against the targets."""
+    repetitions), with z_L given and estimated, against the targets. Each seed is fitted
+    clean and with lab errors; ``estimated_fits``: only the first so many fits with z_L
+    estimated (None: all)."""
     from pipeline.model.fits import DEFAULT_METHOD, fit_scheme
     from pipeline.model.synthetic import Layout, contaminate_observations, simulated_observations
 
     rows = []
     for given, target in ((True, TARGET_FIT_GIVEN_S), (False, TARGET_FIT_ESTIMATED_S)):
         wall, cpu, statuses = [], [], []
+        limit = None if given else estimated_fits
         for s in range(n_seeds):
             obs = simulated_observations(spec, Layout(), [100 + 3 * s + k for k in range(3)])
             for o in (obs, contaminate_observations(obs, 0.02, 0.05, seed=s)):  # clean and with lab errors
+                if limit is not None and len(wall) >= limit:
+                    break
                 t0, c0 = time.perf_counter(), time.process_time()
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", RuntimeWarning)
@@ -106,6 +112,7 @@ def bench_default_fit_time(spec, n_seeds: int) -> list[dict]:
         label = "z_L given" if given else "z_L estimated"
         rows.append(row("fit", f"{DEFAULT_METHOD} ({label})", None, obs.x.size, float(np.median(wall)), None,
                         seconds_max=float(np.max(wall)), cpu_seconds=float(np.median(cpu)), seeds=n_seeds,
+                        fits=len(wall),
                         statuses={k: statuses.count(k) for k in sorted(set(statuses))},
                         target=f"median <= {target:g} s ({label})", target_met=bool(np.median(wall) <= target),
                         load_average=list(os.getloadavg())))

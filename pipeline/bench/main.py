@@ -71,7 +71,10 @@ def plot_case(case: str, rows: list[dict], out: Path) -> Path:
                   + (" (per fit; labels sigma/row spacing mm)" if case == "fit" else ""))
     ax.set_title(f"drawlab bench: {case}")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
+    if groups:
+        ax.legend(fontsize=7)
+    else:  # a case without error figures (design, pipeline): its numbers are in the table
+        ax.text(0.5, 0.5, spec.x_label, ha="center", va="center", transform=ax.transAxes, fontsize=8)
     path = out / f"bench_{case}.png"
     fig.savefig(path, dpi=110)
     return path
@@ -134,7 +137,9 @@ def report_targets(rows: list[dict]) -> bool:
                   + f"; zone B share {pr['zone_b_share']:.2f}; SIMD-exp logaddexp would differ by up to "
                   f"{pr['vector_exp_max_ulp']} ulp")
             print(f"  BLAS: {json.dumps(pr['blas'])}")
-            if "grid_path" in un:
+            if "skipped" in un:
+                print(f"  without OPENBLAS_CORETYPE/L2_SIZE: not probed ({un['skipped']})")
+            elif "grid_path" in un:
                 print(f"  without OPENBLAS_CORETYPE/L2_SIZE: grid path {un['grid_path'] / 1e6:.1f} M/s, plain "
                       f"{un['plain_broadcast'] / 1e6:.1f} M/s; BLAS {json.dumps(un['blas'])}")
             else:

@@ -202,10 +202,11 @@ def bench_scaling(quick: bool) -> list[dict]:
     from pipeline.model.synthetic import Layout
 
     rows = []
-    for n_tests in ((1, 10) if quick else (1, 10, 100)):
+    for n_tests in ((1, 4) if quick else (1, 10, 100)):
         r = _pipeline_time(n_tests, Layout())
         rows.append(row("scaling", "tests", None, r["tests"], r["total_s"], None, **r))
-    for per_side in (4, 41, 416):  # 108, 996, 9996 markers of one test, on the same 900 mm band
+    # 108, 996, 9996 markers of one test, on the same 900 mm band (--quick: 3348 at most)
+    for per_side in ((4, 41, 139) if quick else (4, 41, 416)):
         layout = Layout(markers_per_side=per_side, row_spacing_mm=15.0 * 30 / per_side)
         r = _pipeline_time(1, layout)
         n_markers = layout.n_levels * (2 * per_side + 1)
@@ -217,7 +218,7 @@ def bench_scaling(quick: bool) -> list[dict]:
         for r in mine:
             r["loglog_exponent"] = slope
     probe = grid_throughput(1000, 5 if quick else 9)
-    unset = _probe_without_openblas_env()
+    unset = {"skipped": "--quick"} if quick else _probe_without_openblas_env()
     rows.append(row("scaling", "grid_throughput", None, probe["n_points"], probe["n_points"] / probe["grid_path"],
                     probe["max_abs_diff"], n_error_points=probe["n_compared"], error_unit="|d ln Q0|",
                     reference=REF_PLAIN, target=f">= {TARGET_GRID_POINTS_PER_S / 1e6:g} M points/s",

@@ -4,7 +4,8 @@ Timed (wall and CPU, median of repeats; the load average is printed): a 4-sublev
 (the 55 deg / 10 m mine at 1:25 of ``tests/stope``'s layouts: H = 12 m, drifts 5 m from the
 footwall) with 200 parameter samples (target under 10 s), and a search over the default
 grid of 100 layouts (target under a minute), with Table 1's 55/40 parameters read in dm and
-the sample data's standard errors. Errors, each against its own reference: one sublevel on
+the sample data's standard errors (``--quick``: one cut-off of the grid, 25 layouts, against
+a quarter of the target). Errors, each against its own reference: one sublevel on
 ``drawlab forecast``'s default geometry against the forecast's R and D (target 0.005); the
 cumulative recovery at the default resolution against a lattice twice as fine (target
 0.005); the mass balance per increment and at the stop against the law's IEZ (quadrature).
@@ -15,6 +16,7 @@ from __future__ import annotations
 import os
 import statistics
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -77,7 +79,9 @@ def bench_stope(quick: bool) -> list[dict]:
         return run, bands(lay, PAPER_55_40, "dm", cov, run, samples=200, seed=0)
 
     (run, b), s_bands, c_bands, m_bands = _timed(four_with_bands, 1 if quick else 3)
-    found, s_search, c_search, m_search = _timed(lambda: search(lay, p, lay.search), 1)
+    grid = replace(lay.search, cutoff=lay.search.cutoff[:1]) if quick else lay.search
+    target_search = TARGET_SEARCH_S * grid.size / lay.search.size  # the same time a layout
+    found, s_search, c_search, m_search = _timed(lambda: search(lay, p, grid), 1)
     load = os.getloadavg()
     fc = forecast(default_geometry(55.0, 0.40).in_unit("dm"), PAPER_55_40, draws=400, samples=0, seed=0)
     band = parse_layout(BAND, "band")
@@ -90,9 +94,9 @@ def bench_stope(quick: bool) -> list[dict]:
         dict(common, method="4 sublevels x 200 samples", samples=200, sublevels=4, seconds=s_bands,
              cpu_seconds=c_bands, seconds_max=m_bands, target=f"< {TARGET_BANDS_S:g} s",
              target_met=bool(s_bands < TARGET_BANDS_S), max_rel_error=None, reference=None),
-        dict(common, method="search of 100 layouts", samples=0, layouts=len(found.candidates), seconds=s_search,
-             cpu_seconds=c_search, seconds_max=m_search, target=f"< {TARGET_SEARCH_S:g} s",
-             target_met=bool(s_search < TARGET_SEARCH_S), max_rel_error=None, reference=None),
+        dict(common, method=f"search of {len(found.candidates)} layouts", samples=0, layouts=len(found.candidates),
+             seconds=s_search, cpu_seconds=c_search, seconds_max=m_search, target=f"< {target_search:g} s",
+             target_met=bool(s_search < target_search), max_rel_error=None, reference=None),
         dict(common, method="one sublevel against the forecast", seconds=None, max_rel_error=float(max(err_r, err_d)),
              error_recovery=float(err_r), error_dilution=float(err_d), reference=REF_FORECAST),
         dict(common, method="cumulative recovery, lattice x2", seconds=None, max_rel_error=conv, reference=REF_FINE),

@@ -28,7 +28,7 @@ def bench(
     (cold, no-op and one changed test, each a whole `drawlab run`) takes a few minutes, so
     --quick leaves it out unless --case pipeline asks for it.
     """
-    from pipeline.bench import CASES, DEFAULT_CASES
+    from pipeline.bench import CASES, default_cases
     from pipeline.bench.main import main as bench_main
     from pipeline.bench.scale import parse_sizes
     from pipeline.core.errors import UserError
@@ -40,5 +40,5 @@ def bench(
         sizes = parse_sizes(scale_sizes) if scale_sizes else None
     except ValueError as exc:
         raise UserError(f"--scale-sizes: {exc}") from None
-    cases = tuple(case) if case else tuple(c for c in DEFAULT_CASES if not (quick and c == "pipeline"))
+    cases = tuple(case) if case else default_cases(quick)
     raise typer.Exit(bench_main(quick=quick, json_path=json_path, out=out, cases=cases, scale_sizes=sizes))
