@@ -330,7 +330,12 @@ def test_grid_command(db, tmp_path, capsys):
     scene.write_text('name = "coarse"\nx_count = 64\nz_count = 32\nvariables = ["log_discharge", "iez"]\n'
                      'heights = [1.0, 3.0]\n')
     assert grid_command("D55-W40", scene, url, tmp_path / "out") == 0
-    with xr.open_dataset(grid_path(tmp_path / "out", 55, 0.4, "coarse")) as ds:
+    written = grid_path(tmp_path / "out", 55, 0.4, "coarse")
+    assert written.parent.name == "scene-coarse" and f"written to {written}," in capsys.readouterr().out
+    assert grid_command("D55-W40", scene, url, tmp_path / "out") == 0  # unchanged: it says where the file is
+    line = capsys.readouterr().out.strip()
+    assert line.startswith("D55-W40: unchanged (") and line.endswith(f" s): {written}")
+    with xr.open_dataset(written) as ds:
         assert ds.sizes["x"] == 64 and ds.sizes["z"] == 32 and set(ds.height_of_draw.values) == {1.0, 3.0}
         assert "velocity_x" not in ds
     assert grid_command("D55-W40", scene, url, tmp_path / "out", z_count=40) == 0  # override after the file

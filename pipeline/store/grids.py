@@ -151,7 +151,7 @@ def _grid_file(inputs: SchemeGridInputs, grids_dir: Path | str, name: str | None
 
 
 def _written(inputs: SchemeGridInputs, scene: Scene, path: Path) -> str:
-    return f"{scene.z_count} x {scene.x_count} grid ({inputs.length_unit}) written to {path.name}"
+    return f"{scene.z_count} x {scene.x_count} grid ({inputs.length_unit}) written to {path}"  # a scene's folder too
 
 
 def _wanted_keys(inputs: SchemeGridInputs, scene: Scene) -> tuple[str, str, str]:
@@ -287,5 +287,6 @@ def write_default_grids(engine: Engine | Session, out_dir: Path | str, echo: Cal
     for outcome in write_grids(engine, chosen, Path(out_dir) / "grids", scene_file=scene_file,
                                scene_overrides=scene_overrides, force=force):
         outcomes.append(outcome)
-        echo(f"{outcome.label}: {outcome.status} ({outcome.reason}, {outcome.seconds:.2f} s)")
+        where = f": {outcome.path}" if outcome.status == "unchanged" else ""  # written: the reason says where
+        echo(f"{outcome.label}: {outcome.status} ({outcome.reason}, {outcome.seconds:.2f} s){where}")
     return outcomes
