@@ -4,7 +4,8 @@
 seeds of three pooled repetitions each; errors are relative parameter errors against the
 truth. Then the default fit's median time, clean and with lab errors, with z_L given
 (target 150 ms) and estimated (target 2 s), and the held-out check's. ``--quick``: two
-seeds, and one clean fit with z_L estimated (each takes seconds: most of the case's time).
+seeds for the default fit's time with z_L given, one for the rest, and one clean fit with
+z_L estimated (each takes seconds: most of the case's time).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ def bench_fit(quick: bool) -> list[dict]:
     from pipeline.model.synthetic import Layout, simulated_observations, table1_schemes
 
     spec = table1_schemes()[0]  # 55/40, z_L 2.5 dm given
-    n_seeds = 2 if quick else 5
+    n_seeds = 1 if quick else 5
     spacings = ((15.0, 30), (30.0, 15))  # (row spacing mm, markers per side): the same 900 mm band
     rows = []
     for sigma in (0.05, 0.12, 0.25):
@@ -53,7 +54,7 @@ def bench_fit(quick: bool) -> list[dict]:
                                 sigma=sigma, row_spacing_mm=spacing, seeds=n_seeds, repetitions=3,
                                 max_rel_error_alpha1=worst[1], max_rel_error_beta1=worst[2],
                                 statuses={s: statuses.count(s) for s in sorted(set(statuses))}))
-    rows += bench_default_fit_time(spec, n_seeds, estimated_fits=1 if quick else None)
+    rows += bench_default_fit_time(spec, 2 if quick else n_seeds, estimated_fits=1 if quick else None)
     rows += bench_heldout_time(spec, n_seeds)
     return rows
 

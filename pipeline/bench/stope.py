@@ -4,8 +4,8 @@ Timed (wall and CPU, median of repeats; the load average is printed): a 4-sublev
 (the 55 deg / 10 m mine at 1:25 of ``tests/stope``'s layouts: H = 12 m, drifts 5 m from the
 footwall) with 200 parameter samples (target under 10 s), and a search over the default
 grid of 100 layouts (target under a minute), with Table 1's 55/40 parameters read in dm and
-the sample data's standard errors (``--quick``: one cut-off of the grid, 25 layouts, against
-a quarter of the target). Errors, each against its own reference: one sublevel on
+the sample data's standard errors (``--quick``: 50 samples and one cut-off of the grid, 25
+layouts, each against a quarter of its target: the same time a sample or a layout). Errors, each against its own reference: one sublevel on
 ``drawlab forecast``'s default geometry against the forecast's R and D (target 0.005); the
 cumulative recovery at the default resolution against a lattice twice as fine (target
 0.005); the mass balance per increment and at the stop against the law's IEZ (quadrature).
@@ -74,9 +74,12 @@ def bench_stope(quick: bool) -> list[dict]:
     p = mine_params(PAPER_55_40, "dm", lay)
     cov = np.diag(LOG_SE ** 2)
 
+    samples = 50 if quick else 200
+    target_bands = TARGET_BANDS_S * samples / 200
+
     def four_with_bands():
         run = run_layout(lay, p)
-        return run, bands(lay, PAPER_55_40, "dm", cov, run, samples=200, seed=0)
+        return run, bands(lay, PAPER_55_40, "dm", cov, run, samples=samples, seed=0)
 
     (run, b), s_bands, c_bands, m_bands = _timed(four_with_bands, 1 if quick else 3)
     grid = replace(lay.search, cutoff=lay.search.cutoff[:1]) if quick else lay.search
@@ -91,9 +94,9 @@ def bench_stope(quick: bool) -> list[dict]:
     conv = float(np.max(np.abs(fine.recovery_cum() - run.recovery_cum())))
     common = dict(case="stope", load_average=load, n_points=int(run.points.size))
     return [
-        dict(common, method="4 sublevels x 200 samples", samples=200, sublevels=4, seconds=s_bands,
-             cpu_seconds=c_bands, seconds_max=m_bands, target=f"< {TARGET_BANDS_S:g} s",
-             target_met=bool(s_bands < TARGET_BANDS_S), max_rel_error=None, reference=None),
+        dict(common, method=f"4 sublevels x {samples} samples", samples=samples, sublevels=4, seconds=s_bands,
+             cpu_seconds=c_bands, seconds_max=m_bands, target=f"< {target_bands:g} s",
+             target_met=bool(s_bands < target_bands), max_rel_error=None, reference=None),
         dict(common, method=f"search of {len(found.candidates)} layouts", samples=0, layouts=len(found.candidates),
              seconds=s_search, cpu_seconds=c_search, seconds_max=m_search, target=f"< {target_search:g} s",
              target_met=bool(s_search < target_search), max_rel_error=None, reference=None),
