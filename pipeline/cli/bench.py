@@ -9,7 +9,7 @@ import typer
 
 
 def bench(
-    quick: Annotated[bool, typer.Option("--quick", help="A short run of every case but the pipeline: about 45 s on 2 cores at load 3.")] = False,
+    quick: Annotated[bool, typer.Option("--quick", help="A short run of every case but the pipeline: under a minute on 2 cores at load 3.")] = False,
     case: Annotated[
         Optional[list[str]],
         typer.Option("--case", help="Run only this case (repeatable): discharge, outline, fit, scaling, pipeline, forecast, design, "
