@@ -154,6 +154,24 @@ def test_after_drawlab_report_or_forecast_the_next_run_has_nothing_to_do(state):
     assert proc.returncode == 0 and "prefect: not started (nothing changed)" in proc.stdout, proc.stdout + proc.stderr
 
 
+def test_after_drawlab_design_or_stope_the_next_run_has_nothing_to_do(state):
+    """Both store rows the report shows (design predictions, stopes): an up-to-date report is
+    renewed, so the plan stays settled."""
+    from tests.stope.layouts import mine_layout
+
+    assert drawlab_command(state, "report").returncode == 0
+    done = drawlab_command(state, "design", "--scheme", "D50-W40")
+    assert done.returncode == 0 and "report renewed" in done.stdout, done.stdout + done.stderr
+    plan = make_plan(url_of(state), state / "batch", state / "out")
+    assert plan.empty, plan.describe()
+    layout = state / "mine.toml"
+    layout.write_text(mine_layout(count=2, resolution=16))
+    done = drawlab_command(state, "stope", "--scheme", "D50-W40", "--layout", str(layout), "--samples", "0")
+    assert done.returncode == 0 and "report renewed" in done.stdout, done.stdout + done.stderr
+    plan = make_plan(url_of(state), state / "batch", state / "out")
+    assert plan.empty, plan.describe()
+
+
 def test_a_changed_test_plans_its_ingest_then_only_its_scheme(state):
     toml = state / "batch" / "D50-W40-R1" / "test.toml"
     toml.write_text(toml.read_text().replace('operator = "drawlab simulate"', 'operator = "someone else"'))

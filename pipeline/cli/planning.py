@@ -36,8 +36,8 @@ def design(
     """
     from pipeline.publish.design import design_command
 
-    raise typer.Exit(design_command(scheme, list(layout or ()), list(target or ()), budget_markers, db, out,
-                                    echo=typer.echo))
+    _settled(lambda: design_command(scheme, list(layout or ()), list(target or ()), budget_markers, db, out,
+                                    echo=typer.echo), db, out)
 
 
 def forecast(
@@ -55,13 +55,9 @@ def forecast(
 ) -> None:
     """Ore recovery and dilution against the drawn quantity, from the scheme's default fit (docs/forecast.md)."""
     from pipeline.publish.forecast import forecast_command
-    from pipeline.run.settle import renew_report, report_is_current
 
-    current = report_is_current(db, out)
-    code = forecast_command(scheme, geometry, db, out, draws=draws, samples=samples, seed=seed, echo=typer.echo)
-    if code == 0 and current:  # the report shows forecasts: renewed, so the next run has nothing to do
-        renew_report(db, out, echo=typer.echo)
-    raise typer.Exit(code)
+    _settled(lambda: forecast_command(scheme, geometry, db, out, draws=draws, samples=samples, seed=seed,
+                                      echo=typer.echo), db, out)
 
 
 def stope(
@@ -85,5 +81,18 @@ def stope(
     """
     from pipeline.publish.stope import stope_command
 
-    raise typer.Exit(stope_command(scheme, layout, db, out, do_search=search, samples=samples, seed=seed,
-                                   echo=typer.echo))
+    _settled(lambda: stope_command(scheme, layout, db, out, do_search=search, samples=samples, seed=seed,
+                                   echo=typer.echo), db, out)
+
+
+def _settled(command, db, out: Path) -> None:
+    """Run a command that stores rows the report shows (forecasts, stopes, design predictions)
+    and exit with its code; a report under ``out`` that was up to date before is renewed, so
+    the next ``drawlab run`` has nothing to do."""
+    from pipeline.run.settle import renew_report, report_is_current
+
+    current = report_is_current(db, out)
+    code = command()
+    if code == 0 and current:
+        renew_report(db, out, echo=typer.echo)
+    raise typer.Exit(code)
