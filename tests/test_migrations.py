@@ -206,9 +206,11 @@ def test_0003_downgrade_keeps_suspect_fits_as_boundary(engine, tmp_path):
 def test_0011_takes_the_tests_with_fits_of_their_own_as_analysed(engine, tmp_path):
     """Upgrading keeps a scheme whose every test has its own fit fresh, and calls one with a
     test added after its analysis stale; down and up again with the rows."""
-    downgrade_to(engine, "0010")
     write_batch(tmp_path / "batch", 3)  # two tests of one scheme, one of another
-    ingest_paths(engine, [tmp_path / "batch"], echo=quiet)
+    ingest_paths(engine, [tmp_path / "batch"], echo=quiet)  # by today's code, at head
+    downgrade_to(engine, "0010")
+    with engine.begin() as connection:  # 0010's shape: no record of what an analysis used
+        connection.execute(text("DELETE FROM fit_result"))
     fit = ("INSERT INTO fit_result (scheme_id, test_pk, method, is_default, length_unit, status, message, n_tests, "
            "n_markers, n_drawn, z_l_source, n_evaluations, seconds, inputs_sha256, code_version, created_at) "
            "VALUES (:s, :t, 'robust', :d, 'dm', 'ok', '', 1, 12, 8, 'given', 1, 0.1, 'x', 'y', :at)")
