@@ -48,7 +48,7 @@ from pipeline.core.errors import UserError
 from pipeline.core.names import scheme_label
 from pipeline.core.units import LENGTH_UNITS_M
 from pipeline.labfiles import dem
-from pipeline.labfiles.simulated import ExistingTestFolder
+from pipeline.labfiles.simulated import ExistingTestFolder, toml_value
 
 OPERATOR = "drawlab simulate --engine dem"
 RAW_FILE = "dem_raw.nc"
@@ -235,16 +235,6 @@ def kg_per_solid_area(result: dem.DrawResult, m: LabMapping) -> float:
     return d_m**2 / result.packing_fraction * thickness_m * m.bulk_density_kg_m3
 
 
-def _toml_value(value) -> str:
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (date, int)):
-        return str(value)
-    return repr(float(value))
-
-
 def render(result: dem.DrawResult, m: LabMapping, repetition: int) -> dict[str, str]:
     """The three lab files of the test folder, as text."""
     meta = test_meta(result, m, repetition)
@@ -263,7 +253,7 @@ def render(result: dem.DrawResult, m: LabMapping, repetition: int) -> dict[str, 
     kg = kg_per_solid_area(result, m)
     draws = "step,mass,grains\n" + "".join(
         f"{k},{a * kg:.6g},{c}\n" for k, (a, c) in enumerate(zip(step_area, step_count), start=1))
-    toml = "".join(f"{k} = {_toml_value(v)}\n" for k, v in meta.items())
+    toml = "".join(f"{k} = {toml_value(v)}\n" for k, v in meta.items())
     return {"test.toml": toml, "markers.csv": out.getvalue(), "draws.csv": draws}
 
 

@@ -18,7 +18,8 @@ import numpy as np
 from pipeline.model.synthetic import Layout, SchemeSpec, SimulatedTest, simulate_test
 
 
-def _toml_value(value) -> str:
+def toml_value(value) -> str:
+    """A test.toml value as TOML writes it (strings quoted and escaped, dates bare)."""
     if isinstance(value, str):
         return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(value, bool):
@@ -30,7 +31,7 @@ def _toml_value(value) -> str:
 
 def render_files(test: SimulatedTest) -> dict[str, str]:
     """The three files of a test folder, as text with fixed formatting."""
-    toml = "".join(f"{key} = {_toml_value(value)}\n" for key, value in test.meta.items())
+    toml = "".join(f"{key} = {toml_value(value)}\n" for key, value in test.meta.items())
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
     writer.writerow(["marker_id", "x0", "z0", "step"])
