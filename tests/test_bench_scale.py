@@ -3,6 +3,7 @@ its verdicts, and one tiny size end to end (real drawlab runs, a real temporary 
 server; no timing asserted)."""
 
 import json
+import os
 import sys
 import time
 
@@ -149,7 +150,9 @@ def test_two_schemes_end_to_end_rows_plot_and_fewer_figures_after_one_change(tmp
         assert r["steps_failed"] == 0, r["failed_reasons"]
         assert set(r["steps_s"]) == {"ingest", "fit", "contour", "grid", "report"}
         assert r["compute_s"] == pytest.approx(sum(r["steps_s"].values()))
-        assert 0.0 < r["compute_s"] <= r["seconds"]
+        # the two schemes' steps run at once (a thread each): summed, they may exceed the wall,
+        # never the wall times the threads
+        assert 0.0 < r["compute_s"] <= r["seconds"] * max(2, os.cpu_count() or 2)
         assert 0.0 < r["cpu_s"]
         assert r["overhead_s"] == pytest.approx(r["seconds"] - r["compute_s"])
         assert 0.0 < r["ingest_phase_s"] < r["seconds"]
@@ -160,7 +163,9 @@ def test_two_schemes_end_to_end_rows_plot_and_fewer_figures_after_one_change(tmp
     assert not any("D46-W16" in name for name in change["figures_changed"])
     assert change["target_figures_met"] and change["steps_ran"] < cold["steps_ran"]
     assert change["ran_by_step"]["ingest"] == 1 and change["ran_by_step"]["fit"] == 1
-    assert isinstance(cold["target_wall_met"], bool) and isinstance(cold["target_ingest_met"], bool)
+    overlapped = cold["compute_s"] > cold["seconds"]  # then the wall's ratio says nothing (no verdict)
+    assert (cold["target_wall_met"] is None) if overlapped else isinstance(cold["target_wall_met"], bool)
+    assert isinstance(cold["target_ingest_met"], bool)
     assert (out / "bench_scale.png").stat().st_size > 0
     printed = capsys.readouterr().out
     assert "== scale" in printed and "one change (2 schemes, warm server" in printed
