@@ -651,6 +651,54 @@ def test_ctrl_c_while_the_temporary_server_starts_records_nothing_and_says_so(ba
     assert not servers_of(str(home)), "the temporary Prefect server outlived drawlab"
 
 
+def analysis_workers_of(tag: str) -> list[int]:
+    """Pids of live worker processes (``multiprocessing`` spawn children) whose environment
+    carries ``DRAWLAB_FAULT_TAG=tag``."""
+    found = []
+    for proc in Path("/proc").iterdir():
+        try:
+            cmdline = (proc / "cmdline").read_bytes()
+            env = (proc / "environ").read_bytes()
+            state = (proc / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            continue
+        if b"spawn_main" in cmdline and f"DRAWLAB_FAULT_TAG={tag}".encode() in env.split(b"\0") and state != "Z":
+            found.append(int(proc.name))
+    return found
+
+
+@pytest.mark.parametrize("how", ["ctrl-c", "sigkill"])
+def test_a_run_stopped_while_its_workers_fit_leaves_no_worker_behind(how, prefect_env, big_batch, work_dir):
+    """Stopped at its first finished fit, the others still computing in worker processes: a
+    Ctrl-C to the terminal's group, or SIGKILL to drawlab alone (its workers are not told)."""
+    tag = f"{how}-{os.getpid()}-{time.monotonic_ns()}"
+    env = {**prefect_env, "DRAWLAB_FAULT_TAG": tag, "DRAWLAB_ANALYSIS_WORKERS": "2"}
+    db, out = work_dir / f"workers-{how}.db", work_dir / f"workers-{how}-out"
+    proc, lines = start_run(command(big_batch, db, out), env)
+    first_fit = re.compile(r"^\s+fit\s+\[1/\d+\]")
+    seen = []
+    while (line := lines.get(timeout=RUN_TIMEOUT_S)) is not None and not first_fit.match(line):
+        seen.append(line)
+    assert line is not None, "the run ended before its first fit:\n" + "".join(seen[-40:])
+    workers = analysis_workers_of(tag)
+    assert workers, "no analysis worker process while the schemes were being fitted"
+    if how == "ctrl-c":
+        os.killpg(proc.pid, signal.SIGINT)
+        assert proc.wait(timeout=120) == 130
+    else:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
+    deadline = time.monotonic() + 15  # a worker notices its parent gone at once: a limit, not a measurement
+    while analysis_workers_of(tag) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = analysis_workers_of(tag)
+    if left:  # clean up before failing
+        for pid in left:
+            os.kill(pid, signal.SIGKILL)
+    assert not left, f"worker processes {left} outlived the {how} of drawlab"
+    check_consistent(db, big_batch)
+
+
 def test_a_second_ctrl_c_exits_at_once_and_the_next_run_marks_the_run_interrupted(prefect_env, big_batch,
                                                                                    work_dir):
     db, out = work_dir / "ctrl-c-twice.db", work_dir / "ctrl-c-twice-out"

@@ -44,6 +44,14 @@ def run(batch, tmp_path, db_url=None, **kw):
                              grids=kw.pop("grids", False), report=kw.pop("report", False), **kw), db_url
 
 
+def in_this_process(monkeypatch):
+    """Analyses in the task threads, where a monkeypatched function reaches them (a worker
+    process imports the real one)."""
+    from pipeline.run.workers import WORKERS_ENV
+
+    monkeypatch.setenv(WORKERS_ENV, "1")
+
+
 def counts(result, step):
     mine = [s for s in result["steps"] if s.step == step]
     return {k: sum(s.status == k for s in mine) for k in ("ran", "skipped", "failed")}
@@ -98,6 +106,7 @@ def test_a_failing_scheme_does_not_stop_the_others(batch, tmp_path, monkeypatch)
         return real(data, unit, methods, **options)
 
     monkeypatch.setattr(analysis, "analyse_scheme", broken_for_50_degrees)
+    in_this_process(monkeypatch)
     result, db_url = run(batch, tmp_path)
     fits = {s.subject: (s.status, s.reason) for s in result["steps"] if s.step == "fit"}
     assert fits["D55-W32"][0] == "ran"
@@ -221,6 +230,7 @@ def _default_fit_of_50_degrees(monkeypatch, change):
         return change(result) if pooled and method == analysis.DEFAULT_METHOD else result
 
     monkeypatch.setattr(analysis, "fit_scheme", fit)
+    in_this_process(monkeypatch)
 
 
 def test_a_failed_default_fit_is_a_failed_step_and_the_run_completed_with_failures(batch, tmp_path, monkeypatch):

@@ -6,7 +6,8 @@ Tasks are thin adapters around the pipeline's functions: each opens the database
 goes to one task, so no task waits on another's lock: one ingest task stores every
 planned test (each in its own transaction), one grid task writes every planned grid
 (computed in parallel threads). A fit is seconds of its own, so each scheme's analysis is
-a task. Incremental behaviour does not use Prefect's cache: the flow gets the run's plan
+a task, which reads and stores here and computes in a worker process when several schemes
+are due (``pipeline.run.workers``), the longest first. Incremental behaviour does not use Prefect's cache: the flow gets the run's plan
 (``pipeline.run.plan``, from content keys) and gives tasks only the planned subjects; the
 others are recorded skipped with the plan's reasons. A task still checks its own exact
 key (a test's file hash, a scheme's inputs hash, a grid's parameter and scene key, the
@@ -318,12 +319,13 @@ def analyse_task(db_url: str, scheme_id: int, label: str, unit: str, force: bool
     the fit step's note says so."""
     import dataclasses
 
+    from pipeline.run.workers import compute_function
     from pipeline.store.analysis import analyse_one, describe
 
     with stoppable():
         logger = get_run_logger()
         o = analyse_one(_engine(db_url), scheme_id, unit=unit, force=force, laws=laws,
-                        out=None if out is None else Path(out))
+                        out=None if out is None else Path(out), compute=compute_function())
         logger.info(describe(o))
         if o.status == "ran":
             fit = fit_step(label, o)
@@ -410,8 +412,9 @@ def _recorded_skips(db_url: str, run_id: int, planned_skips) -> list[StepOutcome
 
 
 def _task_runner():
-    """Threads for the tasks: one per core (the fits are Python holding the GIL, so more
-    threads only wait, each holding a database connection; Prefect's own default is
+    """Threads for the tasks: one per core (each analysis thread waits on one worker process,
+    or computes itself holding the GIL, so more threads only wait, each holding a database
+    connection; Prefect's own default is
     unbounded: 100 schemes once ran 100 fits at a time and ran out of connections).
     PREFECT_TASK_RUNNER_THREAD_POOL_MAX_WORKERS, when set, wins."""
     from prefect.task_runners import ThreadPoolTaskRunner
@@ -437,6 +440,8 @@ def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False,
     from pipeline.core.provenance import code_version
     from pipeline.core.tempfiles import remove_leftovers
     from pipeline.run.plan import Plan, make_plan, remember_verified, write_last_run
+    from pipeline.run.workers import analysis_workers
+    from pipeline.store.analysis import costliest_first
     from pipeline.store.db import display_url, session_factory
     from pipeline.store.runlog import finish_run, last_run_text, mark_dead_runs, start_run
 
@@ -466,26 +471,31 @@ def drawlab_run(data: str, db_url: str, out: str = "out", replace: bool = False,
     steps += _recorded_skips(db_url, run_id, [s for s in the_plan.skipped if s.step in ("fit", "contour", "grid")])
     fits = {s.scheme_id: s.subject for s in the_plan.planned("fit")}
     grids_due = {s.scheme_id: s.subject for s in the_plan.planned("grid")}
-    analyses = {analyse_task.submit(db_url, sid, label, unit, force, run_id, laws, out): (sid, label)
-                for sid, label in fits.items()}
-    for done, fut in enumerate(as_completed(list(analyses)), start=1):
-        sid, label = analyses[fut]
-        result = _outcome_of(fut, "fit", label, db_url, run_id)
-        outcomes = result if isinstance(result, list) else [result]
-        steps.extend(outcomes)
-        _progress("fit", done, len(analyses), outcomes[0])
-        if outcomes[0].status == "failed":
-            grids_due.pop(sid, None)
-    if grids_due:  # grids take milliseconds: one task after the fits, one writer
-        future = grid_task.submit(db_url, list(grids_due), out, run_id, n_schemes=len(grids_due))
-        steps += _outcomes_of(future, "grid", "all schemes", db_url, run_id, len(grids_due))
-    if report:
-        changed = any(s.status != "skipped" for s in steps)
-        if the_plan.planned("report") or changed:
-            steps.append(_outcome_of(report_task.submit(db_url, out, run_id), "report", "all", db_url, run_id))
-            _progress("report", 1, 1, steps[-1])
-        else:
-            steps += _recorded_skips(db_url, run_id, [s for s in the_plan.skipped if s.step == "report"])
+    if len(fits) > 1:  # the longest first: a long analysis started last would run alone at the end
+        with sessions() as session:
+            fits = {sid: fits[sid] for sid in costliest_first(session, list(fits))}
+    # the fits in worker processes (reading and storing here), and the report's figures after them
+    with analysis_workers(len(fits)):
+        analyses = {analyse_task.submit(db_url, sid, label, unit, force, run_id, laws, out): (sid, label)
+                    for sid, label in fits.items()}
+        for done, fut in enumerate(as_completed(list(analyses)), start=1):
+            sid, label = analyses[fut]
+            result = _outcome_of(fut, "fit", label, db_url, run_id)
+            outcomes = result if isinstance(result, list) else [result]
+            steps.extend(outcomes)
+            _progress("fit", done, len(analyses), outcomes[0])
+            if outcomes[0].status == "failed":
+                grids_due.pop(sid, None)
+        if grids_due:  # grids take milliseconds: one task after the fits, one writer
+            future = grid_task.submit(db_url, list(grids_due), out, run_id, n_schemes=len(grids_due))
+            steps += _outcomes_of(future, "grid", "all schemes", db_url, run_id, len(grids_due))
+        if report:
+            changed = any(s.status != "skipped" for s in steps)
+            if the_plan.planned("report") or changed:
+                steps.append(_outcome_of(report_task.submit(db_url, out, run_id), "report", "all", db_url, run_id))
+                _progress("report", 1, 1, steps[-1])
+            else:
+                steps += _recorded_skips(db_url, run_id, [s for s in the_plan.skipped if s.step == "report"])
 
     with sessions.begin() as session:
         status = finish_run(session, run_id)

@@ -26,7 +26,7 @@ import numpy as np
 from sqlalchemy import Engine, delete, select, update
 from sqlalchemy.orm import Session
 
-from models import MARKER_DISCHARGE, DrawStep, Scheme, Test
+from models import MARKER_DISCHARGE, DrawStep, Marker, Scheme, Test
 from models.analysis import FitResult as FitRow
 from models.analysis import AnalysedTest, IEZBoundaryPoint, IEZComparison, LawFitRow, SuspectMarker
 from models.design import DesignPredictionRow
@@ -259,6 +259,31 @@ def scheme_ids(session: Session) -> list[int]:
     return list(session.execute(select(Scheme.id).order_by(Scheme.dip_deg.desc(), Scheme.ore_width_m.desc())).scalars())
 
 
+#: A scheme whose tests record no z_demarcation estimates z_L: a profile of tens of fits, for
+#: the pooled fit of each likelihood method and again in each held-out fold (the sample
+#: data's D45-W40: 27 s of CPU against 2-8 s for a recorded z_L).
+ESTIMATED_Z_L_COST = 10.0
+
+
+def costliest_first(session: Session, ids: list[int]) -> list[int]:
+    """``ids`` in the order that ends a batch soonest on several workers: the longest
+    analyses first (a long one started last runs alone at the end). Expected cost: the
+    scheme's markers, times ``ESTIMATED_Z_L_COST`` when no test records z_demarcation;
+    ties keep ``ids``' order."""
+    from sqlalchemy import func
+
+    markers = dict(session.execute(select(Test.scheme_id, func.count(Marker.marker_id))
+                                   .join(Marker, Marker.test_pk == Test.id)
+                                   .where(Test.scheme_id.in_(ids)).group_by(Test.scheme_id)).all())
+    recorded = set(session.execute(select(Test.scheme_id).where(Test.scheme_id.in_(ids),
+                                                                Test.z_demarcation_m.is_not(None))).scalars())
+
+    def cost(scheme_id: int) -> float:
+        return markers.get(scheme_id, 0) * (1.0 if scheme_id in recorded else ESTIMATED_Z_L_COST)
+
+    return sorted(ids, key=lambda sid: -cost(sid))  # sorted() is stable: ties keep their order
+
+
 @dataclass(frozen=True)
 class SchemeOutcome:
     """What the analysis did with one scheme."""
@@ -292,12 +317,16 @@ class SchemeOutcome:
 
 
 def analyse_one(engine: Engine, scheme_id: int, *, unit: str = "dm", force: bool = False,
-                laws: tuple[str, ...] | None = None, out: Path | None = None) -> SchemeOutcome:
+                laws: tuple[str, ...] | None = None, out: Path | None = None,
+                compute: Callable[..., SchemeAnalysis] | None = None) -> SchemeOutcome:
     """Analyse one scheme, unless its inputs are unchanged: read, compute, then store in a
     short transaction of its own.
 
     ``out``: the output folder whose forecast, stope and design files of the old fit go with
-    their rows (committed and removed together); None leaves files alone.
+    their rows (committed and removed together); None leaves files alone. ``compute``: what
+    turns the scheme's ``SchemeData`` into its ``SchemeAnalysis``, called as
+    ``compute(data, unit, laws=laws)``: the same in a worker process
+    (``pipeline.run.workers``); None: ``analyse_scheme`` in this thread.
 
     A scheme whose stored results were made from the same test contents, unit, laws
     (None: all) and code is skipped (unless ``force``). The markers are read and the fits
@@ -324,7 +353,7 @@ def analyse_one(engine: Engine, scheme_id: int, *, unit: str = "dm", force: bool
                 return SchemeOutcome(scheme_id, label, dip, width, "skipped", "inputs and code unchanged",
                                      time.perf_counter() - t0)
             data = load_scheme(session, scheme_id, unit)
-        result = analyse_scheme(data, unit, laws=laws)
+        result = (compute or analyse_scheme)(data, unit, laws=laws)
         with session_factory(engine)() as session:
             session.begin()
             # the scheme's row locked while its results are replaced (PostgreSQL; SQLite's
