@@ -48,7 +48,14 @@ def new_figure(width_in: float, height_in: float) -> Figure:
 
 
 def png_bytes(fig: Figure) -> bytes:
-    """The figure as PNG (no time stamp in the metadata, so equal input gives equal bytes)."""
+    """The figure as PNG (no time stamp in the metadata, so equal input gives equal bytes).
+
+    The constrained layout is computed here, once, and then switched off: with it on,
+    ``savefig`` draws the whole figure twice (a silent draw for the layout, then the real
+    one), and the silent draw was a sixth of a figure's time."""
+    if (engine := fig.get_layout_engine()) is not None:
+        engine.execute(fig)
+        fig.set_layout_engine("none")
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=DPI, metadata={"Software": None}, facecolor="white")
     return buffer.getvalue()
