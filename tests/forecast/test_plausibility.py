@@ -105,3 +105,37 @@ def test_the_command_warns_stores_the_warning_and_marks_the_forecast(engine, db_
                "--samples", 0)[0] == 0
     with engine.connect() as c:
         assert c.execute(text("SELECT warnings FROM forecast_summary WHERE geometry = 'default'")).scalar() is None
+
+
+# The warnings are read by a user deciding whether to trust a forecast: their words are
+# asserted in full, on geometries made to raise each one.
+SMALL_FAR = 'length_unit = "m"\nore = [[50, 0], [51, 0], [51, 1], [50, 1], [50, 0]]\n'  # 1 m2, 50 m away
+CM_AS_MM = 'length_unit = "mm"\nore = [[-2, 0], [2, 0], [6.2, 6], [2.2, 6], [-2, 0]]\n'  # 1/100 of MM_AS_CM
+
+
+def test_an_ore_out_of_reach_with_a_plausible_area_says_so_in_full():
+    fc, found = warned(SMALL_FAR)
+    assert found == [f"the ore lies outside the reach of the drawn quantities: recovery at most 0.000 up to "
+                     f"Q = {fc.drawn[-1]:.4g} dm2, the ore 500 dm from the drawpoint at its nearest: check the "
+                     "ore's coordinates (the drawpoint at (0, 0)) and its length_unit"]
+    # no model extent: no unit can be named, the reach warning still stands
+    assert warned(SMALL_FAR, extent=None)[1] == found
+
+
+def test_a_tiny_ore_is_a_part_of_the_model_and_the_declared_unit_is_never_the_answer():
+    _, found = warned(CM_AS_MM)
+    assert found == ["ore area 0.0024 dm2 is 1/2.85e+04 of the scheme's model section (11.4 x 6 dm, the box of "
+                     "its markers): length_unit 'mm' where 'dm' was meant?"]
+
+
+def test_the_stop_at_the_first_draw_reads_in_full():
+    fc, found = warned(LENS_OFF_THE_FLOOR)
+    assert found == [f"the stop point is the first point of the curve (Q = {fc.stop_drawn:.4g} dm2, recovery "
+                     f"{fc.recovery_at_stop:.3f}): waste touches the drawpoint (the ore's base does not cover it), so "
+                     "waste arrives first; read the recovery curve instead, or give an ore whose base covers the "
+                     "drawpoint"]
+
+
+def test_nearest_distance_of_a_small_ore_is_to_its_nearest_edge_not_a_diagonal():
+    small = np.array([[-0.1, 0.1], [0.1, 0.1], [0.1, 0.3], [-0.1, 0.3]])
+    assert nearest_distance(small) == pytest.approx(0.1)
