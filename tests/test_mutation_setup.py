@@ -46,6 +46,8 @@ def test_a_groups_tests_exist_and_import_what_it_mutates(name):
                for p in group["mutate"]}
     texts = []
     for selection in group["tests"]:
+        if selection.startswith("-"):  # a pytest option (--deselect); its value is checked as a node id
+            continue
         path, _, test = selection.partition("::")
         target = ROOT / path
         assert target.exists(), f"{name}: {path} does not exist"

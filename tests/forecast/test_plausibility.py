@@ -139,3 +139,13 @@ def test_the_stop_at_the_first_draw_reads_in_full():
 def test_nearest_distance_of_a_small_ore_is_to_its_nearest_edge_not_a_diagonal():
     small = np.array([[-0.1, 0.1], [0.1, 0.1], [0.1, 0.3], [-0.1, 0.3]])
     assert nearest_distance(small) == pytest.approx(0.1)
+
+
+def test_a_unit_slip_is_named_once_on_the_area_warning_or_on_the_reach_warning():
+    # out of reach and implausibly large: the slip goes with the area, the reach warning stands alone
+    _, (area, reach) = warned(FAR)
+    assert reach.endswith("from the drawpoint at its nearest")
+    # out of reach with a plausible area (2 x 2 m, 15 m away): read in dm it lies beside the markers
+    _, found = warned('length_unit = "m"\nore = [[15, 0], [17, 0], [17, 2], [15, 2], [15, 0]]\n')
+    assert len(found) == 1 and found[0].startswith("the ore lies outside the reach of the drawn quantities")
+    assert found[0].endswith("at its nearest: length_unit 'm' where 'dm' was meant?")

@@ -79,3 +79,19 @@ def test_the_outcomes_probabilities_add_up_to_one():
                                          0.1, 0.2)
     assert np.sum(g_hi - g_lo) == pytest.approx(1.0, abs=1e-12)
     assert g_lo[1] == 0.0 and g_hi[0] == 1.0
+
+
+def test_pit_summary_of_nothing_and_of_a_few_known_pits():
+    """Every key in both forms (the store and the report read them by name); the central
+    interval's ends 0.05 and 0.95 themselves count as covered."""
+    keys = {"n", "coverage_90", "log_score", "ks_statistic", "ks_p_value"}
+    empty = pit_summary(np.zeros(0), np.zeros(0))
+    assert set(empty) == keys and empty["n"] == 0
+    assert all(np.isnan(empty[k]) for k in keys - {"n"})
+    pit = np.array([0.05, 0.95, 0.5, 0.01])
+    s = pit_summary(pit, np.log([0.5, 0.25, 0.5, 0.25]))
+    assert set(s) == keys and s["n"] == 4
+    assert s["coverage_90"] == 0.75 and s["log_score"] == pytest.approx(np.log(0.5 * 0.25) / 2)
+    ks = kstest(pit, "uniform")
+    assert (s["ks_statistic"], s["ks_p_value"]) == (ks.statistic, ks.pvalue)
+    assert pit_summary([0.5], [0.0])["n"] == 1  # one PIT is summarised, not taken for none
