@@ -57,6 +57,8 @@ def test_pinned_holds_a_coordinate_at_an_edge_only_while_the_gradient_pushes_out
     wide = np.full(6, 1.0)
     assert pinned([1.0, 1.0, 1.0, 0.0, 0.0, 0.5], [-0.5, 0.5, 0.0, 0.5, 0.0, -0.5], np.zeros(6), wide).tolist() \
         == [True, False, False, True, False, False]
+    # the distance from the edge, whatever the edge's sign
+    assert pinned([1.0, -1.0], [0.5, 0.5], [1.0, -1.0], [3.0, 3.0]).tolist() == [True, True]
     # exactly WALL from an edge is not at it
     assert pinned([WALL, 0.0], [0.5, -0.5], [0.0, -1.0], [1.0, WALL]).tolist() == [False, False]
 

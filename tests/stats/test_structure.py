@@ -475,3 +475,68 @@ def test_heights_scattered_about_their_rows_are_still_levels():
         assert not res.passed
     x, z, t = grid(n_levels=4, per_side=3)
     assert grid_spacing(x, jittered({"z": z}, 0)["z"], t) == pytest.approx((DX, DZ), rel=0.1)
+
+
+# --- the check's inputs, value by value (a wrong weight or offset changes which markers the
+# three families test; the families' own tests above would pass on many such slips) ----------
+
+def test_axis_offset_is_the_offset_from_zone_bs_inclined_axis():
+    from pipeline.model.stats.structure import axis_offset
+
+    x, z = np.array([0.3, 0.3, 0.3]), np.array([0.5, 1.0, 3.0])
+    cot = 1.0 / np.tan(np.radians(55.0))
+    assert axis_offset(x, z, 1.0, 55.0) == pytest.approx([0.3, 0.3, 0.3 - 2.0 * cot])
+    assert axis_offset(x, z, 1.0, 90.0).tolist() == [0.3, 0.3, 0.3]
+
+
+def test_drawn_probability_is_phi_of_the_standardised_total():
+    from pipeline.model.stats.structure import drawn_probability
+
+    mu, ln_total = np.array([1.0, 2.0, np.nan]), np.array([2.0, 1.0, 2.0])
+    assert drawn_probability(mu, 0.5, ln_total) == pytest.approx([ndtr(2.0), ndtr(-2.0), 0.0])
+
+
+def _outcomes_by_hand(mu, sigma, cum):
+    """Step probabilities and D from the definition, one marker and one step at a time."""
+    cdf = [ndtr((c - mu) / sigma) for c in cum]
+    return [b - a for a, b in zip([0.0, *cdf[:-1]], cdf)], cdf[-1]
+
+
+def test_modal_probability_per_test_including_one_step_and_stepless_tests():
+    from pipeline.model.stats.structure import modal_probability
+
+    ln_cum = [np.array([]), np.array([0.5]), np.log([1.0, 2.0, 3.0])]
+    mu = np.array([0.2, 0.3, 0.4, 1.5, np.nan])
+    test_index = np.array([0, 1, 2, 2, 2])
+    expected = [1.0]  # a test without steps: nothing to judge by
+    for m, t in zip(mu[1:4], test_index[1:4]):
+        steps, d = _outcomes_by_hand(m, 0.7, ln_cum[t])
+        expected.append(max(*steps, 1.0 - d))
+    expected.append(1.0)  # outside the model
+    assert modal_probability(mu, 0.7, ln_cum, test_index) == pytest.approx(expected)
+
+
+def test_detection_weights_follow_their_definition_per_test():
+    from pipeline.model.stats.structure import detection_weights
+
+    ln_cum = [np.array([]), np.array([0.5]), np.log([1.0, 2.0, 3.0])]
+    mu = np.array([0.2, 0.3, 0.4, 0.9, 3.0])
+    test_index = np.array([0, 1, 2, 2, 2])
+    p_m, p_l, sigma = 0.3, 0.2, 0.6
+    expected = [0.0]
+    for m, t in zip(mu[1:], test_index[1:]):
+        steps, d = _outcomes_by_hand(m, sigma, ln_cum[t])
+        k = len(steps)
+        misread = np.mean([p_m * d / k >= (1.0 - p_m) * s for s in steps])  # q = 1 at probability 0.5
+        lost = p_l * d >= 1.0 - d
+        expected.append(d * (p_m * misread + p_l * lost))
+    got = detection_weights(mu, sigma, ln_cum, test_index, p_m, p_l)
+    assert got == pytest.approx(expected)
+    assert len({round(v, 12) for v in got[1:]}) == 4  # the markers differ: the test tells them apart
+
+
+def test_a_marker_predicted_drawn_at_even_odds_is_detectable():
+    from pipeline.model.stats.structure import detectable_markers
+
+    assert detectable_markers([0.5, 0.49, 0.1], [False, False, True]).tolist() == [True, False, True]
+    assert detectable_markers([0.1], [False], [True]).tolist() == [True]
