@@ -101,3 +101,10 @@ def test_the_suspect_posteriors_are_bayes_rule_over_the_generative_process():
         assert post_m[r - 1] == pytest.approx(posterior(r, "misread"), rel=1e-12)
         assert post_l[r - 1] == 0.0
     assert post_l[k] == pytest.approx(posterior(0, "lost"), rel=1e-12) and post_m[k] == 0.0
+
+
+def test_a_marker_expected_in_the_last_step_is_expected_there_not_undrawn():
+    low, high = expected_step_interval(np.log(2.5), 1e-3, np.log([1.0, 2.0, 3.0]))
+    assert (int(low), int(high)) == (3, 3)
+    low, high = expected_step_interval(np.log(4.0), 1e-3, np.log([1.0, 2.0, 3.0]))
+    assert (int(low), int(high)) == (0, 0)  # beyond the last step: expected undrawn

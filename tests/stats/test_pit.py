@@ -95,3 +95,30 @@ def test_pit_summary_of_nothing_and_of_a_few_known_pits():
     ks = kstest(pit, "uniform")
     assert (s["ks_statistic"], s["ks_p_value"]) == (ks.statistic, ks.pvalue)
     assert pit_summary([0.5], [0.0])["n"] == 1  # one PIT is summarised, not taken for none
+
+
+def test_a_far_upper_tail_record_keeps_a_finite_residual():
+    """An undrawn marker predicted drawn almost surely (mu 10 sigma below the total): its PIT
+    rounds to 1, its residual comes from the complement and stays finite (about +10)."""
+    bounds = record_cdf_bounds([-10.0], 1.0, [0.0], [np.inf], [0.0], [0], [3])
+    pit, residual = randomized_pit(bounds, [0.5])
+    assert pit[0] == pytest.approx(1.0) and np.isfinite(residual[0]) and 9.5 < residual[0] < 11.0
+    # a record in the lower tail, read directly
+    pit, residual = randomized_pit(record_cdf_bounds([10.0], 1.0, [-np.inf], [0.0], [0.0], [1], [3]), [0.5])
+    assert residual[0] == pytest.approx(norm.ppf(pit[0])) and residual[0] < -9.5
+
+
+def test_the_predictive_functions_default_to_no_contamination():
+    from pipeline.model.stats.contaminated import contaminated_loglik
+    from pipeline.model.stats.pit import log_predictive
+
+    args = (np.array([0.2, 1.5]), 0.6, np.array([-np.inf, 1.0]), np.array([0.0, np.inf]), np.array([1.0, 1.0]),
+            np.array([3, 3]))
+    bounds = record_cdf_bounds(args[0], args[1], args[2], args[3], args[4], np.array([1, 0]), args[5])
+    for got, want in zip(bounds, record_cdf_bounds(args[0], args[1], args[2], args[3], args[4], np.array([1, 0]),
+                                                   args[5], 0.0, 0.0)):
+        np.testing.assert_array_equal(got, want)
+    per_marker = log_predictive(*args)
+    assert per_marker.shape == (2,)
+    np.testing.assert_array_equal(per_marker, contaminated_loglik(*args, 0.0, 0.0, per_marker=True)[0])
+    assert per_marker[0] == pytest.approx(np.log(norm.cdf((0.0 - 0.2) / 0.6)))  # drawn in step 1: below c_1 = 0

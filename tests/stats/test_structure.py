@@ -540,3 +540,75 @@ def test_a_marker_predicted_drawn_at_even_odds_is_detectable():
 
     assert detectable_markers([0.5, 0.49, 0.1], [False, False, True]).tolist() == [True, False, True]
     assert detectable_markers([0.1], [False], [True]).tolist() == [True]
+
+
+def _inputs_by_hand(obs, fit):
+    from pipeline.model.stats.structure import (axis_offset, detectable_markers, detection_weights,
+                                                drawn_probability)
+
+    params, sigma = fit.params(), fit.estimate["sigma"]
+    mu = log_discharge(obs.x, obs.z, params)
+    d = drawn_probability(mu, sigma, obs.ln_total())
+    p_m, p_l = (fit.estimate.get(k, 0.0) for k in ("p_misread", "p_lost"))
+    weight = detection_weights(mu, sigma, obs.ln_cum, obs.test_index, p_m, p_l)
+    suspect = suspect_mask(obs.test_index, obs.marker_id, fit.suspects)
+    fallback = detectable_markers(d, obs.drawn, suspect).astype(float)
+    return axis_offset(obs.x, obs.z, params.z_l, params.dip_deg), d, weight, fallback
+
+
+def test_structure_inputs_wire_the_fit_into_each_input():
+    """The robust fit's contamination weights the detection; without contamination (the
+    censored fit, or a share that is not a number) the weight is uniform over where an
+    error could be seen."""
+    obs = simulated_observations(SPEC, Layout(), [101, 102])
+    robust = fit_scheme(obs, "robust", SPEC.params.z_l)
+    offset, d, weight, _ = _inputs_by_hand(obs, robust)
+    assert weight.max() > 0 and len(np.unique(weight)) > 2
+    inputs = structure_inputs(obs, robust)
+    np.testing.assert_array_equal(inputs.offset, offset)
+    np.testing.assert_array_equal(inputs.drawn_probability, d)
+    np.testing.assert_array_equal(inputs.detection_weight, weight)
+    censored = fit_scheme(obs, "censored", SPEC.params.z_l)
+    assert "p_misread" not in censored.estimate
+    _, _, _, fallback = _inputs_by_hand(obs, censored)
+    np.testing.assert_array_equal(structure_inputs(obs, censored).detection_weight, fallback)
+    nan_shares = replace(robust, estimate=dict(robust.estimate, p_misread=np.nan, p_lost=np.nan))
+    np.testing.assert_array_equal(structure_inputs(obs, nan_shares).detection_weight,
+                                  _inputs_by_hand(obs, replace(robust, estimate=dict(
+                                      robust.estimate, p_misread=0.0, p_lost=0.0)))[3])
+
+
+def test_check_fit_residuals_is_check_residuals_on_the_fits_inputs():
+    obs = simulated_observations(SPEC, Layout(), [101, 102])
+    fit, residual = pooled_residuals(obs, "wiring")
+    i = structure_inputs(obs, fit)
+
+    def direct(**kw):
+        return check_residuals(obs.x, obs.z, obs.test_index, residual, i.offset, i.informative, i.suspect,
+                               i.detection_weight, unit=obs.unit, **kw)
+
+    assert repr(check_fit_residuals(obs, fit, residual)) == repr(direct(rng=0))
+    assert repr(check_fit_residuals(obs, fit, residual, rng=3, n_permutations=19, level=0.2)) == \
+        repr(direct(rng=3, n_permutations=19, level=0.2))
+    assert check_fit_residuals(obs, fit, residual, level=0.2).level == 0.2 and obs.unit in repr(direct(rng=0))
+
+
+def test_level_ranges_read_as_runs_of_neighbouring_levels():
+    from pipeline.model.stats.structure import _ranges
+
+    assert _ranges([1.5, 0.5, 1.0, 3.0], 0.5, "dm") == "0.5-1.5, 3 dm"
+    assert _ranges([0.5, 1.25], 0.5, "dm") == "0.5-1.25 dm"  # 1.5 steps apart: still neighbours
+    assert _ranges([0.5, 1.0, 1.5, 2.5], 0.5, "dm") == "0.5-1.5, 2.5 dm"
+    assert _ranges([2.0], 0.5, "cm") == "2 cm"
+
+
+def test_weighted_draws_favour_heavy_items_and_take_all_when_asked_for_all():
+    from pipeline.model.stats.structure import _weighted_draws
+
+    rng = np.random.default_rng(0)
+    weights = np.array([8.0, 1.0, 1.0, 1.0])
+    draws = _weighted_draws(rng, weights, 1, 4000)
+    share = np.mean(draws[:, 0] == 0)
+    assert abs(share - 8.0 / 11.0) < 0.03  # P(first pick) = w / sum w
+    everything = _weighted_draws(rng, weights, 4, 3)
+    assert everything.shape == (3, 4) and all(sorted(row) == [0, 1, 2, 3] for row in everything)

@@ -321,7 +321,7 @@ def _range(values, unit) -> str:
 
 
 def _ranges(values, step: float, unit: str) -> str:
-    """Sorted levels as runs of neighbours: '0.5-1.5 dm, 3 dm'."""
+    """Sorted levels as runs of neighbours: '0.5-1.5, 3 dm'."""
     v = np.sort(np.asarray(values, float))
     breaks = np.flatnonzero(np.diff(v) > 1.5 * step) + 1
     return ", ".join(_range(run, unit).removesuffix(f" {unit}") for run in np.split(v, breaks)) + f" {unit}"
