@@ -72,6 +72,9 @@ def mutmut_settings(name: str, group: dict) -> dict:
         "mutants_dir": f"mutants/{name}",
         "pytest_add_cli_args_test_selection": list(group["tests"]),
         "pytest_add_cli_args": ["-p", "no:cacheprovider"],
+        # a mutant that makes the tests crawl (a permutation loop run long) is a timeout after
+        # 6x its tests' time, not mutmut's 30x: on two cores those minutes are the run's
+        "timeout_multiplier": 3.0,
     }
 
 

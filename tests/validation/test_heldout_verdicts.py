@@ -1,0 +1,126 @@
+"""The held-out check's verdicts and words (pipeline.analysis.heldout.leave_one_out) on folds
+whose predictor is known: the true model, or one made too narrow or too wide. No fit runs,
+so each figure can be checked against the PITs computed here."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.analysis.heldout import (CALIBRATION_P, COVERAGE_90_RANGE, OPTIMISER_CHECKS, Predictor, leave_one_out,
+                                       marker_pits, predictor_of_fit, predictor_of_law, uniforms_for)
+from pipeline.model.fits.result import FitResult
+from pipeline.model.stats.pit import pit_summary
+from pipeline.model.synthetic import Layout, simulated_observations, table1_schemes
+from pipeline.model.theory import log_discharge
+
+SPEC = table1_schemes()[0]
+OBS = simulated_observations(SPEC, Layout(), [81, 82, 83])
+V = uniforms_for("verdicts", OBS.x.size)
+
+
+def true_predictor(sigma_factor=1.0):
+    params = SPEC.params
+    return Predictor("two_zone", lambda x, z: log_discharge(x, z, params), Layout().sigma * sigma_factor)
+
+
+def folds(pred, status="ok", message="", checks=frozenset()):
+    return lambda train, held_out: (pred, status, message, set(checks))
+
+
+def test_each_figure_is_the_summary_of_the_folds_pits():
+    check = leave_one_out(OBS, "two_zone", folds(true_predictor()), V)
+    pit, _, log_prob = marker_pits(OBS, true_predictor(), V)
+    s = pit_summary(pit, log_prob)
+    assert (check.status, check.n_folds, check.n_markers) == ("ok", 3, OBS.x.size)
+    assert check.message == f"3 folds, {OBS.x.size} markers predicted"
+    assert (check.coverage_90, check.log_score, check.ks_statistic, check.ks_p_value) == \
+        (s["coverage_90"], s["log_score"], s["ks_statistic"], s["ks_p_value"])
+    np.testing.assert_array_equal(check.pit, pit)
+    assert check.model == "two_zone" and check.seconds > 0
+
+
+@pytest.mark.parametrize("factor, spread", [(0.3, "too narrow")])  # wider: the censoring keeps coverage < 0.95
+def test_a_predictive_spread_off_the_data_is_named(factor, spread):
+    check = leave_one_out(OBS, "two_zone", folds(true_predictor(factor)), V)
+    lo, hi = COVERAGE_90_RANGE
+    assert check.status == "suspect" and check.ks_p_value < CALIBRATION_P
+    assert check.message == (
+        f"held-out PITs not uniform (KS p = {check.ks_p_value:.2g} < {CALIBRATION_P:g}): the fitted model does not "
+        f"predict the left-out repetitions; the 90 % predictive intervals cover {check.coverage_90:.3f} of the "
+        f"held-out markers (outside {lo:g}-{hi:g}): the predictive spread is {spread}")
+
+
+def test_a_fold_that_fails_or_raises_is_named_and_the_others_still_predict():
+    honest = true_predictor()
+
+    def fitter(train, held_out):
+        if held_out == 0:
+            raise ValueError("singular matrix")
+        if held_out == 1:
+            return None, "failed", "too few drawn markers", set()
+        return honest, "ok", "", set()
+
+    check = leave_one_out(OBS, "two_zone", fitter, V)
+    third = OBS.test_index == 2
+    assert check.status == "suspect" and check.n_folds == 1 and check.n_markers == int(third.sum())
+    assert check.message.startswith("test 1 left out: fit failed: ValueError: singular matrix; "
+                                    "test 2 left out: fit failed: too few drawn markers")
+    assert np.isnan(check.pit[~third]).all() and np.isfinite(check.pit[third]).all()
+    labelled = leave_one_out(OBS, "two_zone", fitter, V, labels=["R1", "R2", "R3"])
+    assert labelled.message.startswith("R1 left out: fit failed: ValueError: singular matrix; R2 left out")
+
+
+def test_no_fold_predicting_is_a_failed_check_with_every_reason():
+    check = leave_one_out(OBS, "one_zone", folds(None, "failed", "did not converge"), V)
+    assert (check.model, check.status, check.n_folds) == ("one_zone", "failed", 0)
+    assert check.message == "; ".join(f"test {t} left out: fit failed: did not converge" for t in (1, 2, 3))
+    assert check.pit.shape == (OBS.x.size,) and np.isnan(check.pit).all()
+
+
+def test_only_an_optimisers_check_makes_a_predicting_fold_suspect():
+    unidentified = leave_one_out(OBS, "two_zone", folds(true_predictor(), "suspect", "f not identified",
+                                                        {"identified"}), V)
+    assert unidentified.status == "ok"  # a fold of fewer repetitions may leave a parameter open
+    for name in OPTIMISER_CHECKS:
+        check = leave_one_out(OBS, "two_zone", folds(true_predictor(), "suspect", f"{name}: x", {name}), V)
+        assert check.status == "suspect" and check.n_folds == 3
+        assert check.message.startswith(f"test 1 left out: the fold's fit is suspect ({name}: x)")
+
+
+def test_one_repetition_says_how_many_it_has():
+    one = OBS.subset(OBS.test_index == 0)
+    check = leave_one_out(one, "two_zone", folds(true_predictor()), V[:one.x.size])
+    assert (check.status, check.message) == ("failed", "1 repetition: a held-out check needs at least 2")
+    assert check.pit.shape == (one.x.size,)
+
+
+def test_a_record_the_model_gives_no_chance_is_named():
+    # a predictor certain that nothing is drawn: the drawn records have predictive probability 0
+    never = dataclasses.replace(true_predictor(), mu=lambda x, z: np.full(np.shape(x), np.inf))
+    check = leave_one_out(OBS, "two_zone", folds(never), V)
+    assert check.status == "suspect" and "a held-out record has predictive probability 0" in check.message
+
+
+def test_predictors_carry_the_fits_contamination_and_none_for_a_failed_fit():
+    estimate = dict(alpha=1.0, beta=1.0, alpha1=0.5, beta1=1.0, f=2.0, sigma=0.3, p_misread=0.04, p_lost=np.nan)
+    fit = FitResult("robust", "ok", "", "dm", 55.0, estimate=estimate, z_l=2.5)
+    pred = predictor_of_fit(fit)
+    assert (pred.model, pred.sigma, pred.p_misread, pred.p_lost) == ("two_zone", 0.3, 0.04, 0.0)
+    x, z = np.array([0.1, -0.2]), np.array([1.0, 3.0])
+    np.testing.assert_array_equal(pred.mu(x, z), log_discharge(x, z, fit.params()))
+    no_shares = predictor_of_fit(dataclasses.replace(fit, estimate=dict(estimate, p_misread=None)))
+    assert (no_shares.p_misread, no_shares.p_lost) == (0.0, 0.0)
+    assert predictor_of_fit(dataclasses.replace(fit, status="failed")) is None and predictor_of_fit(None) is None
+    assert predictor_of_law(None) is None
+
+
+def test_the_draws_are_seeded_by_the_key_alone():
+    a = uniforms_for("D55-W40:abc", 5)
+    assert np.array_equal(a, uniforms_for("D55-W40:abc", 5)) and not np.array_equal(a, uniforms_for("other", 5))
+    seed = int(__import__("hashlib").sha256(b"D55-W40:abc").hexdigest()[:16], 16)
+    assert np.array_equal(a, np.random.default_rng(seed).uniform(size=5))
+    assert math.isclose(float(np.mean(uniforms_for("k", 20000))), 0.5, abs_tol=0.01)
