@@ -124,3 +124,30 @@ def test_the_draws_are_seeded_by_the_key_alone():
     seed = int(__import__("hashlib").sha256(b"D55-W40:abc").hexdigest()[:16], 16)
     assert np.array_equal(a, np.random.default_rng(seed).uniform(size=5))
     assert math.isclose(float(np.mean(uniforms_for("k", 20000))), 0.5, abs_tol=0.01)
+
+
+def test_without_a_pooled_fit_the_check_fails_and_only_usable_other_laws_are_checked():
+    from pipeline.analysis.comparison import LawFit
+    from pipeline.analysis.heldout import validate_scheme
+
+    failed_law = LawFit("one_zone", "failed", "did not converge", preferred=True)
+    two_zone = LawFit("two_zone", "ok", "", loglik=-100.0, preferred=True)
+    for laws in ([], [failed_law], [two_zone]):
+        sv = validate_scheme(OBS, None, laws, lambda _: SPEC.params.z_l, "k")
+        (check,) = sv.checks
+        assert (check.model, check.status, check.message) == (
+            "two_zone", "failed", "the pooled default fit failed: nothing to start the folds from")
+        assert sv.pit is None and sv.heldout_pit is None
+
+
+def test_a_laws_predictor_is_its_own_law_with_its_contamination():
+    from pipeline.analysis.comparison import LawFit
+    from pipeline.model.laws import make_law
+
+    law = make_law("one_zone")
+    estimate = dict(zip(law.names, [1.3, 0.8]), sigma=0.25, p_misread=0.02, p_lost=0.01)
+    pred = predictor_of_law(LawFit("one_zone", "ok", "", loglik=-100.0, estimate=estimate))
+    assert (pred.model, pred.sigma, pred.p_misread, pred.p_lost) == ("one_zone", 0.25, 0.02, 0.01)
+    x, z = np.array([0.1, -0.2]), np.array([1.0, 3.0])
+    np.testing.assert_array_equal(pred.mu(x, z), law.log_discharge(x, z, np.array([1.3, 0.8])))
+    assert predictor_of_law(LawFit("one_zone", "failed", "did not converge", loglik=-100.0, estimate=estimate)) is None
