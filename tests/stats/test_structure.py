@@ -1,5 +1,6 @@
 """The check ``residuals``: structure in randomized quantile residuals (pipeline.model.stats.structure)."""
 
+import dataclasses
 from dataclasses import replace
 
 import numpy as np
@@ -579,7 +580,9 @@ def test_structure_inputs_wire_the_fit_into_each_input():
 
 
 def test_check_fit_residuals_is_check_residuals_on_the_fits_inputs():
-    obs = simulated_observations(SPEC, Layout(), [101, 102])
+    # contaminated records: suspects enough for the permutation test, so rng and n_permutations count
+    obs = dataclasses.replace(contaminate_observations(simulated_observations(SPEC, Layout(), [301, 302]), 0.03,
+                                                       0.06, seed=4), unit="cm")
     fit, residual = pooled_residuals(obs, "wiring")
     i = structure_inputs(obs, fit)
 
@@ -590,7 +593,9 @@ def test_check_fit_residuals_is_check_residuals_on_the_fits_inputs():
     assert repr(check_fit_residuals(obs, fit, residual)) == repr(direct(rng=0))
     assert repr(check_fit_residuals(obs, fit, residual, rng=3, n_permutations=19, level=0.2)) == \
         repr(direct(rng=3, n_permutations=19, level=0.2))
-    assert check_fit_residuals(obs, fit, residual, level=0.2).level == 0.2 and obs.unit in repr(direct(rng=0))
+    assert check_fit_residuals(obs, fit, residual, level=0.2).level == 0.2
+    assert check_fit_residuals(obs, fit, residual).unit == "cm" and direct(rng=0).clustering.verdict != NOT_APPLICABLE
+    assert repr(direct(rng=0)) != repr(direct(rng=1))  # the draws show in the result
 
 
 def test_level_ranges_read_as_runs_of_neighbouring_levels():
