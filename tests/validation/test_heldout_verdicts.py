@@ -70,6 +70,7 @@ def test_a_fold_that_fails_or_raises_is_named_and_the_others_still_predict():
     assert check.message.startswith("test 1 left out: fit failed: ValueError: singular matrix; "
                                     "test 2 left out: fit failed: too few drawn markers")
     assert np.isnan(check.pit[~third]).all() and np.isfinite(check.pit[third]).all()
+    assert check.residual.dtype == float and np.isnan(check.residual[~third]).all()
     labelled = leave_one_out(OBS, "two_zone", fitter, V, labels=["R1", "R2", "R3"])
     assert labelled.message.startswith("R1 left out: fit failed: ValueError: singular matrix; R2 left out")
 
@@ -78,7 +79,8 @@ def test_no_fold_predicting_is_a_failed_check_with_every_reason():
     check = leave_one_out(OBS, "one_zone", folds(None, "failed", "did not converge"), V)
     assert (check.model, check.status, check.n_folds) == ("one_zone", "failed", 0)
     assert check.message == "; ".join(f"test {t} left out: fit failed: did not converge" for t in (1, 2, 3))
-    assert check.pit.shape == (OBS.x.size,) and np.isnan(check.pit).all()
+    assert check.pit.shape == check.residual.shape == (OBS.x.size,) and np.isnan(check.pit).all()
+    assert np.isnan(check.residual).all() and 0 <= check.seconds < 60
 
 
 def test_only_an_optimisers_check_makes_a_predicting_fold_suspect():
@@ -94,15 +96,18 @@ def test_only_an_optimisers_check_makes_a_predicting_fold_suspect():
 def test_one_repetition_says_how_many_it_has():
     one = OBS.subset(OBS.test_index == 0)
     check = leave_one_out(one, "two_zone", folds(true_predictor()), V[:one.x.size])
-    assert (check.status, check.message) == ("failed", "1 repetition: a held-out check needs at least 2")
-    assert check.pit.shape == (one.x.size,)
+    assert (check.model, check.status, check.message) == ("two_zone", "failed",
+                                                          "1 repetition: a held-out check needs at least 2")
+    assert check.pit.shape == check.residual.shape == (one.x.size,) and 0 <= check.seconds < 60
+    two = OBS.subset(OBS.test_index < 2)
+    assert leave_one_out(two, "two_zone", folds(true_predictor()), V[:two.x.size]).n_folds == 2
 
 
 def test_a_record_the_model_gives_no_chance_is_named():
     # a predictor certain that nothing is drawn: the drawn records have predictive probability 0
     never = dataclasses.replace(true_predictor(), mu=lambda x, z: np.full(np.shape(x), np.inf))
     check = leave_one_out(OBS, "two_zone", folds(never), V)
-    assert check.status == "suspect" and "a held-out record has predictive probability 0" in check.message
+    assert check.status == "suspect" and "a held-out record has predictive probability 0" in check.message.split("; ")
 
 
 def test_predictors_carry_the_fits_contamination_and_none_for_a_failed_fit():
@@ -137,7 +142,7 @@ def test_without_a_pooled_fit_the_check_fails_and_only_usable_other_laws_are_che
         (check,) = sv.checks
         assert (check.model, check.status, check.message) == (
             "two_zone", "failed", "the pooled default fit failed: nothing to start the folds from")
-        assert sv.pit is None and sv.heldout_pit is None
+        assert sv.pit is None and sv.heldout_pit is None and 0 <= sv.seconds < 60
 
 
 def test_a_laws_predictor_is_its_own_law_with_its_contamination():
@@ -151,3 +156,16 @@ def test_a_laws_predictor_is_its_own_law_with_its_contamination():
     x, z = np.array([0.1, -0.2]), np.array([1.0, 3.0])
     np.testing.assert_array_equal(pred.mu(x, z), law.log_discharge(x, z, np.array([1.3, 0.8])))
     assert predictor_of_law(LawFit("one_zone", "failed", "did not converge", loglik=-100.0, estimate=estimate)) is None
+
+
+def test_a_contaminated_predictor_predicts_with_both_shares_in_their_places():
+    from pipeline.model.stats.pit import log_predictive, randomized_pit, record_cdf_bounds
+
+    pred = dataclasses.replace(true_predictor(), p_misread=0.05, p_lost=0.2)
+    pit, residual, log_prob = marker_pits(OBS, pred, V)
+    mu = pred.mu(OBS.x, OBS.z)
+    bounds = record_cdf_bounds(mu, pred.sigma, OBS.ln_lo, OBS.ln_hi, OBS.ln_total(), OBS.step, OBS.n_steps(),
+                               0.05, 0.2)
+    np.testing.assert_array_equal(pit, randomized_pit(bounds, V)[0])
+    np.testing.assert_array_equal(log_prob, log_predictive(mu, pred.sigma, OBS.ln_lo, OBS.ln_hi, OBS.ln_total(),
+                                                           OBS.n_steps(), 0.05, 0.2))
