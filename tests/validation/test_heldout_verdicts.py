@@ -80,7 +80,7 @@ def test_no_fold_predicting_is_a_failed_check_with_every_reason():
     assert (check.model, check.status, check.n_folds) == ("one_zone", "failed", 0)
     assert check.message == "; ".join(f"test {t} left out: fit failed: did not converge" for t in (1, 2, 3))
     assert check.pit.shape == check.residual.shape == (OBS.x.size,) and np.isnan(check.pit).all()
-    assert np.isnan(check.residual).all() and 0 <= check.seconds < 60
+    assert np.isnan(check.residual).all() and 0 < check.seconds < 60  # the time it took, not a default
 
 
 def test_only_an_optimisers_check_makes_a_predicting_fold_suspect():
@@ -98,7 +98,7 @@ def test_one_repetition_says_how_many_it_has():
     check = leave_one_out(one, "two_zone", folds(true_predictor()), V[:one.x.size])
     assert (check.model, check.status, check.message) == ("two_zone", "failed",
                                                           "1 repetition: a held-out check needs at least 2")
-    assert check.pit.shape == check.residual.shape == (one.x.size,) and 0 <= check.seconds < 60
+    assert check.pit.shape == check.residual.shape == (one.x.size,) and 0 < check.seconds < 60
     two = OBS.subset(OBS.test_index < 2)
     assert leave_one_out(two, "two_zone", folds(true_predictor()), V[:two.x.size]).n_folds == 2
 
