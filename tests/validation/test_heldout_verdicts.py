@@ -40,7 +40,7 @@ def test_each_figure_is_the_summary_of_the_folds_pits():
     assert (check.coverage_90, check.log_score, check.ks_statistic, check.ks_p_value) == \
         (s["coverage_90"], s["log_score"], s["ks_statistic"], s["ks_p_value"])
     np.testing.assert_array_equal(check.pit, pit)
-    assert check.model == "two_zone" and check.seconds > 0
+    assert check.model == "two_zone" and 0 < check.seconds < 60
 
 
 @pytest.mark.parametrize("factor, spread", [(0.3, "too narrow")])  # wider: the censoring keeps coverage < 0.95
@@ -119,6 +119,9 @@ def test_predictors_carry_the_fits_contamination_and_none_for_a_failed_fit():
     np.testing.assert_array_equal(pred.mu(x, z), log_discharge(x, z, fit.params()))
     no_shares = predictor_of_fit(dataclasses.replace(fit, estimate=dict(estimate, p_misread=None)))
     assert (no_shares.p_misread, no_shares.p_lost) == (0.0, 0.0)
+    censored = {k: v for k, v in estimate.items() if not k.startswith("p_")}  # no shares fitted
+    assert (predictor_of_fit(dataclasses.replace(fit, estimate=censored)).p_misread,
+            predictor_of_fit(dataclasses.replace(fit, estimate=censored)).p_lost) == (0.0, 0.0)
     assert predictor_of_fit(dataclasses.replace(fit, status="failed")) is None and predictor_of_fit(None) is None
     assert predictor_of_law(None) is None
 
