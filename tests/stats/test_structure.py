@@ -1,5 +1,6 @@
 """The check ``residuals``: structure in randomized quantile residuals (pipeline.model.stats.structure)."""
 
+import dataclasses
 from dataclasses import replace
 
 import numpy as np
@@ -475,3 +476,144 @@ def test_heights_scattered_about_their_rows_are_still_levels():
         assert not res.passed
     x, z, t = grid(n_levels=4, per_side=3)
     assert grid_spacing(x, jittered({"z": z}, 0)["z"], t) == pytest.approx((DX, DZ), rel=0.1)
+
+
+# --- the check's inputs, value by value (a wrong weight or offset changes which markers the
+# three families test; the families' own tests above would pass on many such slips) ----------
+
+def test_axis_offset_is_the_offset_from_zone_bs_inclined_axis():
+    from pipeline.model.stats.structure import axis_offset
+
+    x, z = np.array([0.3, 0.3, 0.3]), np.array([0.5, 1.0, 3.0])
+    cot = 1.0 / np.tan(np.radians(55.0))
+    assert axis_offset(x, z, 1.0, 55.0) == pytest.approx([0.3, 0.3, 0.3 - 2.0 * cot])
+    assert axis_offset(x, z, 1.0, 90.0).tolist() == [0.3, 0.3, 0.3]
+
+
+def test_drawn_probability_is_phi_of_the_standardised_total():
+    from pipeline.model.stats.structure import drawn_probability
+
+    mu, ln_total = np.array([1.0, 2.0, np.nan]), np.array([2.0, 1.0, 2.0])
+    assert drawn_probability(mu, 0.5, ln_total) == pytest.approx([ndtr(2.0), ndtr(-2.0), 0.0])
+
+
+def _outcomes_by_hand(mu, sigma, cum):
+    """Step probabilities and D from the definition, one marker and one step at a time."""
+    cdf = [ndtr((c - mu) / sigma) for c in cum]
+    return [b - a for a, b in zip([0.0, *cdf[:-1]], cdf)], cdf[-1]
+
+
+def test_modal_probability_per_test_including_one_step_and_stepless_tests():
+    from pipeline.model.stats.structure import modal_probability
+
+    ln_cum = [np.array([]), np.array([0.5]), np.log([1.0, 2.0, 3.0])]
+    mu = np.array([0.2, 0.3, 0.4, 1.5, np.nan])
+    test_index = np.array([0, 1, 2, 2, 2])
+    expected = [1.0]  # a test without steps: nothing to judge by
+    for m, t in zip(mu[1:4], test_index[1:4]):
+        steps, d = _outcomes_by_hand(m, 0.7, ln_cum[t])
+        expected.append(max(*steps, 1.0 - d))
+    expected.append(1.0)  # outside the model
+    assert modal_probability(mu, 0.7, ln_cum, test_index) == pytest.approx(expected)
+
+
+def test_detection_weights_follow_their_definition_per_test():
+    from pipeline.model.stats.structure import detection_weights
+
+    ln_cum = [np.array([]), np.array([0.5]), np.log([1.0, 2.0, 3.0])]
+    mu = np.array([0.2, 0.3, 0.4, 0.9, 3.0])
+    test_index = np.array([0, 1, 2, 2, 2])
+    p_m, p_l, sigma = 0.3, 0.2, 0.6
+    expected = [0.0]
+    for m, t in zip(mu[1:], test_index[1:]):
+        steps, d = _outcomes_by_hand(m, sigma, ln_cum[t])
+        k = len(steps)
+        misread = np.mean([p_m * d / k >= (1.0 - p_m) * s for s in steps])  # q = 1 at probability 0.5
+        lost = p_l * d >= 1.0 - d
+        expected.append(d * (p_m * misread + p_l * lost))
+    got = detection_weights(mu, sigma, ln_cum, test_index, p_m, p_l)
+    assert got == pytest.approx(expected)
+    assert len({round(v, 12) for v in got[1:]}) == 4  # the markers differ: the test tells them apart
+
+
+def test_a_marker_predicted_drawn_at_even_odds_is_detectable():
+    from pipeline.model.stats.structure import detectable_markers
+
+    assert detectable_markers([0.5, 0.49, 0.1], [False, False, True]).tolist() == [True, False, True]
+    assert detectable_markers([0.1], [False], [True]).tolist() == [True]
+
+
+def _inputs_by_hand(obs, fit):
+    from pipeline.model.stats.structure import (axis_offset, detectable_markers, detection_weights,
+                                                drawn_probability)
+
+    params, sigma = fit.params(), fit.estimate["sigma"]
+    mu = log_discharge(obs.x, obs.z, params)
+    d = drawn_probability(mu, sigma, obs.ln_total())
+    p_m, p_l = (fit.estimate.get(k, 0.0) for k in ("p_misread", "p_lost"))
+    weight = detection_weights(mu, sigma, obs.ln_cum, obs.test_index, p_m, p_l)
+    suspect = suspect_mask(obs.test_index, obs.marker_id, fit.suspects)
+    fallback = detectable_markers(d, obs.drawn, suspect).astype(float)
+    return axis_offset(obs.x, obs.z, params.z_l, params.dip_deg), d, weight, fallback
+
+
+def test_structure_inputs_wire_the_fit_into_each_input():
+    """The robust fit's contamination weights the detection; without contamination (the
+    censored fit, or a share that is not a number) the weight is uniform over where an
+    error could be seen."""
+    obs = simulated_observations(SPEC, Layout(), [101, 102])
+    robust = fit_scheme(obs, "robust", SPEC.params.z_l)
+    offset, d, weight, _ = _inputs_by_hand(obs, robust)
+    assert weight.max() > 0 and len(np.unique(weight)) > 2
+    inputs = structure_inputs(obs, robust)
+    np.testing.assert_array_equal(inputs.offset, offset)
+    np.testing.assert_array_equal(inputs.drawn_probability, d)
+    np.testing.assert_array_equal(inputs.detection_weight, weight)
+    censored = fit_scheme(obs, "censored", SPEC.params.z_l)
+    assert "p_misread" not in censored.estimate
+    _, _, _, fallback = _inputs_by_hand(obs, censored)
+    np.testing.assert_array_equal(structure_inputs(obs, censored).detection_weight, fallback)
+    nan_shares = replace(robust, estimate=dict(robust.estimate, p_misread=np.nan, p_lost=np.nan))
+    np.testing.assert_array_equal(structure_inputs(obs, nan_shares).detection_weight,
+                                  _inputs_by_hand(obs, replace(robust, estimate=dict(
+                                      robust.estimate, p_misread=0.0, p_lost=0.0)))[3])
+
+
+def test_check_fit_residuals_is_check_residuals_on_the_fits_inputs():
+    # contaminated records: suspects enough for the permutation test, so rng and n_permutations count
+    obs = dataclasses.replace(contaminate_observations(simulated_observations(SPEC, Layout(), [301, 302]), 0.03,
+                                                       0.06, seed=4), unit="cm")
+    fit, residual = pooled_residuals(obs, "wiring")
+    i = structure_inputs(obs, fit)
+
+    def direct(**kw):
+        return check_residuals(obs.x, obs.z, obs.test_index, residual, i.offset, i.informative, i.suspect,
+                               i.detection_weight, unit=obs.unit, **kw)
+
+    assert repr(check_fit_residuals(obs, fit, residual)) == repr(direct(rng=0))
+    assert repr(check_fit_residuals(obs, fit, residual, rng=3, n_permutations=19, level=0.2)) == \
+        repr(direct(rng=3, n_permutations=19, level=0.2))
+    assert check_fit_residuals(obs, fit, residual, level=0.2).level == 0.2
+    assert check_fit_residuals(obs, fit, residual).unit == "cm" and direct(rng=0).clustering.verdict != NOT_APPLICABLE
+    assert repr(direct(rng=0)) != repr(direct(rng=1))  # the draws show in the result
+
+
+def test_level_ranges_read_as_runs_of_neighbouring_levels():
+    from pipeline.model.stats.structure import _ranges
+
+    assert _ranges([1.5, 0.5, 1.0, 3.0], 0.5, "dm") == "0.5-1.5, 3 dm"
+    assert _ranges([0.5, 1.25], 0.5, "dm") == "0.5-1.25 dm"  # 1.5 steps apart: still neighbours
+    assert _ranges([0.5, 1.0, 1.5, 2.5], 0.5, "dm") == "0.5-1.5, 2.5 dm"
+    assert _ranges([2.0], 0.5, "cm") == "2 cm"
+
+
+def test_weighted_draws_favour_heavy_items_and_take_all_when_asked_for_all():
+    from pipeline.model.stats.structure import _weighted_draws
+
+    rng = np.random.default_rng(0)
+    weights = np.array([8.0, 1.0, 1.0, 1.0])
+    draws = _weighted_draws(rng, weights, 1, 4000)
+    share = np.mean(draws[:, 0] == 0)
+    assert abs(share - 8.0 / 11.0) < 0.03  # P(first pick) = w / sum w
+    everything = _weighted_draws(rng, weights, 4, 3)
+    assert everything.shape == (3, 4) and all(sorted(row) == [0, 1, 2, 3] for row in everything)
