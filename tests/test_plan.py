@@ -338,6 +338,35 @@ def test_after_a_run_both_ways_plan_nothing_and_compute_the_same_keys(state):
     engine.dispose()
 
 
+def test_a_refusal_superseded_by_an_ingest_that_stores_nothing_changes_the_reports_key(state):
+    """The report lists current refusals: a folder refused, then put back as stored (its
+    ingest skips it and marks the refusal superseded, inserting no row), is a new report."""
+    from pipeline.run.plan import report_verify_key
+    from pipeline.store.ingest import ingest_paths
+    from pipeline.store.readonly import SqliteReader
+
+    markers = state / "batch" / "D50-W40-R1" / "markers.csv"
+    good = markers.read_text()
+    engine = make_engine(url_of(state))
+    quiet = lambda _: None  # noqa: E731
+    markers.write_text(good.replace("\n", "\nbroken,1,seven,\n", 1))
+    ingest_paths(engine, [markers.parent], echo=quiet, echo_err=quiet)
+
+    def keys() -> tuple[str, str]:
+        with Session(engine) as session, SqliteReader(state / "run.db", untouched=True) as reader:
+            return report_verify_key(session, state / "out", "db"), report_verify_key(reader, state / "out", "db")
+
+    refused = keys()
+    markers.write_text(good)
+    ingest_paths(engine, [markers.parent], echo=quiet, echo_err=quiet)
+    with engine.connect() as c:
+        assert c.execute(text("SELECT COUNT(*) FROM refused_input WHERE superseded_at IS NOT NULL")).scalar() == 1
+    superseded = keys()
+    engine.dispose()
+    assert refused[0] == refused[1] and superseded[0] == superseded[1]  # both ways alike
+    assert superseded[0] != refused[0]
+
+
 def test_a_changed_test_plans_alike_both_ways_before_and_after_its_ingest(state):
     toml = state / "batch" / "D50-W40-R1" / "test.toml"
     toml.write_text(toml.read_text().replace('operator = "drawlab simulate"', 'operator = "someone else"'))

@@ -162,6 +162,8 @@ def report_verify_key(session: Session | Reader, out: Path, database: str) -> st
     for table in tables:
         if table in present:  # a count and the largest id: any insert or delete changes one of them
             parts.append(f"{table}:{db.rows(f'SELECT COUNT(*), MAX(id) FROM {table}')[0]}")
+    if "refused_input" in present:  # a later ingest that supersedes a refusal inserts nothing: count those
+        parts.append(f"superseded:{db.rows('SELECT COUNT(superseded_at) FROM refused_input')[0]}")
     if "test" in present:  # rows as tuples: the text a SQLAlchemy Row gives too
         parts.extend(f"{r}" for r in db.rows("SELECT id, test_id, content_sha256, stale FROM test ORDER BY id"))
     if "fit_result" in present:
