@@ -9,7 +9,11 @@ one method with z_L given or estimated.
 
 from __future__ import annotations
 
+import copy
+import hashlib
 import math
+import threading
+from collections import OrderedDict
 from functools import partial
 
 from pipeline.core.units import LENGTH_UNITS_M
@@ -32,8 +36,36 @@ def judge_identified(res: FitResult) -> None:
 DEFAULT_METHOD = "robust"  # bench_recovery.py: as accurate as censored on clean records, far better on real ones
 
 
+_PAPER_FITS: OrderedDict = OrderedDict()  # (markers' digest, z_L) -> the paper fit
+_PAPER_FITS_MAX = 512
+_PAPER_FITS_LOCK = threading.Lock()
+
+
+def shared_paper_fit(obs: MarkerObservations, z_l: float) -> FitResult:
+    """``fit_paper(obs, z_l)``, computed once per markers and z_L in this process.
+
+    The paper fit is the ``paper`` method's result and the start of the ``censored`` and
+    ``robust`` fits at the same z_L: three uses of one deterministic computation. A copy is
+    returned (callers record checks in their fit)."""
+    digest = hashlib.blake2b(digest_size=16)
+    for array in (obs.x, obs.z, obs.ln_lo, obs.ln_hi, obs.test_index):
+        digest.update(memoryview(array.tobytes()))
+    key = (digest.digest(), obs.dip_deg, obs.unit, float(z_l))
+    with _PAPER_FITS_LOCK:
+        cached = _PAPER_FITS.get(key)
+        if cached is not None:
+            _PAPER_FITS.move_to_end(key)
+    if cached is None:
+        cached = fit_paper(obs, z_l)
+        with _PAPER_FITS_LOCK:
+            _PAPER_FITS[key] = cached
+            while len(_PAPER_FITS) > _PAPER_FITS_MAX:
+                _PAPER_FITS.popitem(last=False)
+    return copy.deepcopy(cached)
+
+
 def _paper(obs, z_l, start=None):
-    return fit_paper(obs, z_l)
+    return shared_paper_fit(obs, z_l)
 
 
 _paper.uses_start = False  # its own grid of starts at every z_L: a profile needs no walks
@@ -41,7 +73,7 @@ _paper.uses_start = False  # its own grid of starts at every z_L: a profile need
 
 def _censored(obs, z_l, start=None):
     if start is None:  # the paper's estimates are a good starting point
-        first = fit_paper(obs, z_l)
+        first = shared_paper_fit(obs, z_l)
         start = first.estimate if first.ok else None
     return fit_censored(obs, z_l, start=start)
 
@@ -52,7 +84,7 @@ def _robust(obs, z_l, start=None, fixed=None):
     # the paper's estimates start it (undrawn markers, which lost ones hide among, play no
     # part there); should that fit fail, or fail a check a better start could pass, the
     # censored fit's estimates are tried too
-    first = fit_paper(obs, z_l)
+    first = shared_paper_fit(obs, z_l)
     res = fit_robust(obs, z_l, start=first.estimate if first.usable else None, fixed=fixed)
     if not res.usable or set(res.checks_failed) - {"bounds", "scatter"}:  # the data's doing, not the start's
         # the censored fit as _censored would make it, from the paper fit already made
