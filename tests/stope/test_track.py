@@ -18,8 +18,8 @@ from pipeline.model.forecast.curve import forecast
 from pipeline.model.forecast.defaults import default_geometry
 from pipeline.model.stope.counting import cell_fraction, cumulative, spreads
 from pipeline.model.stope.kinematics import area_ratio, deformation, gradients
-from pipeline.model.stope.layout import parse_layout
-from pipeline.model.stope.track import mine_params, run_layout
+from pipeline.model.stope.layout import DEFAULT_RESOLUTION, parse_layout
+from pipeline.model.stope.track import mine_params, run_layout, split_cells
 from pipeline.model.theory import drawn_funnel, log_discharge
 from tests.stope.layouts import PAPER_DM, band_layout, mine_layout
 
@@ -45,6 +45,44 @@ def test_mass_balance_per_increment_and_at_the_stop():
     lay = parse_layout(mine_layout(count=2, resolution=32), "mine")
     run = run_layout(lay, mine_params(PAPER_DM, "dm", lay))
     assert np.all(run.balance_at_stop() < 0.005)
+
+
+def test_every_sublevels_increments_balance_at_the_default_resolution_because_stretched_cells_are_split():
+    # Below sublevel 1 the cells arrive stretched by the draw above; taken whole, the next
+    # draw counts them in lumps (about 1 % off at 56 cells); split first, within 0.5 %.
+    lay = parse_layout(mine_layout(count=4, resolution=DEFAULT_RESOLUTION), "mine")
+    params = mine_params(PAPER_DM, "dm", lay)
+    whole = run_layout(lay, params, split=False, details=False)
+    split = run_layout(lay, params, details=False)
+    assert np.max(whole.balance_error()[1:]) > 0.006
+    assert np.all(split.balance_error() < 0.005), split.balance_error()
+    assert abs(split.recovery_cum()[-1] - whole.recovery_cum()[-1]) < 0.002
+
+
+def test_split_cells_keep_each_cells_mass_area_label_and_centre():
+    lay = parse_layout(mine_layout(count=2, resolution=16), "mine")
+    pts = run_layout(lay, mine_params(PAPER_DM, "dm", lay)).points
+    rng = np.random.default_rng(5)
+    ids = rng.choice(np.flatnonzero(pts.mass > 0), 40, replace=False)
+    m1, m2 = rng.integers(1, 5, ids.size), rng.integers(1, 5, ids.size)
+    before = {k: getattr(pts, k).copy() for k in ("x0", "z0", "x", "z", "mass", "ore", "side", "jacobian", "e")}
+    n0 = pts.size
+    kids = split_cells(pts, ids, m1, m2)
+    assert kids.size == np.sum(m1 * m2) and pts.size == n0 + kids.size - ids.size
+    parent = np.repeat(ids, m1 * m2)
+    for k in ("x0", "z0", "x", "z"):  # the children's centre is the parent's, at the start and now
+        centre = np.bincount(parent, getattr(pts, k)[kids], minlength=n0)[ids] / (m1 * m2)
+        np.testing.assert_allclose(centre, before[k][ids], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.bincount(parent, pts.mass[kids], minlength=n0)[ids], before["mass"][ids], rtol=1e-12)
+    np.testing.assert_allclose(np.bincount(parent, pts.side[kids] ** 2, minlength=n0)[ids], before["side"][ids] ** 2,
+                               rtol=1e-12)
+    area = pts.e[0] * pts.e[3] - pts.e[1] * pts.e[2]  # the current parallelogram's area, in h**2
+    area0 = before["e"][0] * before["e"][3] - before["e"][1] * before["e"][2]
+    np.testing.assert_allclose(np.bincount(parent, area[kids], minlength=n0)[ids], area0[ids], rtol=1e-12)
+    assert np.array_equal(pts.ore[kids], before["ore"][parent])
+    assert np.array_equal(pts.jacobian[kids], before["jacobian"][parent])
+    untouched = np.setdiff1d(np.arange(n0), ids)
+    assert np.array_equal(pts.x[untouched], before["x"][untouched])
 
 
 def test_a_lattice_twice_as_fine_changes_the_cumulative_recovery_by_less_than_0005():

@@ -77,7 +77,7 @@ def search(layout: StopeLayout, params: TwoZoneParams, grid: SearchGrid, *,
     rows = []
     for h, off, cut in itertools.product(grid.interval, grid.offset, grid.cutoff):
         run = run_layout(layout.with_design(interval=h, offset=off, cutoff=cut), params, resolution=res,
-                         exact=False, details=False)
+                         exact=False, details=False, split=False)  # coarse, fast: layouts compared
         metal = run.metal_recovery_cum()
         rows.append(Candidate(h, off, cut, float(run.recovery_cum()[-1]), float(run.dilution_cum()[-1]),
                               None if metal is None else float(metal[-1]), sum(s.reached for s in run.sublevels)))

@@ -42,7 +42,7 @@ from pipeline.model.forecast.geometry import LENGTH_UNITS_M
 from pipeline.model.stope.counting import cell_fraction, cumulative, spreads
 from pipeline.model.stope.kinematics import Gradients, area_ratio, deformation, gradients
 from pipeline.model.stope.layout import StopeLayout
-from pipeline.model.theory import TwoZoneParams, iez_outline, log_apex_discharge
+from pipeline.model.theory import TwoZoneParams, iez_outline, log_apex_discharge, log_discharge
 from pipeline.model.theory.traces import drawn_funnel
 
 MARGIN_CELLS = 4  # cells kept around the region a pre-pass finds drawn
@@ -50,6 +50,8 @@ EDGE_CELLS = 1.5  # a drawn cell this close to the lattice's edge means the latt
 PREPASS_COARSEN = 3
 REFINE, REFINE_RADIUS = 4, 3  # cells within 3 cells of a drawpoint are split 4 x 4
 RESOLVED_CELLS = 0  # judge the mass balance on increments that draw at least this many cells' area (0: all)
+SPLIT_EDGE, SPLIT_MAX = 1.0, 8  # an untouched cell a draw would stretch beyond 1 h a side is split first (<= 8 a side)
+REACH_MARGIN = 0.3  # ... if it lands where ln Q0 of the next sublevel is below its cap's + this
 _SPECK = np.array([[0.0, 1e12], [1.0, 1e12], [0.0, 1e12 + 1.0]])  # a polygon far above: IEZ areas only
 
 
@@ -85,7 +87,7 @@ class Points:
     mass: np.ndarray
     e: np.ndarray  # (4, n): E11, E12, E21, E22; the cell's edges are h E[:, 0] and h E[:, 1]
     h: float
-    side: np.ndarray  # the cell's side at the start, in h (1, or 1 / REFINE next to a drawpoint)
+    side: np.ndarray  # sqrt of the cell's starting area, in h (1; 1 / REFINE next to a drawpoint; less if split)
     jacobian: np.ndarray  # current area per unit mass (1 until a point comes down through a z_l)
 
     @property
@@ -333,35 +335,129 @@ def _representatives(xf, zf, g, mu, a, b, ls, params, h):
     return rx, rz, gr
 
 
+def split_cells(pts: Points, ids: np.ndarray, m1: np.ndarray, m2: np.ndarray) -> np.ndarray:
+    """Split whole cells ``ids`` m1 x m2 along their two edges, where they are now; returns the children's ids.
+
+    Each child has the parent's label and Jacobian, 1 / (m1 m2) of its mass, and its place
+    in the parent's start square and current parallelogram (to first order in the map: a
+    lattice that fine would have put its cells there). The first child takes the parent's
+    index (nothing was drawn from a whole cell, so its fates stay right); the others are
+    appended to ``pts``.
+    """
+    n_child = m1 * m2
+    parent = np.repeat(ids, n_child)
+    first = np.concatenate([[0], np.cumsum(n_child)[:-1]])
+    rank = np.arange(parent.size) - np.repeat(first, n_child)
+    c1, c2 = np.repeat(m1, n_child), np.repeat(m2, n_child)
+    u = (rank // c2 + 0.5) / c1 - 0.5  # the child's centre in the parent's edge coordinates
+    v = (rank % c2 + 0.5) / c2 - 0.5
+    h, side, ep = pts.h, pts.side[parent], pts.e[:, parent]
+    child = dict(
+        x0=pts.x0[parent] + h * side * u, z0=pts.z0[parent] + h * side * v,
+        x=pts.x[parent] + h * (ep[0] * u + ep[1] * v), z=pts.z[parent] + h * (ep[2] * u + ep[3] * v),
+        ore=pts.ore[parent], mass=pts.mass[parent] / (c1 * c2),
+        e=np.array([ep[0] / c1, ep[1] / c2, ep[2] / c1, ep[3] / c2]),
+        side=side / np.sqrt(c1 * c2), jacobian=pts.jacobian[parent])
+    at_parent = rank == 0
+    n0 = pts.size
+    for name, value in child.items():
+        arr = getattr(pts, name)
+        arr[..., ids] = value[..., at_parent]
+        setattr(pts, name, np.concatenate([arr, value[..., ~at_parent]], axis=-1))
+    out = np.empty(parent.size, np.int64)
+    out[at_parent] = ids
+    out[~at_parent] = np.arange(n0, pts.size)
+    return out
+
+
+def _pieces(x, z, e, params: TwoZoneParams, reach: tuple[float, float, float] | None
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """How many pieces along each edge a moved cell at (x, z) [L] with edges ``h e`` is split into.
+
+    A cell longer than SPLIT_EDGE h a side, where the next sublevel may draw (ln Q0 below
+    its cap's + REACH_MARGIN), is cut into pieces of at most SPLIT_EDGE h (at most SPLIT_MAX
+    a side). (1, 1) where nothing is to split.
+    """
+    m1 = np.minimum(np.ceil(np.hypot(e[0], e[2]) / SPLIT_EDGE), SPLIT_MAX).astype(np.int64)
+    m2 = np.minimum(np.ceil(np.hypot(e[1], e[3]) / SPLIT_EDGE), SPLIT_MAX).astype(np.int64)
+    cand = np.flatnonzero(m1 * m2 > 1)
+    if reach is not None and cand.size:
+        nx, nz, log_cap = reach
+        far = ~(np.nan_to_num(log_discharge(x[cand] - nx, z[cand] - nz, params), nan=np.inf) < log_cap + REACH_MARGIN)
+        m1[cand[far]], m2[cand[far]] = 1, 1
+    return m1, m2
+
+
 def _move(pts: Points, ids, xf, zf, g, mu, a, b, rem, ls: float, stop: float, params: TwoZoneParams,
-          dx: float, dz: float) -> np.ndarray:
+          dx: float, dz: float, whole: np.ndarray | None = None, reach: tuple[float, float, float] | None = None
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Move what is left of cells ``ids`` by the draw of ``stop`` and carry their shapes along.
 
-    Returns, per cell, the mass found drawn after all (a rim the linear cell put beyond the
-    IEZ's boundary, whose representative point the draw takes), which the caller counts drawn.
+    ``whole``: which of them the draw did not touch (None: split nothing). Such a cell that
+    the move would stretch beyond SPLIT_EDGE h (coming down through z_l, where the law
+    inflates area up to tens of times, or drawn out past the drawpoint) is split first
+    (``_pieces``, ``split_cells``) and its children moved one by one: ln Q0, and the
+    Jacobian, vary across so large a cell, and the next sublevel would take it in lumps.
+    A child that reaches into the IEZ is drawn (late). Rims (cells partly drawn) are not
+    split: what was counted drawn of them would have to be placed among the children.
+
+    Returns, per cell of ``ids``, the mass found drawn after all (a rim the linear cell put
+    beyond the IEZ's boundary, whose representative point the draw takes), which the caller
+    counts drawn; and the ids of split cells' appended children, what was drawn of each and
+    their Jacobians before the move (what was drawn of them had that area).
     """
     rx, rz, gr = _representatives(xf, zf, g, mu, a, b, ls, params, pts.h)
     xn, zn = drawn_funnel(rx, rz, stop, params)
     gone = ~np.isfinite(xn) | ~np.isfinite(zn) | (gr.log_q0 <= ls)
     ok = ~gone
-    gn = gradients(xn[ok], zn[ok], params)
+    xn_all, zn_all = xn[ok], zn[ok]
+    gn = gradients(xn_all, zn_all, params)
     g_ok = Gradients(*(v[ok] for v in gr))
     f = deformation(g_ok, gn, ls)
-    w = ids[ok]
+    e = pts.e[:, ids[ok]]
+    e_new = np.array([f[0] * e[0] + f[1] * e[2], f[0] * e[1] + f[1] * e[3],
+                      f[2] * e[0] + f[3] * e[2], f[2] * e[1] + f[3] * e[3]])
+    late = np.where(gone, rem, 0.0)
+    split = np.zeros(ids.size, bool)
+    if whole is not None:
+        m1, m2 = _pieces(xn_all + dx, zn_all + dz, e_new, params, reach)
+        split[ok] = whole[ok] & (m1 * m2 > 1)  # a rim (partly drawn) stays whole: see docs/stope.md
+        keep = ~split[ok]
+        e_new, gn, g_ok = e_new[:, keep], Gradients(*(v[keep] for v in gn)), Gradients(*(v[keep] for v in g_ok))
+        xn_ok, zn_ok = xn[ok][keep], zn[ok][keep]
+        m1, m2 = m1[~keep], m2[~keep]
+    else:
+        xn_ok, zn_ok = xn[ok], zn[ok]
+    w = ids[ok & ~split]
     pts.jacobian[w] *= area_ratio(g_ok, gn, ls)
-    e = pts.e[:, w]
-    pts.e[:, w] = np.array([f[0] * e[0] + f[1] * e[2], f[0] * e[1] + f[1] * e[3],
-                            f[2] * e[0] + f[3] * e[2], f[2] * e[1] + f[3] * e[3]])
-    pts.x[w], pts.z[w] = xn[ok] + dx, zn[ok] + dz
+    pts.e[:, w] = e_new
+    pts.x[w], pts.z[w] = xn_ok + dx, zn_ok + dz
     pts.mass[ids] = np.where(ok, rem, 0.0)
-    return np.where(gone, rem, 0.0)
+    if not split.any():
+        return late, np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
+    kids = split_cells(pts, ids[split], m1, m2)
+    jac_before = pts.jacobian[kids].copy()
+    xc, zc = pts.x[kids] - dx, pts.z[kids] - dz
+    gc = gradients(xc, zc, params)
+    mc = np.where(np.isfinite(gc.log_q0), gc.log_q0, np.inf)
+    ac, bc = _spread_of(gc, pts.e[:, kids], pts.h)
+    frac = np.where(np.isfinite(mc), cell_fraction(ls, np.where(np.isfinite(mc), mc, 0.0), ac, bc), 0.0)
+    took = pts.mass[kids] * frac  # a child can reach into the IEZ where its parent, taken as linear, did not
+    rem_c = pts.mass[kids] - took
+    kid_late, _, _, _ = _move(pts, kids, xc, zc, gc, mc, ac, bc, rem_c, ls, stop, params, dx, dz)
+    kid_late += took
+    first = np.isin(kids, ids)  # the children that kept their parents' ids report through ``late``
+    late[np.flatnonzero(split)] = kid_late[first]
+    return late, kids[~first], kid_late[~first], jac_before[~first]
 
 
 def draw_sublevel(pts: Points, layout: StopeLayout, params: TwoZoneParams, k: int, cap: float, dq: float, *,
-                  exact: bool, move: bool, fates: np.ndarray | None = None) -> tuple[Sublevel, float]:
+                  exact: bool, move: bool, next_cap: float | None = None) -> tuple[Sublevel, float, np.ndarray]:
     """Draw sublevel ``k`` (0-based) from ``pts`` in place, in increments ``dq`` up to ``cap`` [L**2].
 
-    Returns its record and the mass of rims found drawn when moved (counted drawn).
+    Returns its record, the mass of rims found drawn when moved (counted drawn), and the
+    mass drawn from each point (``pts.size`` of them after the move: cells split before
+    moving append their children).
     """
     dx, dz = (float(v) for v in layout.drawpoints[k])
     lo, hi = layout.slice_bounds()[k]
@@ -392,16 +488,24 @@ def draw_sublevel(pts: Points, layout: StopeLayout, params: TwoZoneParams, k: in
     remaining = np.where(live, remaining, 0.0)
     late = np.zeros(idx.size)
     pts.mass[idx] = remaining
+    kids, kid_took, kid_jac = np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
     if move and live.any():
         j = np.flatnonzero(live)
-        late[j] = _move(pts, idx[j], xf[j], zf[j], Gradients(*(v[j] for v in g)), mu[j], a[j], b[j],
-                        remaining[j].copy(), ls, stop, params, dx, dz)
+        whole = reach = None  # the last sublevel's move is only shown: nothing to split for
+        if next_cap is not None:
+            nx, nz = (float(v) for v in layout.drawpoints[k + 1])
+            reach = (nx, nz, math.log(next_cap))
+            whole = (took[j] == 0.0) & (mass[j] >= (1.0 - 1e-9) * (pts.side[idx[j]] * pts.h) ** 2)  # else a rim
+        late[j], kids, kid_took, kid_jac = _move(pts, idx[j], xf[j], zf[j], Gradients(*(v[j] for v in g)), mu[j], a[j],
+                                        b[j], remaining[j].copy(), ls, stop, params, dx, dz, whole=whole,
+                                        reach=reach)
         took = took + late
-    if fates is not None:
-        fates[k, idx] = took
-    ore_drawn = float(np.sum(took[ore]))
-    waste_drawn = float(np.sum(took[~ore]))
-    area_drawn = float(np.sum(took * jac))
+    drawn_from = np.zeros(pts.size)  # per point (split cells' children included)
+    drawn_from[idx] = took
+    drawn_from[kids] = kid_took
+    ore_drawn = float(np.sum(took[ore]) + np.sum(kid_took[pts.ore[kids]]))
+    waste_drawn = float(np.sum(took[~ore]) + np.sum(kid_took[~pts.ore[kids]]))
+    area_drawn = float(np.sum(took * jac) + np.sum(kid_took * kid_jac))
     left = (pts.mass > 0) & pts.ore & (pts.z0 >= dz)
     ore_left = float(np.sum(pts.mass[left]))
     s_now = pts.x - dx - np.maximum(pts.z - dz - params.z_l, 0.0) * params.cot_dip
@@ -415,7 +519,7 @@ def draw_sublevel(pts: Points, layout: StopeLayout, params: TwoZoneParams, k: in
         iez_area = float(full[-1])
     rec = Sublevel(k + 1, (dx, dz), float(cap), q, m_inc, o_inc, a_inc, exact_area, stop, reached, ore_drawn,
                    waste_drawn, area_drawn, iez_area, slice_ore, ore_available, ore_left, ore_left_fw)
-    return rec, float(np.sum(late))
+    return rec, float(np.sum(late) + np.sum(kid_took)), drawn_from
 
 
 def _edge_mass(pts: Points, box: Box, fates: np.ndarray) -> float:
@@ -426,23 +530,34 @@ def _edge_mass(pts: Points, box: Box, fates: np.ndarray) -> float:
 
 
 def track(layout: StopeLayout, params: TwoZoneParams, box: Box, *, exact: bool = False, details: bool = False,
-          cap: np.ndarray | None = None) -> StopeRun:
-    """Draw every sublevel of ``layout`` in turn on the lattice ``box`` (the law ``params`` in L)."""
+          cap: np.ndarray | None = None, split: bool = False) -> StopeRun:
+    """Draw every sublevel of ``layout`` in turn on the lattice ``box`` (the law ``params`` in L).
+
+    ``split``: split the cells a sublevel's draw would stretch, where the next one may draw
+    them (``_move``): the per-increment mass balance of the lower sublevels then holds to
+    0.5 % at the default resolution, at four to six times the points.
+    """
     pts = lattice(layout, box)
     cap = caps(layout, params) if cap is None else cap
     dq = increment_of(layout, params)
-    fates = np.zeros((layout.count, pts.size))
+    rows = []
     ore_in_place = float(np.sum(pts.mass[pts.ore]))
     subs, positions, late = [], [], 0.0
     for k in range(layout.count):
-        rec, lt = draw_sublevel(pts, layout, params, k, float(cap[k]), float(dq[k]), exact=exact,
-                                move=details or k + 1 < layout.count, fates=fates)
+        rec, lt, row = draw_sublevel(pts, layout, params, k, float(cap[k]), float(dq[k]), exact=exact,
+                                     move=details or k + 1 < layout.count,
+                                     next_cap=float(cap[k + 1]) if split and k + 1 < layout.count else None)
+        rows.append(row)
         subs.append(rec)
         late += lt
         if details:
             alive = pts.mass > 0
             positions.append(Snapshot(np.flatnonzero(alive), pts.x[alive], pts.z[alive], pts.mass[alive]))
     from pipeline.model.forecast.geometry import polygon_area
+
+    fates = np.zeros((layout.count, pts.size))  # split cells' children appended along the way
+    for k, row in enumerate(rows):
+        fates[k, :row.size] = row
 
     return StopeRun(layout, params, subs, ore_in_place, polygon_area(layout.ore_polygon()), box,
                     pts if details else None, fates if details else None, positions,
@@ -461,7 +576,7 @@ def drawn_box(run_fates: np.ndarray, pts_x0: np.ndarray, pts_z0: np.ndarray, lay
 
 
 def run_layout(layout: StopeLayout, params: TwoZoneParams, *, resolution: int | None = None, exact: bool = True,
-               details: bool = True, box: Box | None = None) -> StopeRun:
+               details: bool = True, box: Box | None = None, split: bool = True) -> StopeRun:
     """Track ``layout``: a coarse pre-pass finds the region drawn, the run covers it with a margin.
 
     If the run still draws from its lattice's edge, the lattice grows (at most three times)
@@ -474,7 +589,7 @@ def run_layout(layout: StopeLayout, params: TwoZoneParams, *, resolution: int | 
         pre = track(layout, params, pre_box, details=True)
         box = drawn_box(pre.fates, pre.points.x0, pre.points.z0, layout, h, MARGIN_CELLS * coarse)
     for _ in range(4):
-        run = track(layout, params, box, exact=exact, details=True)
+        run = track(layout, params, box, exact=exact, details=True, split=split)
         if run.edge_drawn <= 1e-9 * max(run.ore_in_place, 1e-300):
             break
         box = box.grow(0.25)
