@@ -19,17 +19,18 @@ import numpy as np
 
 from pipeline.analysis.comparison import LawFit, compare_laws, fit_law, nested_start
 from pipeline.analysis.contours import agreement, experimental_iez, level_contours
-from pipeline.analysis.heldout import SchemeValidation, validate_scheme
-from pipeline.analysis.walls import Walls, beyond_shares, walls_reason
+from pipeline.analysis.heldout import SchemeValidation, marker_pits, predictor_of_law, uniforms_for, validate_scheme
+from pipeline.analysis.walls import Walls, beyond_shares, law_beyond_shares, walls_reason
 from pipeline.core.names import LAW_NAMES, scheme_label
 from pipeline.core.provenance import combined_sha256, scheme_inputs_sha256
 from pipeline.core.units import LENGTH_UNITS_M
 from pipeline.model.fits import DEFAULT_METHOD, METHODS, FitResult, MarkerObservations, fit_scheme
 from pipeline.model.fits.demarcation import LIKELIHOOD_METHODS
 from pipeline.model.fits.result import CONTAMINATION
+from pipeline.model.fits.robust import SUSPECT_PROBABILITY
 from pipeline.model.fits.status import add_failed_check
 from pipeline.model.laws import make_law
-from pipeline.model.stats.structure import ResidualCheck, check_fit_residuals, relabel_suspects
+from pipeline.model.stats.structure import ResidualCheck, check_fit_residuals, check_law_residuals, relabel_suspects
 from pipeline.model.theory import iez_outline, log_apex_discharge
 
 
@@ -193,7 +194,7 @@ def analyse_scheme(data: SchemeData, unit: str = "dm", methods=METHODS, laws: tu
             zs = exp.z[sel_e]
             t_left, t_right = iez_outline(h, zs, p)
             out.agreement.append((method, agreement(h, zs, exp.x_left[sel_e], exp.x_right[sel_e], t_left, t_right)))
-    _judge_walls(out, heights)
+    _judge_walls(out, heights, obs.dip_deg)
     _sync_two_zone_law(out)
     out.contour_seconds = (time.perf_counter() - t0 - out.fit_seconds - out.comparison_seconds
                            - out.validation_seconds)
@@ -211,11 +212,30 @@ def _judge_residuals(out: SchemeAnalysis, obs: MarkerObservations, default: FitR
     if not check.passed:
         add_failed_check(default, "residuals", check.message)
     default.suspects = relabel_suspects(obs, default.suspects, check)
+    _judge_law_residuals(out.laws, obs, seed_key)
 
 
-def _judge_walls(out: SchemeAnalysis, heights: np.ndarray) -> None:
-    """Every usable fit's IEZ against the walls at the draw heights: its largest share beyond
-    them, and the check ``walls`` (in place); per height for the pooled fits."""
+def _judge_law_residuals(laws: list[LawFit], obs: MarkerObservations, seed_key: str) -> None:
+    """The check ``residuals`` on every other usable law of the comparison, as on the default
+    fit (the same uniforms, tests and level): a law left with structure is not ``ok`` either."""
+    uniforms = uniforms_for(seed_key, obs.x.size)
+    for lf in laws:
+        pred = predictor_of_law(lf) if lf.model != "two_zone" else None
+        if pred is None:
+            continue
+        _, residual, _ = marker_pits(obs, pred, uniforms)
+        rng = np.random.default_rng(int(combined_sha256(seed_key, "residuals", lf.model)[:16], 16))
+        with np.errstate(all="ignore"):
+            mu = np.asarray(pred.mu(obs.x, obs.z), float)
+        check = check_law_residuals(obs, mu, lf.estimate, residual, suspect_probability=SUSPECT_PROBABILITY, rng=rng)
+        if not check.passed:
+            add_failed_check(lf, "residuals", check.message)
+
+
+def _judge_walls(out: SchemeAnalysis, heights: np.ndarray, dip_deg: float) -> None:
+    """Every usable fit's IEZ, and every other law's, against the walls at the draw heights:
+    its largest share beyond them, and the check ``walls`` (in place); per height for the
+    pooled fits."""
     if not out.walls.known or heights.size == 0:
         return
     for index, fit in out.fits:
@@ -227,6 +247,14 @@ def _judge_walls(out: SchemeAnalysis, heights: np.ndarray) -> None:
             out.wall_shares.update({(fit.method, float(h)): float(v) for h, v in zip(heights, shares)})
         if reason := walls_reason(heights, shares):
             add_failed_check(fit, "walls", reason)
+    for lf in out.laws:  # the other laws by the same check (two_zone is the default fit: synced)
+        if lf.model == "two_zone" or not lf.usable:
+            continue
+        law = make_law(lf.model)
+        theta = np.array([lf.estimate[n] for n in law.names], float)
+        shares = law_beyond_shares(heights, law, theta, dip_deg, out.walls)
+        if reason := walls_reason(heights, shares):
+            add_failed_check(lf, "walls", reason)
 
 
 def _sync_two_zone_law(out: SchemeAnalysis) -> None:

@@ -37,15 +37,22 @@ class Walls:
 def beyond_share(height: float, params: TwoZoneParams, walls: Walls, levels: int = LEVELS) -> float:
     """The share of the IEZ of draw height ``height`` [U] that lies beyond a wall (NaN when
     the walls are not known or the outline is not finite)."""
+    return outline_beyond_share(height, lambda h, z: iez_outline(h, z, params), params.cot_dip, walls, levels)
+
+
+def outline_beyond_share(height: float, outline, cot_dip: float, walls: Walls, levels: int = LEVELS) -> float:
+    """``beyond_share`` of any law's IEZ: ``outline(height, z)`` gives its (left, right) x at
+    heights z [U]; the walls rise at the scheme's dip (``cot_dip``)."""
     if not walls.known:
         return math.nan
     z = (np.arange(levels) + 0.5) / levels * height  # midpoints: the area by the midpoint rule
-    left, right = iez_outline(height, z, params)
+    with np.errstate(all="ignore"):
+        left, right = (np.asarray(v, float) for v in outline(height, z))
     ok = np.isfinite(left) & np.isfinite(right) & (right > left)
     if not ok.any():
         return math.nan
     z, left, right = z[ok], left[ok], right[ok]
-    shift = z * params.cot_dip
+    shift = z * cot_dip
     out = np.zeros(z.size)
     if walls.footwall_x0 is not None:
         out += np.clip(right - np.maximum(left, walls.footwall_x0 + shift), 0.0, None)
@@ -57,6 +64,14 @@ def beyond_share(height: float, params: TwoZoneParams, walls: Walls, levels: int
 def beyond_shares(heights, params: TwoZoneParams, walls: Walls) -> np.ndarray:
     """``beyond_share`` for each draw height."""
     return np.array([beyond_share(float(h), params, walls) for h in heights], float)
+
+
+def law_beyond_shares(heights, law, theta, dip_deg: float, walls: Walls) -> np.ndarray:
+    """``outline_beyond_share`` of a fitted law (``pipeline.model.laws``; ``theta`` its
+    parameters) for each draw height, the walls at ``dip_deg``."""
+    cot = 0.0 if dip_deg == 90.0 else 1.0 / math.tan(math.radians(dip_deg))
+    return np.array([outline_beyond_share(float(h), lambda hh, z: law.outline(hh, z, theta), cot, walls)
+                     for h in heights], float)
 
 
 def walls_reason(heights, shares) -> str | None:

@@ -85,6 +85,7 @@ from scipy.special import ndtr
 from scipy.stats import mannwhitneyu, spearmanr
 
 from pipeline.model.levels import marker_levels
+from pipeline.model.stats.contaminated import marker_posteriors
 from pipeline.model.theory import log_discharge
 
 RESIDUAL_LEVEL = 0.01  # family-wise false-alarm rate of the whole check, per scheme
@@ -557,18 +558,40 @@ def structure_inputs(obs, fit) -> StructureInputs:
     of the robust method: its ``suspects`` are the misread/lost markers, its estimates
     p_misread and p_lost weight where they could have been detected)."""
     params = fit.params()
-    sigma = float(fit.estimate["sigma"])
     with np.errstate(all="ignore"):
         mu = np.asarray(log_discharge(obs.x, obs.z, params), float)
+    return _inputs(obs, mu, float(fit.estimate["sigma"]), *_shares(fit.estimate),
+                   axis_offset(obs.x, obs.z, params.z_l, params.dip_deg),
+                   suspect_mask(obs.test_index, obs.marker_id, fit.suspects))
+
+
+def _shares(estimate: dict) -> tuple[float, float]:
+    p_m, p_l = (float(estimate.get(k, 0.0) or 0.0) for k in ("p_misread", "p_lost"))
+    return tuple(v if math.isfinite(v) else 0.0 for v in (p_m, p_l))
+
+
+def _inputs(obs, mu, sigma: float, p_m: float, p_l: float, offset, suspect) -> StructureInputs:
     d = drawn_probability(mu, sigma, obs.ln_total())
-    suspect = suspect_mask(obs.test_index, obs.marker_id, fit.suspects)
-    p_m, p_l = (float(fit.estimate.get(k, 0.0) or 0.0) for k in ("p_misread", "p_lost"))
-    p_m, p_l = (v if math.isfinite(v) else 0.0 for v in (p_m, p_l))
     weight = detection_weights(mu, sigma, obs.ln_cum, obs.test_index, p_m, p_l)
     if not np.any(weight > 0):  # no contamination fitted: uniform over where an error could be seen
         weight = detectable_markers(d, obs.drawn, suspect).astype(float)
-    return StructureInputs(axis_offset(obs.x, obs.z, params.z_l, params.dip_deg), d,
-                           informative_markers(mu, sigma, obs.ln_cum, obs.test_index), suspect, weight)
+    return StructureInputs(offset, d, informative_markers(mu, sigma, obs.ln_cum, obs.test_index), suspect, weight)
+
+
+def law_structure_inputs(obs, mu, estimate: dict, suspect_probability: float) -> StructureInputs:
+    """``structure_inputs`` for a law with a vertical flow axis everywhere (one_zone,
+    kinematic, ellipse): ``mu`` its ln Q0 at the markers [ln U**2], ``estimate`` its sigma
+    and contamination shares; its suspects are the markers whose posterior of a misread or
+    a loss under it reaches ``suspect_probability`` (as the robust fit calls them)."""
+    mu = np.asarray(mu, float)
+    sigma = float(estimate["sigma"])
+    p_m, p_l = _shares(estimate)
+    if p_m > 0 or p_l > 0:
+        post_m, post_l = marker_posteriors(mu, sigma, obs.ln_lo, obs.ln_hi, obs.ln_total(), obs.n_steps(), p_m, p_l)
+        suspect = (post_m >= suspect_probability) | (post_l >= suspect_probability)
+    else:
+        suspect = np.zeros(mu.size, bool)
+    return _inputs(obs, mu, sigma, p_m, p_l, np.asarray(obs.x, float), suspect)
 
 
 def check_fit_residuals(obs, fit, residual, *, rng: np.random.Generator | int | None = 0,
@@ -576,6 +599,17 @@ def check_fit_residuals(obs, fit, residual, *, rng: np.random.Generator | int | 
     """The check ``residuals`` of a pooled fit: ``residual`` is its randomized quantile
     residual per marker of ``obs`` (``analysis.heldout.SchemeValidation.residual``)."""
     inputs = structure_inputs(obs, fit)
+    return check_residuals(obs.x, obs.z, obs.test_index, residual, inputs.offset, inputs.informative,
+                           inputs.suspect, inputs.detection_weight, rng=rng, n_permutations=n_permutations,
+                           level=level, unit=obs.unit)
+
+
+def check_law_residuals(obs, mu, estimate: dict, residual, *, suspect_probability: float,
+                        rng: np.random.Generator | int | None = 0, n_permutations: int = N_PERMUTATIONS,
+                        level: float = RESIDUAL_LEVEL) -> ResidualCheck:
+    """The check ``residuals`` of a pooled fit of a law with a vertical axis (``law_structure_inputs``):
+    the same tests at the same level as the default fit's, so that ``ok`` means one thing."""
+    inputs = law_structure_inputs(obs, mu, estimate, suspect_probability)
     return check_residuals(obs.x, obs.z, obs.test_index, residual, inputs.offset, inputs.informative,
                            inputs.suspect, inputs.detection_weight, rng=rng, n_permutations=n_permutations,
                            level=level, unit=obs.unit)
@@ -590,6 +624,7 @@ def relabel_suspects(obs, suspects, check: ResidualCheck) -> list:
 
 __all__ = ["CLUSTER_RADIUS", "DETECTABLE_DRAWN", "INFORMATIVE_MODAL_MAX", "LOCAL_LEVEL", "N_FAMILIES",
            "N_PERMUTATIONS", "RESIDUAL_LEVEL", "Cluster", "LevelAsymmetry", "ResidualCheck", "StructureInputs",
-           "StructureTest", "axis_offset", "check_fit_residuals", "check_residuals", "detectable_markers", "detection_weights",
-           "drawn_probability", "grid_spacing", "holm", "informative_markers", "modal_probability",
-           "relabel_suspects", "structure_inputs", "suspect_mask"]
+           "StructureTest", "axis_offset", "check_fit_residuals", "check_law_residuals", "check_residuals",
+           "detectable_markers", "detection_weights", "drawn_probability", "grid_spacing", "holm",
+           "informative_markers", "law_structure_inputs", "modal_probability", "relabel_suspects", "structure_inputs",
+           "suspect_mask"]

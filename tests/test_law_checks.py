@@ -1,0 +1,110 @@
+"""One meaning of ``ok``: every law of the comparison is judged by the default fit's model checks.
+
+``residuals`` (structure left in the randomized quantile residuals) and ``walls`` (an IEZ
+beyond a known wall) judge one_zone, kinematic and ellipse as they judge the two-zone fit,
+so a law that leaves structure, or flows through a wall, is not ``ok`` in
+``model_comparison`` either.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pipeline.analysis.comparison import fit_law
+from pipeline.analysis.heldout import marker_pits, predictor_of_law, uniforms_for
+from pipeline.analysis.scheme import _judge_law_residuals
+from pipeline.analysis.walls import Walls, law_beyond_shares, walls_reason
+from pipeline.model.laws import make_law
+from pipeline.model.stats.structure import check_law_residuals, check_residuals, law_structure_inputs
+from pipeline.model.synthetic import Layout, contaminate_observations, simulated_observations, table1_schemes
+
+SPEC = table1_schemes()[0]  # 55 deg / 40 cm: zone B's axis leans at 55 deg above z_L = 2.5 dm
+ZONE_A_ONLY = dataclasses.replace(SPEC, params=dataclasses.replace(SPEC.params, z_l=50.0))  # one_zone's law itself
+
+
+def law_check(obs, model, key="k"):
+    lf = fit_law(make_law(model), obs)
+    pred = predictor_of_law(lf)
+    _, residual, _ = marker_pits(obs, pred, uniforms_for(key, obs.x.size))
+    return lf, check_law_residuals(obs, pred.mu(obs.x, obs.z), lf.estimate, residual, suspect_probability=0.5,
+                                   rng=1)
+
+
+def test_a_vertical_axis_law_on_an_inclined_zone_b_leaves_a_flank_and_fails():
+    obs = simulated_observations(SPEC, Layout(), [101, 102, 103])
+    lf, check = law_check(obs, "one_zone")
+    assert lf.status == "ok"  # the optimiser's checks alone pass it
+    assert not check.passed and check.asymmetry.verdict == "fail", check.message
+    assert "flank" in check.message and "Holm" in check.message
+
+
+def test_the_law_that_made_the_data_passes():
+    obs = simulated_observations(ZONE_A_ONLY, Layout(), [101, 102, 103])
+    _, check = law_check(obs, "one_zone")
+    assert check.passed and check.applicable, check.message
+
+
+def test_a_laws_suspects_are_its_own_posteriors_and_the_check_is_check_residuals_on_its_inputs():
+    obs = contaminate_observations(simulated_observations(ZONE_A_ONLY, Layout(), [301, 302]), 0.03, 0.06, seed=4)
+    lf = fit_law(make_law("one_zone"), obs)
+    assert lf.estimate["p_misread"] > 0
+    pred = predictor_of_law(lf)
+    mu = pred.mu(obs.x, obs.z)
+    inputs = law_structure_inputs(obs, mu, lf.estimate, 0.5)
+    np.testing.assert_array_equal(inputs.offset, obs.x)  # the vertical axis
+    altered = np.asarray(obs.step) != np.asarray(simulated_observations(ZONE_A_ONLY, Layout(), [301, 302]).step)
+    assert inputs.suspect.sum() > 0 and (inputs.suspect & altered).sum() >= 0.8 * inputs.suspect.sum()
+    assert law_structure_inputs(obs, mu, lf.estimate, 0.999).suspect.sum() < inputs.suspect.sum()
+    _, residual, _ = marker_pits(obs, pred, uniforms_for("w", obs.x.size))
+    direct = check_residuals(obs.x, obs.z, obs.test_index, residual, inputs.offset, inputs.informative,
+                             inputs.suspect, inputs.detection_weight, rng=3, unit=obs.unit)
+    got = check_law_residuals(obs, mu, lf.estimate, residual, suspect_probability=0.5, rng=3)
+    assert repr(got) == repr(direct)
+
+
+def test_the_comparisons_laws_are_marked_suspect_by_residuals_with_the_reason():
+    obs = simulated_observations(SPEC, Layout(), [101, 102, 103])
+    laws = [fit_law(make_law(m), obs) for m in ("one_zone", "kinematic")]
+    assert all(lf.status == "ok" for lf in laws)
+    _judge_law_residuals(laws, obs, "scheme-key")
+    for lf in laws:
+        assert lf.status == "suspect" and "residuals" in lf.checks_failed, lf.message
+        assert "residuals: asymmetry" in lf.message
+    clean = simulated_observations(ZONE_A_ONLY, Layout(), [101, 102, 103])
+    one = fit_law(make_law("one_zone"), clean)
+    _judge_law_residuals([one], clean, "scheme-key")
+    assert one.status == "ok" and one.checks_failed == ()
+
+
+def cell_count_share(law, theta, height, walls: Walls, cot, n=900):
+    """Independent reference: raster cells with ln Q0 at most the apex's, beyond a wall."""
+    ln_qf = law.log_discharge(np.array([0.0]), np.array([height]), theta)[0]
+    z = (np.arange(n) + 0.5) / n * height
+    x = np.linspace(-3.0, 3.0, 4 * n)
+    xx, zz = np.meshgrid(x, z)
+    inside = law.log_discharge(xx.ravel(), zz.ravel(), theta).reshape(xx.shape) <= ln_qf
+    beyond = np.zeros_like(inside)
+    if walls.footwall_x0 is not None:
+        beyond |= xx > walls.footwall_x0 + zz * cot
+    if walls.hanging_wall_x0 is not None:
+        beyond |= xx < walls.hanging_wall_x0 + zz * cot
+    return float((inside & beyond).sum() / inside.sum())
+
+
+@pytest.mark.parametrize("model", ["one_zone", "kinematic", "ellipse"])
+def test_a_laws_share_beyond_the_walls_matches_a_cell_count_of_its_own_discharge(model):
+    obs = simulated_observations(SPEC, Layout(), [101])
+    lf = fit_law(make_law(model), obs)
+    law = make_law(model)
+    theta = np.array([lf.estimate[k] for k in law.names])
+    walls = Walls(0.3, -0.5)
+    cot = 1.0 / np.tan(np.radians(SPEC.dip_deg))
+    shares = law_beyond_shares(np.array([2.0, 4.0]), law, theta, SPEC.dip_deg, walls)
+    for h, share in zip((2.0, 4.0), shares):
+        assert share == pytest.approx(cell_count_share(law, theta, h, walls, cot), abs=0.006)
+    assert shares.max() > 0.05 and walls_reason(np.array([2.0, 4.0]), shares) is not None
+    far = law_beyond_shares(np.array([2.0]), law, theta, SPEC.dip_deg, Walls(40.0, -40.0))
+    assert far[0] == 0.0 and walls_reason(np.array([2.0]), far) is None
