@@ -69,6 +69,10 @@ class LawFit:
     def usable(self) -> bool:
         return self.status != "failed" and math.isfinite(self.loglik)
 
+    def theta(self, law: FlowLaw) -> np.ndarray:
+        """The flow parameters as fitted, in ``law.names``' order (``law``: this fit's law)."""
+        return np.array([self.estimate[n] for n in law.names], float)
+
     def parameters(self) -> dict:
         """{name: {"estimate": value, "se": value}} (NaN for unknown), for storage as JSON."""
         return {k: {"estimate": _num(v), "se": _num(self.se.get(k, math.nan))} for k, v in self.estimate.items()}

@@ -72,7 +72,7 @@ def predictor_of_law(lf: LawFit) -> Predictor | None:
     if lf is None or not lf.usable:
         return None
     law = make_law(lf.model)
-    theta = np.array([lf.estimate[n] for n in law.names], float)
+    theta = lf.theta(law)
     return Predictor(lf.model, lambda x, z: law.log_discharge(x, z, theta), float(lf.estimate["sigma"]),
                      *_contamination(lf.estimate))
 

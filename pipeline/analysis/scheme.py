@@ -251,8 +251,7 @@ def _judge_walls(out: SchemeAnalysis, heights: np.ndarray, dip_deg: float) -> No
         if lf.model == "two_zone" or not lf.usable:
             continue
         law = make_law(lf.model)
-        theta = np.array([lf.estimate[n] for n in law.names], float)
-        shares = law_beyond_shares(heights, law, theta, dip_deg, out.walls)
+        shares = law_beyond_shares(heights, law, lf.theta(law), dip_deg, out.walls)
         if reason := walls_reason(heights, shares):
             add_failed_check(lf, "walls", reason)
 

@@ -598,10 +598,7 @@ def check_fit_residuals(obs, fit, residual, *, rng: np.random.Generator | int | 
                         n_permutations: int = N_PERMUTATIONS, level: float = RESIDUAL_LEVEL) -> ResidualCheck:
     """The check ``residuals`` of a pooled fit: ``residual`` is its randomized quantile
     residual per marker of ``obs`` (``analysis.heldout.SchemeValidation.residual``)."""
-    inputs = structure_inputs(obs, fit)
-    return check_residuals(obs.x, obs.z, obs.test_index, residual, inputs.offset, inputs.informative,
-                           inputs.suspect, inputs.detection_weight, rng=rng, n_permutations=n_permutations,
-                           level=level, unit=obs.unit)
+    return _check_on(obs, residual, structure_inputs(obs, fit), rng, n_permutations, level)
 
 
 def check_law_residuals(obs, mu, estimate: dict, residual, *, suspect_probability: float,
@@ -609,7 +606,11 @@ def check_law_residuals(obs, mu, estimate: dict, residual, *, suspect_probabilit
                         level: float = RESIDUAL_LEVEL) -> ResidualCheck:
     """The check ``residuals`` of a pooled fit of a law with a vertical axis (``law_structure_inputs``):
     the same tests at the same level as the default fit's, so that ``ok`` means one thing."""
-    inputs = law_structure_inputs(obs, mu, estimate, suspect_probability)
+    return _check_on(obs, residual, law_structure_inputs(obs, mu, estimate, suspect_probability), rng,
+                     n_permutations, level)
+
+
+def _check_on(obs, residual, inputs: StructureInputs, rng, n_permutations: int, level: float) -> ResidualCheck:
     return check_residuals(obs.x, obs.z, obs.test_index, residual, inputs.offset, inputs.informative,
                            inputs.suspect, inputs.detection_weight, rng=rng, n_permutations=n_permutations,
                            level=level, unit=obs.unit)

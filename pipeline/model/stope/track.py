@@ -335,6 +335,13 @@ def _representatives(xf, zf, g, mu, a, b, ls, params, h):
     return rx, rz, gr
 
 
+def _share_drawn(ls: float, mu, a, b) -> np.ndarray:
+    """The share of each cell whose ln Q0 (``mu``, spread ``a``, ``b``) lies within ln Q = ``ls``;
+    0 where ln Q0 is not finite (a point the law never draws)."""
+    finite = np.isfinite(mu)
+    return np.where(finite, cell_fraction(ls, np.where(finite, mu, 0.0), a, b), 0.0)
+
+
 def split_cells(pts: Points, ids: np.ndarray, m1: np.ndarray, m2: np.ndarray) -> np.ndarray:
     """Split whole cells ``ids`` m1 x m2 along their two edges, where they are now; returns the children's ids.
 
@@ -410,8 +417,8 @@ def _move(pts: Points, ids, xf, zf, g, mu, a, b, rem, ls: float, stop: float, pa
     xn, zn = drawn_funnel(rx, rz, stop, params)
     gone = ~np.isfinite(xn) | ~np.isfinite(zn) | (gr.log_q0 <= ls)
     ok = ~gone
-    xn_all, zn_all = xn[ok], zn[ok]
-    gn = gradients(xn_all, zn_all, params)
+    xn, zn = xn[ok], zn[ok]
+    gn = gradients(xn, zn, params)
     g_ok = Gradients(*(v[ok] for v in gr))
     f = deformation(g_ok, gn, ls)
     e = pts.e[:, ids[ok]]
@@ -420,18 +427,15 @@ def _move(pts: Points, ids, xf, zf, g, mu, a, b, rem, ls: float, stop: float, pa
     late = np.where(gone, rem, 0.0)
     split = np.zeros(ids.size, bool)
     if whole is not None:
-        m1, m2 = _pieces(xn_all + dx, zn_all + dz, e_new, params, reach)
+        m1, m2 = _pieces(xn + dx, zn + dz, e_new, params, reach)
         split[ok] = whole[ok] & (m1 * m2 > 1)  # a rim (partly drawn) stays whole: see docs/stope.md
         keep = ~split[ok]
-        e_new, gn, g_ok = e_new[:, keep], Gradients(*(v[keep] for v in gn)), Gradients(*(v[keep] for v in g_ok))
-        xn_ok, zn_ok = xn[ok][keep], zn[ok][keep]
-        m1, m2 = m1[~keep], m2[~keep]
-    else:
-        xn_ok, zn_ok = xn[ok], zn[ok]
+        e_new, xn, zn, m1, m2 = e_new[:, keep], xn[keep], zn[keep], m1[~keep], m2[~keep]
+        gn, g_ok = Gradients(*(v[keep] for v in gn)), Gradients(*(v[keep] for v in g_ok))
     w = ids[ok & ~split]
     pts.jacobian[w] *= area_ratio(g_ok, gn, ls)
     pts.e[:, w] = e_new
-    pts.x[w], pts.z[w] = xn_ok + dx, zn_ok + dz
+    pts.x[w], pts.z[w] = xn + dx, zn + dz
     pts.mass[ids] = np.where(ok, rem, 0.0)
     if not split.any():
         return late, np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
@@ -441,7 +445,7 @@ def _move(pts: Points, ids, xf, zf, g, mu, a, b, rem, ls: float, stop: float, pa
     gc = gradients(xc, zc, params)
     mc = np.where(np.isfinite(gc.log_q0), gc.log_q0, np.inf)
     ac, bc = _spread_of(gc, pts.e[:, kids], pts.h)
-    frac = np.where(np.isfinite(mc), cell_fraction(ls, np.where(np.isfinite(mc), mc, 0.0), ac, bc), 0.0)
+    frac = _share_drawn(ls, mc, ac, bc)
     took = pts.mass[kids] * frac  # a child can reach into the IEZ where its parent, taken as linear, did not
     rem_c = pts.mass[kids] - took
     kid_late, _, _, _ = _move(pts, kids, xc, zc, gc, mc, ac, bc, rem_c, ls, stop, params, dx, dz)
@@ -479,7 +483,7 @@ def draw_sublevel(pts: Points, layout: StopeLayout, params: TwoZoneParams, k: in
         waste = np.where(m_inc > 0, 1.0 - o_inc / np.where(m_inc > 0, m_inc, 1.0), np.nan)
     stop, reached = _stop(q, waste, layout.cutoff)
     ls = math.log(stop)
-    frac = np.where(finite, cell_fraction(ls, np.where(finite, mu, 0.0), a, b), 0.0)
+    frac = _share_drawn(ls, mu, a, b)
     took = mass * frac
     ore_available = float(np.sum(mass[ore]))
     remaining = mass - took
@@ -535,7 +539,7 @@ def track(layout: StopeLayout, params: TwoZoneParams, box: Box, *, exact: bool =
 
     ``split``: split the cells a sublevel's draw would stretch, where the next one may draw
     them (``_move``): the per-increment mass balance of the lower sublevels then holds to
-    0.5 % at the default resolution, at four to six times the points.
+    0.5 % at the default resolution, at about seven times the points (docs/stope.md).
     """
     pts = lattice(layout, box)
     cap = caps(layout, params) if cap is None else cap
