@@ -35,7 +35,7 @@ from sqlalchemy import create_engine, text
 def dem_figures(ds: xr.Dataset) -> tuple[np.ndarray, np.ndarray]:
     """Per sublevel: recovery of its own slice and dilution, from the grains (mass = area)."""
     area = np.pi * ds["diameter"].values ** 2 / 4
-    ore, by = ds["ore"].values.astype(bool), ds["sublevel"].values
+    ore, by = ds["ore"].values.astype(bool), ds["drawn_by"].values
     dz = ds["drawpoint_y"].values
     top = float(ds.attrs["top"]) + float(dz[0])
     y0 = ds["y0"].values

@@ -67,6 +67,26 @@ def kill_workers(pool: concurrent.futures.ProcessPoolExecutor) -> None:
             pass
 
 
+@contextlib.contextmanager
+def mapping_pool(workers: int, preload: tuple[str, ...] = ()) -> Iterator[Callable]:
+    """``Executor.map`` of a pool of ``workers`` (started now, so their imports overlap the
+    caller's work until its first ``map``), or builtin ``map`` when ``workers`` < 2. The
+    workers are killed when the block ends by an exception (Ctrl-C included), else shut down."""
+    if workers < 2:
+        yield map
+        return
+    pool = process_pool(workers, preload)
+    for _ in range(workers):  # start every worker now, not at the first map
+        pool.submit(os.getpid)
+    try:
+        yield pool.map
+    except BaseException:
+        kill_workers(pool)
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
 def asked_workers(env: str, what: str) -> int | None:
     """The worker count in environment variable ``env`` (None: unset); a one-line error
     naming the variable when it is not a whole number ≥ 1."""

@@ -250,17 +250,17 @@ def lammps_version() -> int:
         lmp.close()
 
 
-def _local(lmp, name: str) -> np.ndarray:
+def local_array(lmp, name: str) -> np.ndarray:
     """A copy of a per-atom array of this (serial) process."""
     n = lmp.extract_global("nlocal")
     return np.array(lmp.numpy.extract_atom(name)[:n])
 
 
-def _state(lmp) -> dict[str, np.ndarray]:
-    return {"id": _local(lmp, "id").astype(np.int64), "type": _local(lmp, "type"),
-            "x": _local(lmp, "x")[:, :2], "v": _local(lmp, "v")[:, :2],
-            "omega": _local(lmp, "omega")[:, 2], "radius": _local(lmp, "radius"),
-            "rmass": _local(lmp, "rmass")}
+def grain_state(lmp) -> dict[str, np.ndarray]:
+    return {"id": local_array(lmp, "id").astype(np.int64), "type": local_array(lmp, "type"),
+            "x": local_array(lmp, "x")[:, :2], "v": local_array(lmp, "v")[:, :2],
+            "omega": local_array(lmp, "omega")[:, 2], "radius": local_array(lmp, "radius"),
+            "rmass": local_array(lmp, "rmass")}
 
 
 def _kinetic_energy_per_grain(s: dict, mobile: np.ndarray) -> float:
@@ -272,7 +272,7 @@ def _kinetic_energy_per_grain(s: dict, mobile: np.ndarray) -> float:
     return float(np.sum(trans + rot) / m.size)
 
 
-def _init_box(lmp, xlo, xhi, ylo, yhi, material: Material, n_types: int = 3) -> None:
+def init_box(lmp, xlo, xhi, ylo, yhi, material: Material, n_types: int = 3) -> None:
     lmp.commands_list([
         "units lj", "dimension 2", "atom_style sphere", "atom_modify map array",
         "boundary f f p", "comm_modify vel yes",
@@ -285,7 +285,7 @@ def _init_box(lmp, xlo, xhi, ylo, yhi, material: Material, n_types: int = 3) -> 
     ])
 
 
-def _add_atoms(lmp, x: np.ndarray, y: np.ndarray, diameter: np.ndarray, types: np.ndarray, first_id: int) -> None:
+def add_atoms(lmp, x: np.ndarray, y: np.ndarray, diameter: np.ndarray, types: np.ndarray, first_id: int) -> None:
     """Create discs at (x, y) with the given diameters (mass D**2: areal density 4/pi) and types."""
     n = x.size
     ids = np.arange(first_id, first_id + n, dtype=np.int64)
@@ -338,7 +338,7 @@ def _left_normal(seg) -> tuple[float, float, float]:
     return -(y1 - y0) / length, (x1 - x0) / length, length
 
 
-def _inside_distance(x: np.ndarray, y: np.ndarray, segs) -> np.ndarray:
+def inside_distance(x: np.ndarray, y: np.ndarray, segs) -> np.ndarray:
     """Signed distance into the (convex) container: the smallest over the segments' lines."""
     d = np.full(x.shape, np.inf)
     for _, seg in segs:
@@ -347,7 +347,7 @@ def _inside_distance(x: np.ndarray, y: np.ndarray, segs) -> np.ndarray:
     return d
 
 
-def _wall_grain_line(seg, extend_start: float, extend_end: float):
+def wall_grain_line(seg, extend_start: float, extend_end: float):
     """Centres of touching unit discs whose surface is the segment's line (they lie outside
     it, on the right), spread evenly from ``extend_start`` before its start to
     ``extend_end`` past its end (spacing at most 1: no grain passes between them)."""
@@ -371,7 +371,7 @@ def _wall_grains(segs) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     xs, ys, gate = [], [], []
     names = [name for name, _ in segs]
     for name, seg in segs:
-        x, y = _wall_grain_line(seg, *ext[name])
+        x, y = wall_grain_line(seg, *ext[name])
         xs.append(x)
         ys.append(y)
         gate.append(np.full(x.size, name == "drawpoint"))
@@ -397,7 +397,7 @@ def _hex_fill(segs, y_top: float, material: Material, rng: np.random.Generator):
         xr = np.arange(x_lo + (0.5 * a if j % 2 else 0.0), x_hi, a)
         pts.append(np.column_stack([xr, np.full(xr.size, yr)]))
     p = np.concatenate(pts)
-    p = p[_inside_distance(p[:, 0], p[:, 1], segs) >= 0.5 * material.d_max + 0.05]
+    p = p[inside_distance(p[:, 0], p[:, 1], segs) >= 0.5 * material.d_max + 0.05]
     p = p + rng.uniform(-0.01, 0.01, p.shape)
     d = rng.uniform(material.d_min, material.d_max, len(p))
     return p[:, 0], p[:, 1], d
@@ -488,9 +488,9 @@ def packing_fraction(x, y, radius, segs, height: float, margin: float = 3.0) -> 
     (edge effects cancel on average); its area from a 0.25 d grid of points."""
     xs = [v for _, seg in segs for v in (seg[0], seg[2])]
     gx, gy = np.meshgrid(np.arange(min(xs), max(xs), 0.25) + 0.125, np.arange(0.0, height, 0.25) + 0.125)
-    inside = (_inside_distance(gx, gy, segs) >= margin) & (gy <= height - margin)
+    inside = (inside_distance(gx, gy, segs) >= margin) & (gy <= height - margin)
     area = inside.sum() * 0.0625
-    sel = (_inside_distance(x, y, segs) >= margin) & (y <= height - margin)
+    sel = (inside_distance(x, y, segs) >= margin) & (y <= height - margin)
     return float(np.sum(np.pi * radius[sel] ** 2) / area) if area > 0 else float("nan")
 
 
@@ -499,22 +499,22 @@ def packing_fraction(x, y, radius, segs, height: float, margin: float = 3.0) -> 
 # --------------------------------------------------------------------------------------
 
 
-def _run(lmp, steps: int, pre: bool) -> float:
+def run_steps(lmp, steps: int, pre: bool) -> float:
     t0 = time.perf_counter()
     lmp.command(f"run {int(steps)} pre {'yes' if pre else 'no'} post no")
     return time.perf_counter() - t0
 
 
-def _settle(lmp, mobile_type: int, ke_tol: float, check_steps: int, max_steps: int,
+def settle(lmp, mobile_type: int, ke_tol: float, check_steps: int, max_steps: int,
             phase: str, progress: Progress | None) -> tuple[float, int, bool]:
     """Run until the kinetic energy per mobile grain is below ke_tol, at most max_steps.
     Returns (seconds in LAMMPS, steps run, whether it settled)."""
     seconds, done, pre = 0.0, 0, True
     while done < max_steps:
-        seconds += _run(lmp, check_steps, pre)
+        seconds += run_steps(lmp, check_steps, pre)
         pre = False
         done += check_steps
-        st = _state(lmp)
+        st = grain_state(lmp)
         ke = _kinetic_energy_per_grain(st, st["type"] == mobile_type)
         if progress:
             progress(phase, done, max_steps)
@@ -545,12 +545,12 @@ def simulate_draw(s: DrawSettings, progress: Progress | None = None) -> DrawResu
     lmp = open_lammps()
     try:
         version = lmp.version()
-        _init_box(lmp, xlo, xhi, ylo, top_box, mat)
-        _add_atoms(lmp, gx, gy, gd, np.ones(n_fill, int), first_id=1)
+        init_box(lmp, xlo, xhi, ylo, top_box, mat)
+        add_atoms(lmp, gx, gy, gd, np.ones(n_fill, int), first_id=1)
         wall_grains = np.zeros((0, 3))
         if s.walls == "grains":
             wx, wy, wd, wgate = _wall_grains(segs_box)
-            _add_atoms(lmp, wx, wy, wd, np.where(wgate, 3, 2), first_id=n_fill + 1)
+            add_atoms(lmp, wx, wy, wd, np.where(wgate, 3, 2), first_id=n_fill + 1)
             wall_grains = np.column_stack([wx, wy, wd])
         lmp.commands_list([
             "group mobile type 1", "group frozen type 2 3", "group gate type 3",
@@ -566,16 +566,16 @@ def simulate_draw(s: DrawSettings, progress: Progress | None = None) -> DrawResu
         # 1. settle the poured lattice
         check = max(1, int(round(s.settle_check / dt)))
         max_settle = int(round(s.settle_max_time / dt))
-        t_settle, n_settle, ok1 = _settle(lmp, 1, s.settle_ke, check, max_settle, "settle", progress)
+        t_settle, n_settle, ok1 = settle(lmp, 1, s.settle_ke, check, max_settle, "settle", progress)
 
         # 2. level: delete the grains whose centres are above the fill height, settle again
         lmp.commands_list([f"region above block INF INF {s.fill_height!r} INF INF INF",
                            "group above region above", "group level intersect above mobile",
                            "delete_atoms group level compress no"])
-        t2, n2, ok2 = _settle(lmp, 1, s.settle_ke, check, max_settle, "level", progress)
+        t2, n2, ok2 = settle(lmp, 1, s.settle_ke, check, max_settle, "level", progress)
         t_settle, n_settle = t_settle + t2, n_settle + n2
 
-        st = _state(lmp)
+        st = grain_state(lmp)
         mob = st["type"] == 1
         order = np.argsort(st["id"][mob])
         ids = st["id"][mob][order]
@@ -602,12 +602,12 @@ def simulate_draw(s: DrawSettings, progress: Progress | None = None) -> DrawResu
         ov_draw = 0.0
         max_draw_steps = int(round(s.max_draw_time / dt))
         while n_draw < max_draw_steps:
-            t_draw += _run(lmp, chunk, pre)
+            t_draw += run_steps(lmp, chunk, pre)
             n_draw += chunk
             checks += 1
-            x = _local(lmp, "x")
-            idl = _local(lmp, "id").astype(np.int64)
-            typ = _local(lmp, "type")
+            x = local_array(lmp, "x")
+            idl = local_array(lmp, "id").astype(np.int64)
+            typ = local_array(lmp, "type")
             out = np.flatnonzero((typ == 1) & (x[:, 1] < -s.exit_depth))
             pre = False
             if out.size:
@@ -620,7 +620,7 @@ def simulate_draw(s: DrawSettings, progress: Progress | None = None) -> DrawResu
                 pre = True  # atoms changed: the next run must set up again
                 last_exit = n_draw
             if s.overlap_every and checks % s.overlap_every == 0:
-                st = _state(lmp)
+                st = grain_state(lmp)
                 ov_draw = max(ov_draw, max_overlap(st["x"][:, 0], st["x"][:, 1], st["radius"], st["type"] != 1,
                                                    open_segs if s.walls == "region" else None))
             if progress:
@@ -737,7 +737,7 @@ def heap_test(p: HeapSettings, progress: Progress | None = None) -> HeapResult:
     for name, seg in walls:
         # the silo's walls sit outside the silo; the floor's grains below y = 0
         ext = 0.0 if name in ("orifice", "heap floor") or name.startswith("silo floor") else 1.0
-        x, y = _wall_grain_line(seg, ext, ext)
+        x, y = wall_grain_line(seg, ext, ext)
         wx.append(x)
         wy.append(y)
         wgate.append(np.full(x.size, name == "orifice"))
@@ -747,9 +747,9 @@ def heap_test(p: HeapSettings, progress: Progress | None = None) -> HeapResult:
     lmp = open_lammps()
     try:
         version = lmp.version()
-        _init_box(lmp, -p.floor_half_width - 10, p.floor_half_width + 10, -40.0, top, mat)
-        _add_atoms(lmp, gx, gy, gd, np.ones(gx.size, int), 1)
-        _add_atoms(lmp, wx, wy, wd, np.where(wgate, 3, 2), gx.size + 1)
+        init_box(lmp, -p.floor_half_width - 10, p.floor_half_width + 10, -40.0, top, mat)
+        add_atoms(lmp, gx, gy, gd, np.ones(gx.size, int), 1)
+        add_atoms(lmp, wx, wy, wd, np.where(wgate, 3, 2), gx.size + 1)
         lmp.commands_list([
             "group mobile type 1", "group frozen type 2 3", "group gate type 3",
             "neigh_modify exclude group frozen frozen",
@@ -757,23 +757,23 @@ def heap_test(p: HeapSettings, progress: Progress | None = None) -> HeapResult:
             "fix frz frozen freeze", "fix e2d all enforce2d"])
         check = max(1, int(round(p.check / dt)))
         max_steps = int(round(p.max_time / dt))
-        _settle(lmp, 1, p.settle_ke, check, max_steps, "heap settle", progress)  # grains at rest in the silo
+        settle(lmp, 1, p.settle_ke, check, max_steps, "heap settle", progress)  # grains at rest in the silo
         lmp.command("delete_atoms group gate compress no")
         done, pre = 0, True
         lmp.command("region below block INF INF INF -2.0 INF INF")
         while done < max_steps:
-            _run(lmp, check, pre)
+            run_steps(lmp, check, pre)
             done += check
             lmp.commands_list(["group gone region below", "delete_atoms group gone compress no",
                                "group gone clear"])  # grains that fell off the floor
             pre = True
-            st = _state(lmp)
+            st = grain_state(lmp)
             mob = st["type"] == 1
             if progress:
                 progress("heap", done, max_steps)
             if done * dt > 5.0 and _kinetic_energy_per_grain(st, mob) < p.settle_ke:
                 break
-        st = _state(lmp)
+        st = grain_state(lmp)
     finally:
         lmp.close()
     mob = (st["type"] == 1) & (st["x"][:, 1] < h0 - 0.5) & (st["x"][:, 1] > -1.0)

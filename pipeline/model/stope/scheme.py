@@ -9,6 +9,7 @@ limit is then the one tracked in detail), tracks the layout and samples the band
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,15 +35,18 @@ class StopeResult:
     search: Search | None
 
 
-def compute(inputs: ForecastInputs, layout: StopeLayout, *, do_search: bool, samples: int, seed: int) -> StopeResult:
-    """The stope of ``inputs``' default fit on ``layout`` (see the module)."""
+def compute(inputs: ForecastInputs, layout: StopeLayout, *, do_search: bool, samples: int, seed: int,
+            mapper: Callable = map, workers: int = 1) -> StopeResult:
+    """The stope of ``inputs``' default fit on ``layout`` (see the module); ``mapper`` and
+    ``workers`` track the bands' samples (``bands.bands``)."""
     params = mine_params(inputs.params, inputs.length_unit, layout)
     found = search(layout, params, layout.search) if do_search and layout.search is not None else None
     tracked = (chosen_layout(layout, found) if found is not None else None) or layout
     run = run_layout(tracked, params)
     b = None
     if samples > 0 and inputs.log_cov is not None and np.isfinite(inputs.log_cov).all():
-        b = bands(tracked, inputs.params, inputs.length_unit, inputs.log_cov, run, samples=samples, seed=seed)
+        b = bands(tracked, inputs.params, inputs.length_unit, inputs.log_cov, run, samples=samples, seed=seed,
+                  mapper=mapper, workers=workers)
     return StopeResult(layout, tracked, run, b, found)
 
 

@@ -52,6 +52,7 @@ REFINE, REFINE_RADIUS = 4, 3  # cells within 3 cells of a drawpoint are split 4 
 RESOLVED_CELLS = 0  # judge the mass balance on increments that draw at least this many cells' area (0: all)
 SPLIT_EDGE, SPLIT_MAX = 1.0, 8  # an untouched cell a draw would stretch beyond 1 h a side is split first (<= 8 a side)
 REACH_MARGIN = 0.3  # ... if it lands where ln Q0 of the next sublevel is below its cap's + this
+MAX_INCREMENTS = 20_000  # a sublevel's increments up to its cap, at most (the 4-sublevel example: 100-700)
 _SPECK = np.array([[0.0, 1e12], [1.0, 1e12], [0.0, 1e12 + 1.0]])  # a polygon far above: IEZ areas only
 
 
@@ -473,6 +474,8 @@ def draw_sublevel(pts: Points, layout: StopeLayout, params: TwoZoneParams, k: in
     a, b = _spread_of(g, pts.e[:, idx], pts.h)
     mass, ore, jac = pts.mass[idx], pts.ore[idx], pts.jacobian[idx]
     n = max(2, math.ceil(cap / dq - 1e-9))
+    if n > MAX_INCREMENTS:  # a law whose cap lies far beyond its slice's draw (a wild sample): coarser steps
+        n, dq = MAX_INCREMENTS, cap / MAX_INCREMENTS
     q = np.minimum(dq * np.arange(1, n + 1), cap)
     lv = np.log(q)
     finite = np.isfinite(g.log_q0)
