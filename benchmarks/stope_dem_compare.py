@@ -1,23 +1,27 @@
-"""``drawlab stope`` against a granular-physics (DEM) multi-sublevel draw: per-sublevel R and D.
+"""``drawlab stope`` against the DEM twin's multi-sublevel draws: per-sublevel R and D.
 
-Open item of issue 27 (docs/stope.md, *Against physics*): the DEM twin (branch ``dem``)
-draws isolated tests only; a multi-sublevel run needs a stepped floor with one drawpoint
-per sublevel, opened one after another. Once such a run exists, this script compares:
+Inputs (docs/stope.md, *Against physics*):
 
-1. the DEM result, a netCDF with, per grain, ``x0``, ``y0`` (starting position, grain
-   diameters d), ``diameter``, ``ore`` (1/0) and ``sublevel`` (the sublevel that drew it,
-   1 = highest; -1 never), and per sublevel ``drawpoint_x``, ``drawpoint_y``; global
-   attributes ``dip_deg``, ``ore_width`` (horizontal, d), ``top`` (the ore's top above
-   sublevel 1, d), ``interval`` (d), ``offset`` (the drifts' distance from the footwall, d),
-   ``cutoff`` and ``d_m`` (the grain diameter in m of the lab model it stands for);
-2. a drawlab database holding the scheme fitted to the *isolated* DEM tests of the same
-   material (``drawlab simulate --engine dem ...``, then ``drawlab run``).
+1. one or more results of ``benchmarks/stope_dem_run.py`` (the same geometry, different
+   seeds): per grain ``x0``, ``y0`` (start, in grain diameters d), ``diameter``, ``ore``,
+   ``drawn_by`` (the sublevel that drew it, 0 the openings' development, -1 never),
+   ``exit_rank``; per sublevel ``drawpoint_x``, ``drawpoint_y``; attributes ``dip_deg``,
+   ``ore_width``, ``top``, ``interval``, ``offset``, ``cutoff``, ``step_grains``, ``d_m``;
+2. a drawlab database in which the *isolated* DEM tests of the same grains were ingested
+   and fitted (``drawlab simulate --engine dem ...``, then ``drawlab run``).
 
 It writes the layout file of the DEM geometry (lengths in m of the lab model, scale 1),
-runs ``drawlab stope`` (no samples), and prints, per sublevel, recovery (of its slice) and
-dilution from the DEM (grain area as mass) and from drawlab, and their differences.
+runs ``drawlab stope --samples 0`` and prints, per sublevel, recovery of its own slice and
+dilution (grain area as mass) of each DEM run, their mean, drawlab's, and the differences.
+The DEM draws whole steps of ``step_grains`` grains (a loader's buckets) and stops after the
+first whose waste share reaches the cut-off; drawlab stops where its waste share crosses
+the cut-off between increments. So the DEM's figures are given both as drawn and at the
+crossing (linear between the steps' midpoints, as drawlab finds its stop); the differences
+are taken at the crossing. The openings' development (ore removed to cut each opening,
+about 5 % of a slice) is counted in the slice's ore, not drawn, as drawlab has no drift.
 
-    python benchmarks/stope_dem_compare.py RESULT.nc --db lab.db --scheme D55-W40 [--out DIR]
+    python benchmarks/stope_dem_compare.py RUN.nc [RUN2.nc ...] --db lab.db --scheme D55-W24.56
+        [--out DIR] [--plot FIGURE.png]
 """
 
 from __future__ import annotations
@@ -32,21 +36,47 @@ import xarray as xr
 from sqlalchemy import create_engine, text
 
 
-def dem_figures(ds: xr.Dataset) -> tuple[np.ndarray, np.ndarray]:
-    """Per sublevel: recovery of its own slice and dilution, from the grains (mass = area)."""
+def crossing(waste: np.ndarray, cutoff: float, step: int) -> float:
+    """Grains drawn where the steps' waste share first reaches ``cutoff``, linear between midpoints."""
+    w = waste[np.isfinite(waste)]
+    hit = np.flatnonzero(w >= cutoff)
+    if hit.size == 0:
+        return float(w.size * step)
+    i = int(hit[0])
+    if i == 0:
+        return 0.5 * step
+    return (i - 0.5 + (cutoff - w[i - 1]) / (w[i] - w[i - 1])) * step
+
+
+def dem_figures(ds: xr.Dataset) -> dict[str, np.ndarray]:
+    """Per sublevel: recovery of its own slice and dilution, as drawn and at the crossing (mass = area)."""
     area = np.pi * ds["diameter"].values ** 2 / 4
-    ore, by = ds["ore"].values.astype(bool), ds["drawn_by"].values
+    ore, by, rank = ds["ore"].values.astype(bool), ds["drawn_by"].values, ds["exit_rank"].values
     dz = ds["drawpoint_y"].values
-    top = float(ds.attrs["top"]) + float(dz[0])
     y0 = ds["y0"].values
-    rec, dil = [], []
+    step = int(ds.attrs["step_grains"])
+    out = {k: [] for k in ("R", "D", "R_x", "D_x", "development")}
     for k in range(dz.size):
-        hi = top if k == 0 else dz[k - 1]
-        slice_ore = area[ore & (y0 >= dz[k]) & (y0 < hi)].sum()
-        took = by == k + 1
-        rec.append(area[took & ore].sum() / slice_ore)
-        dil.append(area[took & ~ore].sum() / area[took].sum())
-    return np.array(rec), np.array(dil)
+        hi = float(ds.attrs["top"]) + float(dz[0]) if k == 0 else dz[k - 1]
+        in_slice = ore & (y0 >= dz[k]) & (y0 < hi)
+        slice_ore = area[in_slice].sum()
+        took = np.flatnonzero(by == k + 1)
+        took = took[np.argsort(rank[took])]
+        out["R"].append(area[took][ore[took]].sum() / slice_ore)
+        out["D"].append(area[took][~ore[took]].sum() / area[took].sum())
+        n = crossing(ds["step_waste"].values[k], float(ds.attrs["cutoff"]), step)
+        whole, part = int(n), n - int(n)
+        a_ore = np.cumsum(np.where(ore[took], area[took], 0.0))
+        a_all = np.cumsum(area[took])
+
+        def at(c):
+            lo = c[whole - 1] if whole >= 1 else 0.0
+            return lo + part * (c[min(whole, c.size - 1)] - lo)
+
+        out["R_x"].append(at(a_ore) / slice_ore)
+        out["D_x"].append(1.0 - at(a_ore) / at(a_all))
+        out["development"].append(area[in_slice & (by == 0)].sum() / slice_ore)
+    return {k: np.array(v) for k, v in out.items()}
 
 
 def layout_text(ds: xr.Dataset) -> str:
@@ -57,32 +87,97 @@ def layout_text(ds: xr.Dataset) -> str:
             f'offset = {float(a["offset"]) * m!r}\ncutoff = {float(a["cutoff"])!r}\n')
 
 
+def drawlab_stope(ds: xr.Dataset, db: str, scheme: str, out: Path) -> tuple[np.ndarray, np.ndarray, str]:
+    """drawlab's per-sublevel recovery and dilution on the DEM's layout, and what it printed."""
+    out.mkdir(parents=True, exist_ok=True)
+    layout = out / "dem.toml"
+    layout.write_text(layout_text(ds))
+    drawlab = Path(sys.executable).parent / "drawlab"
+    done = subprocess.run([str(drawlab), "stope", "--scheme", scheme, "--layout", str(layout), "--db", db,
+                           "--out", str(out), "--samples", "0"], capture_output=True, text=True)
+    if done.returncode not in (0, 1):
+        raise SystemExit(done.stdout + done.stderr)
+    url = db if "://" in db else f"sqlite:///{db}"
+    with create_engine(url).connect() as c:
+        rows = c.execute(text("SELECT sublevel, recovery, dilution FROM stope_level WHERE scheme = :s AND "
+                              "layout = 'dem' ORDER BY sublevel"), {"s": scheme}).all()
+    return np.array([r[1] for r in rows]), np.array([r[2] for r in rows]), done.stdout + done.stderr
+
+
+def plot(path: Path, runs: list[dict], ours: tuple[np.ndarray, np.ndarray], first: xr.Dataset) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(12.5, 4.2), gridspec_kw={"width_ratios": [1.25, 1, 1]})
+    ax = axes[0]
+    by, ore = first["drawn_by"].values, first["ore"].values.astype(bool)
+    colours = {-1: "#d9d9d9", 0: "black", 1: "#d62728", 2: "#1f77b4", 3: "#2ca02c", 4: "#9467bd"}
+    c = [colours.get(int(v), "#8c564b") for v in by]
+    x, y = first["x0"].values, first["y0"].values
+    ax.scatter(x[~ore], y[~ore], s=3, c=[c[i] for i in np.flatnonzero(~ore)], marker="o", lw=0)
+    ax.scatter(x[ore], y[ore], s=5, c=[c[i] for i in np.flatnonzero(ore)], marker="s", lw=0)
+    ax.plot(first["drawpoint_x"].values, first["drawpoint_y"].values, "k^", ms=6)
+    a, cot = first.attrs, 1.0 / np.tan(np.radians(float(first.attrs["dip_deg"])))
+    yy = np.array([float(y.min()), float(a["top"])])
+    for shift in (0.0, -float(a["ore_width"])):  # the footwall (a wall) and the hanging wall (a line in the waste)
+        ax.plot(float(a["offset"]) + shift + yy * cot, yy, color="black", lw=0.9, ls="-" if shift == 0 else "--")
+    ax.set_aspect("equal")
+    ax.set_title("DEM run 1: where each sublevel's grains started\n(squares ore, dots waste; grey not drawn, "
+                 "black development)", fontsize=8.5)
+    ax.set_xlabel("x [grain diameters]")
+    ax.set_ylabel("height above sublevel 1 [grain diameters]")
+    k = np.arange(1, len(ours[0]) + 1)
+    for ax, key, mine, name in ((axes[1], "R", ours[0], "recovery of the sublevel's slice"),
+                                (axes[2], "D", ours[1], "dilution")):
+        for j, r in enumerate(runs):
+            ax.plot(k + 0.06, r[key], "o", mfc="none", color="0.5", ms=5, label="DEM, as drawn" if j == 0 else None)
+            ax.plot(k - 0.06, r[key + "_x"], "s", color="0.25", ms=4, label="DEM, at the crossing" if j == 0 else None)
+        ax.plot(k, mine, "-D", color="#d62728", label="drawlab stope (fit of the isolated DEM tests)")
+        ax.set_xticks(k)
+        ax.set_xlabel("sublevel")
+        ax.set_title(name, fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[1].legend(fontsize=7.5, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("result", type=Path)
+    ap.add_argument("results", type=Path, nargs="+")
     ap.add_argument("--db", required=True)
     ap.add_argument("--scheme", required=True)
     ap.add_argument("--out", type=Path, default=Path("out/stope_dem"))
+    ap.add_argument("--plot", type=Path)
     args = ap.parse_args()
-    with xr.open_dataset(args.result) as ds:
-        ds = ds.load()
-    args.out.mkdir(parents=True, exist_ok=True)
-    layout = args.out / "dem.toml"
-    layout.write_text(layout_text(ds))
-    drawlab = Path(sys.executable).parent / "drawlab"
-    done = subprocess.run([str(drawlab), "stope", "--scheme", args.scheme, "--layout", str(layout), "--db", args.db,
-                           "--out", str(args.out), "--samples", "0"], capture_output=True, text=True)
-    print(done.stdout, done.stderr, sep="")
-    if done.returncode:
-        return done.returncode
-    url = args.db if "://" in args.db else f"sqlite:///{args.db}"
-    with create_engine(url).connect() as c:
-        rows = c.execute(text("SELECT sublevel, recovery, dilution FROM stope_level WHERE scheme = :s AND "
-                              "layout = 'dem' ORDER BY sublevel"), {"s": args.scheme}).all()
-    r_dem, d_dem = dem_figures(ds)
-    print("sublevel  R_dem  R_drawlab   dR    D_dem  D_drawlab   dD")
-    for (k, r, d), rd, dd in zip(rows, r_dem, d_dem):
-        print(f"{k:8d}  {rd:5.3f}  {r:9.3f}  {r - rd:+.3f}  {dd:5.3f}  {d:9.3f}  {d - dd:+.3f}")
+    sets = []
+    for p in args.results:
+        with xr.open_dataset(p) as ds:
+            sets.append(ds.load())
+    r_ours, d_ours, said = drawlab_stope(sets[0], args.db, args.scheme, args.out)
+    print(said, end="")
+    runs = [dem_figures(ds) for ds in sets]
+    stack = {k: np.array([r[k] for r in runs]) for k in runs[0]}
+    print(f"\n{len(runs)} DEM runs (seeds {', '.join(str(ds.attrs['seed']) for ds in sets)}); "
+          f"steps of {sets[0].attrs['step_grains']} grains; mean (sd) over the runs")
+    print("sublevel  R_dem drawn   R_dem cross   R_drawlab  dR      D_dem drawn   D_dem cross   D_drawlab  dD"
+          "      development")
+    for k in range(r_ours.size):
+        def ms(key):
+            v = stack[key][:, k]
+            return f"{v.mean():.3f} ({v.std(ddof=1) if v.size > 1 else 0:.3f})"
+        dr = r_ours[k] - stack["R_x"][:, k].mean()
+        dd = d_ours[k] - stack["D_x"][:, k].mean()
+        print(f"{k + 1:8d}  {ms('R')}  {ms('R_x')}  {r_ours[k]:9.3f}  {dr:+.3f}  {ms('D')}  {ms('D_x')}  "
+              f"{d_ours[k]:9.3f}  {dd:+.3f}  {stack['development'][:, k].mean():.3f}")
+    cum_dem = stack["R_x"].mean(axis=0)
+    print(f"largest |dR| {np.max(np.abs(r_ours - cum_dem)):.3f}, largest |dD| "
+          f"{np.max(np.abs(d_ours - stack['D_x'].mean(axis=0))):.3f} (at the crossing)")
+    if args.plot:
+        plot(args.plot, runs, (r_ours, d_ours), sets[0])
+        print(f"wrote {args.plot}")
     return 0
 
 

@@ -23,7 +23,7 @@ import numpy as np
 from pipeline.core.workerpool import mapping_pool
 from pipeline.model.forecast.curve import forecast
 from pipeline.model.forecast.defaults import default_geometry
-from pipeline.model.stope.bands import bands
+from pipeline.model.stope.scheme import run_with_bands
 from pipeline.model.stope.layout import parse_layout
 from pipeline.model.stope.search import search
 from pipeline.model.stope.track import mine_params, run_layout
@@ -83,9 +83,8 @@ def bench_stope(quick: bool) -> list[dict]:
 
     def four_with_bands():  # as drawlab stope: the pool starts first, its start-up in the time
         with mapping_pool(workers, ("pipeline.model.stope.bands",)) as mapper:
-            run = run_layout(lay, p)
-            return run, bands(lay, PAPER_55_40, "dm", cov, run, samples=samples, seed=0, mapper=mapper,
-                              workers=workers)
+            return run_with_bands(lay, p, PAPER_55_40, "dm", cov, samples=samples, seed=0, mapper=mapper,
+                                  workers=workers)
 
     (run, b), s_bands, c_bands, m_bands = _timed(four_with_bands, 1 if quick else 3)
     grid = replace(lay.search, cutoff=lay.search.cutoff[:1]) if quick else lay.search

@@ -37,13 +37,13 @@ from pipeline.store.stope import (
 )
 
 ORE, WASTE = "#c8a03c", "#8c8c8c"
-WORKERS_ENV = "DRAWLAB_STOPE_WORKERS"  # 1: the bands' samples in this process; N >= 2: a pool of N
+WORKERS_ENV = "DRAWLAB_STOPE_WORKERS"  # 1: the bands' samples in this process; N >= 2: it and N - 1 workers
 MIN_POOL_SAMPLES = 50  # fewer samples do not pay a pool's start-up (~1 s of imports, overlapped)
 
 
 def sample_workers(samples: int) -> int:
-    """Processes for the bands' samples: ``DRAWLAB_STOPE_WORKERS`` if set, else the idle cores
-    from ``MIN_POOL_SAMPLES`` samples on (1: this process)."""
+    """Processes for the bands' samples, this one included: ``DRAWLAB_STOPE_WORKERS`` if set,
+    else the idle cores from ``MIN_POOL_SAMPLES`` samples on (1: this process alone)."""
     asked = asked_workers(WORKERS_ENV, "track the stope's samples")
     if asked is not None:
         return asked if may_start_processes() else 1

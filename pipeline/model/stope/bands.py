@@ -17,7 +17,7 @@ Units: recoveries and dilutions are fractions.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,8 +46,9 @@ def figures_of(run: StopeRun) -> dict[str, np.ndarray]:
     return {name: np.asarray(getattr(run, name)(), float) for name in FIGURES}
 
 
-def sample_box(run: StopeRun, layout: StopeLayout, resolution: int) -> Box:
-    b = run.box.grow(SAMPLE_MARGIN)
+def sample_box(box: Box, layout: StopeLayout, resolution: int) -> Box:
+    """The samples' lattice: the fitted run's ``box`` widened by SAMPLE_MARGIN, ``resolution`` cells across."""
+    b = box.grow(SAMPLE_MARGIN)
     return Box(b.x_lo, b.x_hi, b.z_lo, b.z_hi, cell_size(layout, resolution))
 
 
@@ -60,18 +61,61 @@ def track_samples(layout: StopeLayout, samples: list, fit_unit: str, box: Box) -
     return out
 
 
-def bands(layout: StopeLayout, params_fit, fit_unit: str, log_cov: np.ndarray, fitted: StopeRun, *, samples: int,
-          seed: int, resolution: int = SAMPLE_RESOLUTION, mapper: Callable = map, workers: int = 1) -> Bands:
-    """Percentiles of the per-sublevel figures over ``samples`` parameter sets (see the module);
-    ``mapper`` tracks ``workers`` x CHUNKS_PER_WORKER chunks of them."""
-    box = sample_box(fitted, layout, resolution)
-    drawn = list(sample_params(params_fit, log_cov, samples, seed))
-    chunks = [c for c in np.array_split(np.arange(len(drawn)), max(1, workers) * CHUNKS_PER_WORKER) if c.size]
+@dataclass
+class PendingBands:
+    """Samples handed to a mapper (``start_bands``), on the lattice planned for the fitted run."""
+
+    layout: StopeLayout
+    drawn: list
+    fit_unit: str
+    planned: Box  # the fitted run's box they were started for
+    resolution: int
+    tracked: Iterable  # the mapper's results, chunk by chunk
+
+
+def _chunks(drawn: list, workers: int) -> list[list]:
+    parts = np.array_split(np.arange(len(drawn)), max(1, workers) * CHUNKS_PER_WORKER)
+    return [[drawn[i] for i in c] for c in parts if c.size]
+
+
+def _map_samples(mapper: Callable, layout: StopeLayout, drawn: list, fit_unit: str, box: Box, workers: int):
+    chunks = _chunks(drawn, workers)
     n = len(chunks)
-    tracked = mapper(track_samples, [layout] * n, [[drawn[i] for i in c] for c in chunks], [fit_unit] * n, [box] * n)
-    coarse = figures_of(track(layout, fitted.params, box))  # while the mapper's workers track the samples
+    return mapper(track_samples, [layout] * n, chunks, [fit_unit] * n, [box] * n)
+
+
+def start_bands(layout: StopeLayout, params_fit, fit_unit: str, log_cov: np.ndarray, planned: Box, *, samples: int,
+                seed: int, resolution: int = SAMPLE_RESOLUTION, mapper: Callable = map,
+                workers: int = 1) -> PendingBands:
+    """Draw the samples and hand them to ``mapper`` (``workers`` x CHUNKS_PER_WORKER chunks) on the
+    lattice of the fitted run's ``planned`` box, before that run: a pool's workers track them meanwhile."""
+    drawn = list(sample_params(params_fit, log_cov, samples, seed))
+    box = sample_box(planned, layout, resolution)
+    return PendingBands(layout, drawn, fit_unit, planned, resolution,
+                        _map_samples(mapper, layout, drawn, fit_unit, box, workers))
+
+
+def finish_bands(pending: PendingBands, fitted: StopeRun) -> Bands:
+    """The bands once the fitted run is done: each sample less the coarse lattice's bias at the estimates.
+
+    If the fitted run had to grow its lattice beyond the planned box, the samples are tracked
+    again (here) on the lattice of the box it used, so the bands never depend on the mapper."""
+    layout = pending.layout
+    box = sample_box(fitted.box, layout, pending.resolution)
+    tracked = pending.tracked
+    if fitted.box != pending.planned:
+        tracked = _map_samples(map, layout, pending.drawn, pending.fit_unit, box, 1)
+    coarse = figures_of(track(layout, fitted.params, box))
     shift = {k: figures_of(fitted)[k] - coarse[k] for k in FIGURES}
     results = [r for chunk in tracked for r in chunk]
     rows = {k: np.array([fig[k] + shift[k] for fig, _ in results]) for k in FIGURES}
     values = {k: np.percentile(v, PERCENTILES, axis=0) for k, v in rows.items()}
-    return Bands(values, samples, sum(edge for _, edge in results))
+    return Bands(values, len(pending.drawn), sum(edge for _, edge in results))
+
+
+def bands(layout: StopeLayout, params_fit, fit_unit: str, log_cov: np.ndarray, fitted: StopeRun, *, samples: int,
+          seed: int, resolution: int = SAMPLE_RESOLUTION, mapper: Callable = map, workers: int = 1) -> Bands:
+    """Percentiles of the per-sublevel figures over ``samples`` parameter sets (see the module),
+    after the fitted run (``start_bands`` and ``finish_bands`` overlap the two)."""
+    return finish_bands(start_bands(layout, params_fit, fit_unit, log_cov, fitted.box, samples=samples, seed=seed,
+                                    resolution=resolution, mapper=mapper, workers=workers), fitted)

@@ -582,6 +582,14 @@ def drawn_box(run_fates: np.ndarray, pts_x0: np.ndarray, pts_z0: np.ndarray, lay
                     max(float(z.max()) + margin, layout.top), h)
 
 
+def planned_box(layout: StopeLayout, params: TwoZoneParams, resolution: int | None = None) -> Box:
+    """The lattice ``run_layout`` starts from: a coarse pre-pass's drawn region with a margin."""
+    h = cell_size(layout, resolution)
+    coarse = cell_size(layout, max(4, (resolution or layout.resolution) // PREPASS_COARSEN))
+    pre = track(layout, params, cap_box(layout, params, coarse), details=True)
+    return drawn_box(pre.fates, pre.points.x0, pre.points.z0, layout, h, MARGIN_CELLS * coarse)
+
+
 def run_layout(layout: StopeLayout, params: TwoZoneParams, *, resolution: int | None = None, exact: bool = True,
                details: bool = True, box: Box | None = None, split: bool = True) -> StopeRun:
     """Track ``layout``: a coarse pre-pass finds the region drawn, the run covers it with a margin.
@@ -589,12 +597,7 @@ def run_layout(layout: StopeLayout, params: TwoZoneParams, *, resolution: int | 
     If the run still draws from its lattice's edge, the lattice grows (at most three times)
     and ``edge_drawn`` says what was drawn from the edge of the last one.
     """
-    h = cell_size(layout, resolution)
-    if box is None:
-        coarse = cell_size(layout, max(4, (resolution or layout.resolution) // PREPASS_COARSEN))
-        pre_box = cap_box(layout, params, coarse)
-        pre = track(layout, params, pre_box, details=True)
-        box = drawn_box(pre.fates, pre.points.x0, pre.points.z0, layout, h, MARGIN_CELLS * coarse)
+    box = planned_box(layout, params, resolution) if box is None else box
     for _ in range(4):
         run = track(layout, params, box, exact=exact, details=True, split=split)
         if run.edge_drawn <= 1e-9 * max(run.ore_in_place, 1e-300):
