@@ -20,15 +20,13 @@ from dataclasses import replace
 
 import numpy as np
 
-from pipeline.core.workerpool import mapping_pool
 from pipeline.model.forecast.curve import forecast
 from pipeline.model.forecast.defaults import default_geometry
-from pipeline.model.stope.scheme import run_with_bands
+from pipeline.model.stope.bands import bands
 from pipeline.model.stope.layout import parse_layout
 from pipeline.model.stope.search import search
 from pipeline.model.stope.track import mine_params, run_layout
 from pipeline.model.theory import TwoZoneParams
-from pipeline.publish.stope import sample_workers
 
 PAPER_55_40 = TwoZoneParams(alpha=1.427, beta=0.663, alpha1=0.420, beta1=1.027, f=3.40, z_l=2.5, dip_deg=55.0)
 LOG_SE = np.array([0.009 / 1.434, 0.004 / 0.663, 0.150 / 0.548, 0.172 / 0.866, 0.053 / 3.432])
@@ -79,12 +77,9 @@ def bench_stope(quick: bool) -> list[dict]:
     samples = 50 if quick else 200
     target_bands = TARGET_BANDS_S * samples / 200
 
-    workers = sample_workers(samples)
-
-    def four_with_bands():  # as drawlab stope: the pool starts first, its start-up in the time
-        with mapping_pool(workers, ("pipeline.model.stope.bands",)) as mapper:
-            return run_with_bands(lay, p, PAPER_55_40, "dm", cov, samples=samples, seed=0, mapper=mapper,
-                                  workers=workers)
+    def four_with_bands():
+        run = run_layout(lay, p)
+        return run, bands(lay, PAPER_55_40, "dm", cov, run, samples=samples, seed=0)
 
     (run, b), s_bands, c_bands, m_bands = _timed(four_with_bands, 1 if quick else 3)
     grid = replace(lay.search, cutoff=lay.search.cutoff[:1]) if quick else lay.search
@@ -99,7 +94,7 @@ def bench_stope(quick: bool) -> list[dict]:
     conv = float(np.max(np.abs(fine.recovery_cum() - run.recovery_cum())))
     common = dict(case="stope", load_average=load, n_points=int(run.points.size))
     return [
-        dict(common, method=f"4 sublevels x {samples} samples", samples=samples, sublevels=4, workers=workers, seconds=s_bands,
+        dict(common, method=f"4 sublevels x {samples} samples", samples=samples, sublevels=4, seconds=s_bands,
              cpu_seconds=c_bands, seconds_max=m_bands, target=f"< {target_bands:g} s",
              target_met=bool(s_bands < target_bands), max_rel_error=None, reference=None),
         dict(common, method=f"search of {len(found.candidates)} layouts", samples=0, layouts=len(found.candidates),

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
-import functools
 import os
 from collections.abc import Callable, Iterator
 
@@ -66,47 +65,6 @@ def kill_workers(pool: concurrent.futures.ProcessPoolExecutor) -> None:
             process.join(5.0)
         except (OSError, ValueError, AssertionError):
             pass
-
-
-@contextlib.contextmanager
-def mapping_pool(processes: int, preload: tuple[str, ...] = ()) -> Iterator[Callable]:
-    """A ``map`` (``Executor.map``'s signature, results in order) shared by this process and a
-    pool of ``processes`` - 1 workers, started now so that their imports overlap the caller's
-    work until its first ``map`` (one importer beside the caller on two cores: no contention);
-    builtin ``map`` when ``processes`` < 2. The workers are killed when the block ends by an
-    exception (Ctrl-C included), else shut down."""
-    if processes < 2:
-        yield map
-        return
-    pool = process_pool(processes - 1, preload)
-    for _ in range(processes - 1):  # start every worker now, not at the first map
-        pool.submit(os.getpid)
-    try:
-        yield functools.partial(shared_map, pool)
-    except BaseException:
-        kill_workers(pool)
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True)
-
-
-def shared_map(pool: concurrent.futures.Executor, fn: Callable, *columns) -> Iterator:
-    """``fn`` over the rows of ``columns``, results in order. Every row goes to the pool now; when
-    the results are read, this process runs, from the back, each row the pool has not begun
-    (cancelled there), then waits for the pool's."""
-    jobs = list(zip(*columns))
-    futures = [pool.submit(fn, *args) for args in jobs]
-
-    def results() -> Iterator:
-        here = {}
-        for i in range(len(jobs) - 1, -1, -1):
-            if not futures[i].cancel():  # begun, or queued to a worker: the pool's
-                break
-            here[i] = fn(*jobs[i])
-        for i, f in enumerate(futures):
-            yield here.pop(i) if i in here else f.result()
-
-    return results()
 
 
 def asked_workers(env: str, what: str) -> int | None:

@@ -10,7 +10,6 @@ the best within the dilution limit. The maths is in ``pipeline.model.stope``.
 from __future__ import annotations
 
 import math
-import os
 import sys
 from pathlib import Path
 
@@ -20,7 +19,6 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from pipeline.core.errors import UserError
-from pipeline.core.workerpool import asked_workers, idle_cores, mapping_pool, may_start_processes
 from pipeline.model.stope.layout import LayoutError, StopeLayout, load_layout
 from pipeline.model.stope.scheme import StopeResult, compute, status_of
 from pipeline.model.stope.search import Search, describe
@@ -37,19 +35,6 @@ from pipeline.store.stope import (
 )
 
 ORE, WASTE = "#c8a03c", "#8c8c8c"
-WORKERS_ENV = "DRAWLAB_STOPE_WORKERS"  # 1: the bands' samples in this process; N >= 2: it and N - 1 workers
-MIN_POOL_SAMPLES = 50  # fewer samples do not pay a pool's start-up (~1 s of imports, overlapped)
-
-
-def sample_workers(samples: int) -> int:
-    """Processes for the bands' samples, this one included: ``DRAWLAB_STOPE_WORKERS`` if set,
-    else the idle cores from ``MIN_POOL_SAMPLES`` samples on (1: this process alone)."""
-    asked = asked_workers(WORKERS_ENV, "track the stope's samples")
-    if asked is not None:
-        return asked if may_start_processes() else 1
-    if samples < MIN_POOL_SAMPLES or not may_start_processes():
-        return 1
-    return max(1, min(os.cpu_count() or 1, idle_cores()))
 
 
 def load_layout_option(path: Path) -> StopeLayout:
@@ -157,10 +142,7 @@ def stope_command(scheme: str, layout: Path, db: str | None, out: Path, *, do_se
         dbmod.upgrade_to_head(engine)
         with Session(engine) as session:
             inputs = read_stope_inputs(session, label)
-            workers = sample_workers(samples)
-            with mapping_pool(workers, ("pipeline.model.stope.bands",)) as mapper:
-                res = compute(inputs, lay, do_search=do_search, samples=samples, seed=seed, mapper=mapper,
-                              workers=workers)
+            res = compute(inputs, lay, do_search=do_search, samples=samples, seed=seed)
             figures = [np.asarray(f(), float) for f in (res.run.recovery_cum, res.run.dilution_cum)]
             if not all(np.isfinite(f).all() for f in figures):
                 print(f"error: {label} on layout {lay.name}: the model gave no finite recovery or dilution; "

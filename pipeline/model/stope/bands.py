@@ -8,26 +8,28 @@ over the fitted run's region widened by ``SAMPLE_MARGIN``; the coarse lattice's 
 measured once at the fitted parameters, is taken off every sample (the fine run minus the
 coarse run at the estimates), so the bands sit on the fine run's discretisation.
 
-The samples are independent: ``mapper`` (``Executor.map``'s signature; builtin ``map`` by
-default) may track them elsewhere, in chunks. They are drawn here first, so the bands are
-the same whichever mapper tracks them.
+A sample tracks only the cells it may draw: those within REACH_CELLS cells of the cells the
+coarse run at the estimates drew (``reach``). Each cell's fate depends on its own start
+alone, so leaving the others out changes nothing as long as none of them would be drawn; a
+sample that draws from the outer ring of the kept cells is tracked again on the whole
+lattice. For the 4-sublevel example a quarter of the cells are kept (2,968 of 12,402; no
+sample of 200 reached the ring), and the samples cost half as much, with the same bands.
 
 Units: recoveries and dilutions are fractions.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
 
 from pipeline.model.forecast.curve import sample_params
 from pipeline.model.stope.layout import StopeLayout
-from pipeline.model.stope.track import Box, StopeRun, cell_size, mine_params, track
+from pipeline.model.stope.track import Box, StopeRun, cell_size, lattice, mine_params, track
 
 SAMPLE_RESOLUTION = 16
-CHUNKS_PER_WORKER = 4  # a mapper's share in chunks: few pickles, the cores kept busy to the end
+REACH_CELLS, RING_CELLS = 4.0, 1.5  # a sample tracks the cells within 4 cells of those drawn at the estimates
 SAMPLE_MARGIN = 0.15  # the sampled lattices reach this share of the fitted run's box further out
 FIGURES = ("recovery", "dilution", "recovery_cum", "dilution_cum")
 PERCENTILES = (5.0, 50.0, 95.0)
@@ -52,70 +54,48 @@ def sample_box(box: Box, layout: StopeLayout, resolution: int) -> Box:
     return Box(b.x_lo, b.x_hi, b.z_lo, b.z_hi, cell_size(layout, resolution))
 
 
-def track_samples(layout: StopeLayout, samples: list, fit_unit: str, box: Box) -> list[tuple[dict, bool]]:
-    """Each sample's figures on the lattice ``box`` and whether it drew from the lattice's edge."""
+def reach(layout: StopeLayout, box: Box, fates: np.ndarray,
+          margin_cells: float = REACH_CELLS) -> tuple[np.ndarray, np.ndarray]:
+    """The cells of the lattice ``box`` a sample may draw (``keep``: within ``margin_cells`` cells,
+    by start position, of a cell the run at the estimates drew: its ``fates``) and the outer
+    ring of them (``ring``: the last RING_CELLS of that margin)."""
+    from scipy.spatial import cKDTree
+
+    pts = lattice(layout, box)
+    drawn = fates.sum(axis=0) > 0
+    if not drawn.any():
+        return np.ones(pts.size, bool), np.ones(pts.size, bool)
+    start = np.column_stack([pts.x0, pts.z0])
+    dist, _ = cKDTree(start[drawn]).query(start, distance_upper_bound=margin_cells * box.h)
+    keep = np.isfinite(dist)
+    return keep, keep & (dist > (margin_cells - RING_CELLS) * box.h)
+
+
+def track_samples(layout: StopeLayout, samples: list, fit_unit: str, box: Box,
+                  keep: np.ndarray | None = None, ring: np.ndarray | None = None) -> list[tuple[dict, bool]]:
+    """Each sample's figures on the lattice ``box`` and whether it drew from the lattice's edge.
+
+    With ``keep`` (``reach``), only those cells are tracked; a sample that draws from their
+    outer ``ring`` may reach beyond them and is tracked again on the whole lattice."""
     out = []
+    kept_ring = None if ring is None else ring[keep]
     for p in samples:
-        run = track(layout, mine_params(p, fit_unit, layout), box)
+        law = mine_params(p, fit_unit, layout)
+        run = track(layout, law, box, keep=keep)
+        if keep is not None and run.fates[:, kept_ring].sum() > 0:
+            run = track(layout, law, box)
         out.append((figures_of(run), bool(run.edge_drawn > 1e-9 * run.ore_in_place)))
     return out
 
 
-@dataclass
-class PendingBands:
-    """Samples handed to a mapper (``start_bands``), on the lattice planned for the fitted run."""
-
-    layout: StopeLayout
-    drawn: list
-    fit_unit: str
-    planned: Box  # the fitted run's box they were started for
-    resolution: int
-    tracked: Iterable  # the mapper's results, chunk by chunk
-
-
-def _chunks(drawn: list, workers: int) -> list[list]:
-    parts = np.array_split(np.arange(len(drawn)), max(1, workers) * CHUNKS_PER_WORKER)
-    return [[drawn[i] for i in c] for c in parts if c.size]
-
-
-def _map_samples(mapper: Callable, layout: StopeLayout, drawn: list, fit_unit: str, box: Box, workers: int):
-    chunks = _chunks(drawn, workers)
-    n = len(chunks)
-    return mapper(track_samples, [layout] * n, chunks, [fit_unit] * n, [box] * n)
-
-
-def start_bands(layout: StopeLayout, params_fit, fit_unit: str, log_cov: np.ndarray, planned: Box, *, samples: int,
-                seed: int, resolution: int = SAMPLE_RESOLUTION, mapper: Callable = map,
-                workers: int = 1) -> PendingBands:
-    """Draw the samples and hand them to ``mapper`` (``workers`` x CHUNKS_PER_WORKER chunks) on the
-    lattice of the fitted run's ``planned`` box, before that run: a pool's workers track them meanwhile."""
-    drawn = list(sample_params(params_fit, log_cov, samples, seed))
-    box = sample_box(planned, layout, resolution)
-    return PendingBands(layout, drawn, fit_unit, planned, resolution,
-                        _map_samples(mapper, layout, drawn, fit_unit, box, workers))
-
-
-def finish_bands(pending: PendingBands, fitted: StopeRun) -> Bands:
-    """The bands once the fitted run is done: each sample less the coarse lattice's bias at the estimates.
-
-    If the fitted run had to grow its lattice beyond the planned box, the samples are tracked
-    again (here) on the lattice of the box it used, so the bands never depend on the mapper."""
-    layout = pending.layout
-    box = sample_box(fitted.box, layout, pending.resolution)
-    tracked = pending.tracked
-    if fitted.box != pending.planned:
-        tracked = _map_samples(map, layout, pending.drawn, pending.fit_unit, box, 1)
-    coarse = figures_of(track(layout, fitted.params, box))
-    shift = {k: figures_of(fitted)[k] - coarse[k] for k in FIGURES}
-    results = [r for chunk in tracked for r in chunk]
+def bands(layout: StopeLayout, params_fit, fit_unit: str, log_cov: np.ndarray, fitted: StopeRun, *, samples: int,
+          seed: int, resolution: int = SAMPLE_RESOLUTION) -> Bands:
+    """Percentiles of the per-sublevel figures over ``samples`` parameter sets (see the module)."""
+    box = sample_box(fitted.box, layout, resolution)
+    estimates = track(layout, fitted.params, box, keep=np.ones(lattice(layout, box).size, bool))
+    keep, ring = reach(layout, box, estimates.fates)
+    shift = {k: figures_of(fitted)[k] - v for k, v in figures_of(estimates).items()}
+    results = track_samples(layout, sample_params(params_fit, log_cov, samples, seed), fit_unit, box, keep, ring)
     rows = {k: np.array([fig[k] + shift[k] for fig, _ in results]) for k in FIGURES}
     values = {k: np.percentile(v, PERCENTILES, axis=0) for k, v in rows.items()}
-    return Bands(values, len(pending.drawn), sum(edge for _, edge in results))
-
-
-def bands(layout: StopeLayout, params_fit, fit_unit: str, log_cov: np.ndarray, fitted: StopeRun, *, samples: int,
-          seed: int, resolution: int = SAMPLE_RESOLUTION, mapper: Callable = map, workers: int = 1) -> Bands:
-    """Percentiles of the per-sublevel figures over ``samples`` parameter sets (see the module),
-    after the fitted run (``start_bands`` and ``finish_bands`` overlap the two)."""
-    return finish_bands(start_bands(layout, params_fit, fit_unit, log_cov, fitted.box, samples=samples, seed=seed,
-                                    resolution=resolution, mapper=mapper, workers=workers), fitted)
+    return Bands(values, samples, sum(edge for _, edge in results))

@@ -9,17 +9,15 @@ limit is then the one tracked in detail), tracks the layout and samples the band
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from pipeline.model.forecast.scheme import ForecastInputs
-from pipeline.model.theory import TwoZoneParams
-from pipeline.model.stope.bands import Bands, finish_bands, start_bands
+from pipeline.model.stope.bands import Bands, bands
 from pipeline.model.stope.layout import StopeLayout
 from pipeline.model.stope.search import Search, chosen_layout, describe, search
-from pipeline.model.stope.track import StopeRun, mine_params, planned_box, run_layout
+from pipeline.model.stope.track import StopeRun, mine_params, run_layout
 
 BALANCE_TOLERANCE = 0.005  # the tracker's drawn area against the law's, per increment
 DIP_TOLERANCE_DEG = 2.5  # a layout's wall dip this far from the scheme's: the law is extrapolated
@@ -36,32 +34,16 @@ class StopeResult:
     search: Search | None
 
 
-def compute(inputs: ForecastInputs, layout: StopeLayout, *, do_search: bool, samples: int, seed: int,
-            mapper: Callable = map, workers: int = 1) -> StopeResult:
-    """The stope of ``inputs``' default fit on ``layout`` (see the module); ``mapper`` and
-    ``workers`` track the bands' samples (``bands.bands``)."""
+def compute(inputs: ForecastInputs, layout: StopeLayout, *, do_search: bool, samples: int, seed: int) -> StopeResult:
+    """The stope of ``inputs``' default fit on ``layout`` (see the module)."""
     params = mine_params(inputs.params, inputs.length_unit, layout)
     found = search(layout, params, layout.search) if do_search and layout.search is not None else None
     tracked = (chosen_layout(layout, found) if found is not None else None) or layout
-    log_cov = inputs.log_cov
-    usable = samples > 0 and log_cov is not None and np.isfinite(log_cov).all()
-    run, b = run_with_bands(tracked, params, inputs.params, inputs.length_unit, log_cov, samples=samples if usable else 0,
-                            seed=seed, mapper=mapper, workers=workers)
+    run = run_layout(tracked, params)
+    b = None
+    if samples > 0 and inputs.log_cov is not None and np.isfinite(inputs.log_cov).all():
+        b = bands(tracked, inputs.params, inputs.length_unit, inputs.log_cov, run, samples=samples, seed=seed)
     return StopeResult(layout, tracked, run, b, found)
-
-
-def run_with_bands(layout: StopeLayout, params: TwoZoneParams, params_fit: TwoZoneParams, fit_unit: str,
-                   log_cov: np.ndarray | None, *, samples: int, seed: int, mapper: Callable = map,
-                   workers: int = 1) -> tuple[StopeRun, Bands | None]:
-    """The fitted run of ``layout`` (the law ``params`` at the mine) and, with ``samples``, its
-    bands: the samples go to ``mapper`` first, so a pool tracks them during the fitted run."""
-    box = planned_box(layout, params)
-    pending = None
-    if samples > 0:
-        pending = start_bands(layout, params_fit, fit_unit, log_cov, box, samples=samples, seed=seed, mapper=mapper,
-                              workers=workers)
-    run = run_layout(layout, params, box=box)
-    return run, (finish_bands(pending, run) if pending is not None else None)
 
 
 def status_of(inputs: ForecastInputs, res: StopeResult, samples: int) -> tuple[str, str]:

@@ -456,6 +456,12 @@ def _move(pts: Points, ids, xf, zf, g, mu, a, b, rem, ls: float, stop: float, pa
     return late, kids[~first], kid_late[~first], jac_before[~first]
 
 
+def _in_slice(pts: Points, layout: StopeLayout, k: int) -> np.ndarray:
+    """The ore cells of sublevel ``k``'s own slice (0-based; the highest reaches up to the top)."""
+    lo, hi = layout.slice_bounds()[k]
+    return pts.ore & (pts.z0 >= lo) & ((pts.z0 < hi) if k else True)
+
+
 def draw_sublevel(pts: Points, layout: StopeLayout, params: TwoZoneParams, k: int, cap: float, dq: float, *,
                   exact: bool, move: bool, next_cap: float | None = None) -> tuple[Sublevel, float, np.ndarray]:
     """Draw sublevel ``k`` (0-based) from ``pts`` in place, in increments ``dq`` up to ``cap`` [L**2].
@@ -466,7 +472,7 @@ def draw_sublevel(pts: Points, layout: StopeLayout, params: TwoZoneParams, k: in
     """
     dx, dz = (float(v) for v in layout.drawpoints[k])
     lo, hi = layout.slice_bounds()[k]
-    in_slice = pts.ore & (pts.z0 >= lo) & ((pts.z0 < hi) if k else True)
+    in_slice = _in_slice(pts, layout, k)
     slice_ore = float(np.sum(pts.mass[in_slice]))  # nothing of it drawn yet
     idx = np.flatnonzero((pts.mass > 0) & (pts.z > dz))
     xf, zf = pts.x[idx] - dx, pts.z[idx] - dz
@@ -537,18 +543,28 @@ def _edge_mass(pts: Points, box: Box, fates: np.ndarray) -> float:
 
 
 def track(layout: StopeLayout, params: TwoZoneParams, box: Box, *, exact: bool = False, details: bool = False,
-          cap: np.ndarray | None = None, split: bool = False) -> StopeRun:
+          cap: np.ndarray | None = None, split: bool = False, keep: np.ndarray | None = None) -> StopeRun:
     """Draw every sublevel of ``layout`` in turn on the lattice ``box`` (the law ``params`` in L).
+
+    ``keep``: track only these cells of the lattice (a mask), for recovery and dilution alone:
+    each cell's fate depends on nothing but its own start, so the others are left out
+    exactly, as long as none of them would be drawn. The slices' ore is the whole
+    lattice's; ``fates`` is returned (of the kept cells), the ore left is of those only.
 
     ``split``: split the cells a sublevel's draw would stretch, where the next one may draw
     them (``_move``): the per-increment mass balance of the lower sublevels then holds to
     0.5 % at the default resolution, at about seven times the points (docs/stope.md).
     """
     pts = lattice(layout, box)
+    ore_in_place = float(np.sum(pts.mass[pts.ore]))
+    slice_ores = None
+    if keep is not None:  # the cells are independent: the others' fates are their own (none)
+        slice_ores = [float(np.sum(pts.mass[_in_slice(pts, layout, k)])) for k in range(layout.count)]
+        pts = Points(*(v[..., keep] if isinstance(v, np.ndarray) else v for v in
+                       (pts.x0, pts.z0, pts.x, pts.z, pts.ore, pts.mass, pts.e, pts.h, pts.side, pts.jacobian)))
     cap = caps(layout, params) if cap is None else cap
     dq = increment_of(layout, params)
     rows = []
-    ore_in_place = float(np.sum(pts.mass[pts.ore]))
     subs, positions, late = [], [], 0.0
     for k in range(layout.count):
         rec, lt, row = draw_sublevel(pts, layout, params, k, float(cap[k]), float(dq[k]), exact=exact,
@@ -565,9 +581,12 @@ def track(layout: StopeLayout, params: TwoZoneParams, box: Box, *, exact: bool =
     fates = np.zeros((layout.count, pts.size))  # split cells' children appended along the way
     for k, row in enumerate(rows):
         fates[k, :row.size] = row
+    if slice_ores is not None:
+        for rec, ore in zip(subs, slice_ores):
+            rec.slice_ore = ore
 
     return StopeRun(layout, params, subs, ore_in_place, polygon_area(layout.ore_polygon()), box,
-                    pts if details else None, fates if details else None, positions,
+                    pts if details else None, fates if details or keep is not None else None, positions,
                     _edge_mass(pts, box, fates), late)
 
 
