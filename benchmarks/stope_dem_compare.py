@@ -21,7 +21,10 @@ are taken at the crossing. The openings' development (ore removed to cut each op
 about 5 % of a slice) is counted in the slice's ore, not drawn, as drawlab has no drift.
 
     python benchmarks/stope_dem_compare.py RUN.nc [RUN2.nc ...] --db lab.db --scheme D55-W24.56
-        [--out DIR] [--plot FIGURE.png]
+        [--out DIR] [--plot FIGURE.png] [--trend FIGURE.png]
+
+Runs of several geometries (intervals) are grouped by their ``interval``; each group is
+compared on its own, and ``--trend`` draws the cumulative figures against the interval.
 """
 
 from __future__ import annotations
@@ -55,7 +58,7 @@ def dem_figures(ds: xr.Dataset) -> dict[str, np.ndarray]:
     dz = ds["drawpoint_y"].values
     y0 = ds["y0"].values
     step = int(ds.attrs["step_grains"])
-    out = {k: [] for k in ("R", "D", "R_x", "D_x", "development")}
+    out = {k: [] for k in ("R", "D", "R_x", "D_x", "development", "slice_ore", "ore_x", "drawn_x")}
     for k in range(dz.size):
         hi = float(ds.attrs["top"]) + float(dz[0]) if k == 0 else dz[k - 1]
         in_slice = ore & (y0 >= dz[k]) & (y0 < hi)
@@ -75,8 +78,14 @@ def dem_figures(ds: xr.Dataset) -> dict[str, np.ndarray]:
 
         out["R_x"].append(at(a_ore) / slice_ore)
         out["D_x"].append(1.0 - at(a_ore) / at(a_all))
+        out["slice_ore"].append(slice_ore)
+        out["ore_x"].append(at(a_ore))
+        out["drawn_x"].append(at(a_all))
         out["development"].append(area[in_slice & (by == 0)].sum() / slice_ore)
-    return {k: np.array(v) for k, v in out.items()}
+    out = {k: np.array(v) for k, v in out.items()}
+    out["R_cum_x"] = out["ore_x"].sum() / out["slice_ore"].sum()
+    out["D_cum_x"] = 1.0 - out["ore_x"].sum() / out["drawn_x"].sum()
+    return out
 
 
 def layout_text(ds: xr.Dataset) -> str:
@@ -99,9 +108,10 @@ def drawlab_stope(ds: xr.Dataset, db: str, scheme: str, out: Path) -> tuple[np.n
         raise SystemExit(done.stdout + done.stderr)
     url = db if "://" in db else f"sqlite:///{db}"
     with create_engine(url).connect() as c:
-        rows = c.execute(text("SELECT sublevel, recovery, dilution FROM stope_level WHERE scheme = :s AND "
-                              "layout = 'dem' ORDER BY sublevel"), {"s": scheme}).all()
-    return np.array([r[1] for r in rows]), np.array([r[2] for r in rows]), done.stdout + done.stderr
+        rows = c.execute(text("SELECT sublevel, recovery, dilution, recovery_cum, dilution_cum FROM stope_level "
+                              "WHERE scheme = :s AND layout = 'dem' ORDER BY sublevel"), {"s": scheme}).all()
+    cum = (rows[-1][3], rows[-1][4])
+    return np.array([r[1] for r in rows]), np.array([r[2] for r in rows]), cum, done.stdout + done.stderr
 
 
 def plot(path: Path, runs: list[dict], ours: tuple[np.ndarray, np.ndarray], first: xr.Dataset) -> None:
@@ -144,19 +154,9 @@ def plot(path: Path, runs: list[dict], ours: tuple[np.ndarray, np.ndarray], firs
     fig.savefig(path, dpi=110)
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("results", type=Path, nargs="+")
-    ap.add_argument("--db", required=True)
-    ap.add_argument("--scheme", required=True)
-    ap.add_argument("--out", type=Path, default=Path("out/stope_dem"))
-    ap.add_argument("--plot", type=Path)
-    args = ap.parse_args()
-    sets = []
-    for p in args.results:
-        with xr.open_dataset(p) as ds:
-            sets.append(ds.load())
-    r_ours, d_ours, said = drawlab_stope(sets[0], args.db, args.scheme, args.out)
+def compare(sets: list[xr.Dataset], db: str, scheme: str, out: Path) -> dict:
+    """One geometry: drawlab's figures beside the DEM runs', printed; the numbers returned."""
+    r_ours, d_ours, cum, said = drawlab_stope(sets[0], db, scheme, out)
     print(said, end="")
     runs = [dem_figures(ds) for ds in sets]
     stack = {k: np.array([r[k] for r in runs]) for k in runs[0]}
@@ -164,20 +164,71 @@ def main() -> int:
           f"steps of {sets[0].attrs['step_grains']} grains; mean (sd) over the runs")
     print("sublevel  R_dem drawn   R_dem cross   R_drawlab  dR      D_dem drawn   D_dem cross   D_drawlab  dD"
           "      development")
+
+    def ms(v):
+        return f"{v.mean():.3f} ({v.std(ddof=1) if v.size > 1 else 0:.3f})"
+
     for k in range(r_ours.size):
-        def ms(key):
-            v = stack[key][:, k]
-            return f"{v.mean():.3f} ({v.std(ddof=1) if v.size > 1 else 0:.3f})"
         dr = r_ours[k] - stack["R_x"][:, k].mean()
         dd = d_ours[k] - stack["D_x"][:, k].mean()
-        print(f"{k + 1:8d}  {ms('R')}  {ms('R_x')}  {r_ours[k]:9.3f}  {dr:+.3f}  {ms('D')}  {ms('D_x')}  "
-              f"{d_ours[k]:9.3f}  {dd:+.3f}  {stack['development'][:, k].mean():.3f}")
-    cum_dem = stack["R_x"].mean(axis=0)
-    print(f"largest |dR| {np.max(np.abs(r_ours - cum_dem)):.3f}, largest |dD| "
-          f"{np.max(np.abs(d_ours - stack['D_x'].mean(axis=0))):.3f} (at the crossing)")
+        print(f"{k + 1:8d}  {ms(stack['R'][:, k])}  {ms(stack['R_x'][:, k])}  {r_ours[k]:9.3f}  {dr:+.3f}  "
+              f"{ms(stack['D'][:, k])}  {ms(stack['D_x'][:, k])}  {d_ours[k]:9.3f}  {dd:+.3f}  "
+              f"{stack['development'][:, k].mean():.3f}")
+    print(f"cumulative at the crossing: R {ms(stack['R_cum_x'])} against {cum[0]:.3f} ({cum[0] - stack['R_cum_x'].mean():+.3f}), "
+          f"D {ms(stack['D_cum_x'])} against {cum[1]:.3f} ({cum[1] - stack['D_cum_x'].mean():+.3f})")
+    return {"runs": runs, "stack": stack, "ours": (r_ours, d_ours), "cum": cum}
+
+
+def plot_trend(path: Path, by_interval: dict[float, dict], d_m: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.8))
+    h = np.array(sorted(by_interval))
+    for ax, j, key, name in ((axes[0], 0, "R_cum_x", "recovery after 3 sublevels"),
+                             (axes[1], 1, "D_cum_x", "dilution of all drawn")):
+        dem = [by_interval[v]["stack"][key] for v in h]
+        for x, vals in zip(h, dem):
+            ax.plot(np.full(vals.size, x * d_m * 1000), vals, "s", color="0.35", ms=4)
+        ax.errorbar(h * d_m * 1000, [v.mean() for v in dem], yerr=[v.std(ddof=1) for v in dem], fmt="-", color="0.2",
+                    capsize=3, label="DEM runs (mean, sd), at the crossing")
+        ax.plot(h * d_m * 1000, [by_interval[v]["cum"][j] for v in h], "-D", color="#d62728",
+                label="drawlab stope (fit of the isolated DEM tests)")
+        ax.set_xlabel("sublevel interval H [mm of the lab model]")
+        ax.set_title(name, fontsize=9.5)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7.5, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("results", type=Path, nargs="+")
+    ap.add_argument("--db", required=True)
+    ap.add_argument("--scheme", required=True)
+    ap.add_argument("--out", type=Path, default=Path("out/stope_dem"))
+    ap.add_argument("--plot", type=Path, help="the sections and per-sublevel figures of the first geometry")
+    ap.add_argument("--trend", type=Path, help="cumulative recovery and dilution against the interval")
+    args = ap.parse_args()
+    groups: dict[float, list[xr.Dataset]] = {}
+    for p in args.results:
+        with xr.open_dataset(p) as ds:
+            ds = ds.load()
+        groups.setdefault(float(ds.attrs["interval"]), []).append(ds)
+    found = {}
+    for interval, sets in groups.items():
+        print(f"\n== interval H = {interval:g} d ({len(sets)} runs)")
+        found[interval] = compare(sets, args.db, args.scheme, args.out)
     if args.plot:
-        plot(args.plot, runs, (r_ours, d_ours), sets[0])
+        first = next(iter(found.values()))
+        plot(args.plot, first["runs"], first["ours"], next(iter(groups.values()))[0])
         print(f"wrote {args.plot}")
+    if args.trend and len(found) > 1:
+        plot_trend(args.trend, found, float(next(iter(groups.values()))[0].attrs["d_m"]))
+        print(f"wrote {args.trend}")
     return 0
 
 

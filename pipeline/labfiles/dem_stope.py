@@ -171,6 +171,8 @@ def _set_types(lmp, below: float) -> None:
 
 
 def _delete(lmp, ids: np.ndarray) -> None:
+    if ids.size == 0:
+        return
     lmp.command("group gone id " + " ".join(map(str, ids.tolist())))
     lmp.commands_list(["delete_atoms group gone compress no", "group gone clear"])
 
