@@ -46,8 +46,8 @@ def crossing(waste: np.ndarray, cutoff: float, step: int) -> float:
     if hit.size == 0:
         return float(w.size * step)
     i = int(hit[0])
-    if i == 0:
-        return 0.5 * step
+    if i == 0:  # as drawlab: the end of the first increment
+        return float(step)
     return (i - 0.5 + (cutoff - w[i - 1]) / (w[i] - w[i - 1])) * step
 
 
@@ -65,6 +65,9 @@ def dem_figures(ds: xr.Dataset) -> dict[str, np.ndarray]:
         slice_ore = area[in_slice].sum()
         took = np.flatnonzero(by == k + 1)
         took = took[np.argsort(rank[took])]
+        if took.size == 0:
+            raise SystemExit(f"sublevel {k + 1} of the DEM run (seed {ds.attrs['seed']}) drew nothing: "
+                             f"{ds['stop_reason'].values[k]}")
         out["R"].append(area[took][ore[took]].sum() / slice_ore)
         out["D"].append(area[took][~ore[took]].sum() / area[took].sum())
         n = crossing(ds["step_waste"].values[k], float(ds.attrs["cutoff"]), step)
@@ -88,9 +91,13 @@ def dem_figures(ds: xr.Dataset) -> dict[str, np.ndarray]:
     return out
 
 
+def layout_name(ds: xr.Dataset) -> str:
+    return f"dem-H{float(ds.attrs['interval']):g}"
+
+
 def layout_text(ds: xr.Dataset) -> str:
     a, m = ds.attrs, float(ds.attrs["d_m"])
-    return (f'name = "dem"\nlength_unit = "m"\nscale = 1\n[ore_body]\ndip_deg = {float(a["dip_deg"])!r}\n'
+    return (f'name = "{layout_name(ds)}"\nlength_unit = "m"\nscale = 1\n[ore_body]\ndip_deg = {float(a["dip_deg"])!r}\n'
             f'width = {float(a["ore_width"]) * m!r}\ntop = {float(a["top"]) * m!r}\n[sublevels]\n'
             f'interval = {float(a["interval"]) * m!r}\ncount = {ds.sizes["sublevel"]}\n'
             f'offset = {float(a["offset"]) * m!r}\ncutoff = {float(a["cutoff"])!r}\n')
@@ -99,17 +106,18 @@ def layout_text(ds: xr.Dataset) -> str:
 def drawlab_stope(ds: xr.Dataset, db: str, scheme: str, out: Path) -> tuple[np.ndarray, np.ndarray, str]:
     """drawlab's per-sublevel recovery and dilution on the DEM's layout, and what it printed."""
     out.mkdir(parents=True, exist_ok=True)
-    layout = out / "dem.toml"
+    layout = out / f"{layout_name(ds)}.toml"
     layout.write_text(layout_text(ds))
     drawlab = Path(sys.executable).parent / "drawlab"
     done = subprocess.run([str(drawlab), "stope", "--scheme", scheme, "--layout", str(layout), "--db", db,
                            "--out", str(out), "--samples", "0"], capture_output=True, text=True)
-    if done.returncode not in (0, 1):
-        raise SystemExit(done.stdout + done.stderr)
+    if done.returncode != 0:
+        raise SystemExit(f"drawlab stope failed (exit {done.returncode}):\n{done.stdout}{done.stderr}")
     url = db if "://" in db else f"sqlite:///{db}"
     with create_engine(url).connect() as c:
         rows = c.execute(text("SELECT sublevel, recovery, dilution, recovery_cum, dilution_cum FROM stope_level "
-                              "WHERE scheme = :s AND layout = 'dem' ORDER BY sublevel"), {"s": scheme}).all()
+                              "WHERE scheme = :s AND layout = :l ORDER BY sublevel"),
+                         {"s": scheme, "l": layout_name(ds)}).all()
     cum = (rows[-1][3], rows[-1][4])
     return np.array([r[1] for r in rows]), np.array([r[2] for r in rows]), cum, done.stdout + done.stderr
 

@@ -167,7 +167,7 @@ def _set_types(lmp, below: float) -> None:
     t[grain & (y >= below)] = MOBILE
     lmp.commands_list(["group mobile clear", f"group mobile type {MOBILE}",
                        "group frozen clear", f"group frozen type {FROZEN} {WALL}",
-                       "velocity frozen set 0.0 0.0 0.0"])
+                       "velocity frozen set 0.0 0.0 0.0", "set group frozen omega 0.0 0.0 0.0"])
 
 
 def _delete(lmp, ids: np.ndarray) -> None:
@@ -246,10 +246,10 @@ def simulate_stope_draw(s: StopeDrawSettings, progress: Progress | None = None) 
                     _delete(lmp, idl[o])
                     pre, last_exit = True, n_draw
                 stop = False
-                while len(drawn) >= (len(step) + 1) * s.step_grains:
+                while not stop and len(drawn) >= (len(step) + 1) * s.step_grains:
                     bucket = drawn[len(step) * s.step_grains:(len(step) + 1) * s.step_grains]
                     step.append(1.0 - float(np.mean([is_ore[g] for g in bucket])))
-                    stop = stop or step[-1] >= s.cutoff
+                    stop = step[-1] >= s.cutoff
                 if progress:
                     progress(f"sublevel {k}", len(drawn), 0)
                 if stop:

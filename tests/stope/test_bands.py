@@ -5,9 +5,10 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from pipeline.model.forecast.curve import sample_params
-from pipeline.model.stope.bands import FIGURES, bands, reach, sample_box, track_samples
+from pipeline.model.stope.bands import FIGURES, REACH_CELLS, RING_CELLS, bands, reach, sample_box, track_samples
 from pipeline.model.stope.layout import parse_layout
 from pipeline.model.stope.track import MAX_INCREMENTS, caps, increment_of, lattice, mine_params, run_layout, track
 from tests.stope.layouts import LOG_SE, PAPER_DM, mine_layout
@@ -21,8 +22,9 @@ def _setup(count=2, resolution=16):
     return lay, run, box, estimates
 
 
-def test_samples_on_the_cells_they_may_draw_give_the_whole_lattices_figures():
-    lay, run, box, estimates = _setup()
+@pytest.mark.parametrize("count", [2, 4])
+def test_samples_on_the_cells_they_may_draw_give_the_whole_lattices_figures(count):
+    lay, run, box, estimates = _setup(count=count)
     keep, ring = reach(lay, box, estimates.fates)
     assert 0.1 < keep.mean() < 0.9  # cells are left out
     samples = sample_params(PAPER_DM, np.diag(np.square(LOG_SE)) * 9.0, 12, 3)  # wide: some reach the ring
@@ -44,7 +46,7 @@ def test_what_the_estimates_drew_is_kept_and_the_ring_is_its_outer_edge():
     pts = lattice(lay, box)
     d = np.min(np.hypot(pts.x0[ring][:, None] - pts.x0[drawn][None, :], pts.z0[ring][:, None] - pts.z0[drawn][None, :]),
                axis=1)
-    assert np.all(d > 2.5 * box.h - 1e-9) and np.all(d <= 4.0 * box.h + 1e-9)
+    assert np.all(d > (REACH_CELLS - RING_CELLS) * box.h - 1e-9) and np.all(d <= REACH_CELLS * box.h + 1e-9)
 
 
 def test_bands_are_ordered_and_spread():

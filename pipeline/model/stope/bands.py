@@ -9,11 +9,14 @@ measured once at the fitted parameters, is taken off every sample (the fine run 
 coarse run at the estimates), so the bands sit on the fine run's discretisation.
 
 A sample tracks only the cells it may draw: those within REACH_CELLS cells of the cells the
-coarse run at the estimates drew (``reach``). Each cell's fate depends on its own start
-alone, so leaving the others out changes nothing as long as none of them would be drawn; a
-sample that draws from the outer ring of the kept cells is tracked again on the whole
-lattice. For the 4-sublevel example a quarter of the cells are kept (2,968 of 12,402; no
-sample of 200 reached the ring), and the samples cost half as much, with the same bands.
+coarse run at the estimates drew (``reach``). Each cell moves by itself; cells couple only
+through each increment's waste share, which decides the stop, and a cell enters that only
+once the draw reaches it. So leaving the others out changes nothing as long as the draw
+does not reach them up to the increment after the stop; a sample that draws from the outer
+RING_CELLS of the kept cells is tracked again on the whole lattice. That ring is a
+safeguard by distance between starting positions, not a proof (a cell stretched by an
+earlier sublevel's draw could in principle carry the draw further between its
+neighbours); the tests compare with the whole lattice on wide samples.
 
 Units: recoveries and dilutions are fractions.
 """
@@ -29,7 +32,7 @@ from pipeline.model.stope.layout import StopeLayout
 from pipeline.model.stope.track import Box, StopeRun, cell_size, lattice, mine_params, track
 
 SAMPLE_RESOLUTION = 16
-REACH_CELLS, RING_CELLS = 4.0, 1.5  # a sample tracks the cells within 4 cells of those drawn at the estimates
+REACH_CELLS, RING_CELLS = 5.0, 2.5  # a sample tracks the cells within 5 cells of those drawn at the estimates
 SAMPLE_MARGIN = 0.15  # the sampled lattices reach this share of the fitted run's box further out
 FIGURES = ("recovery", "dilution", "recovery_cum", "dilution_cum")
 PERCENTILES = (5.0, 50.0, 95.0)
@@ -63,8 +66,8 @@ def reach(layout: StopeLayout, box: Box, fates: np.ndarray,
 
     pts = lattice(layout, box)
     drawn = fates.sum(axis=0) > 0
-    if not drawn.any():
-        return np.ones(pts.size, bool), np.ones(pts.size, bool)
+    if not drawn.any():  # nothing to go by: every cell is kept, none left out
+        return np.ones(pts.size, bool), np.zeros(pts.size, bool)
     start = np.column_stack([pts.x0, pts.z0])
     dist, _ = cKDTree(start[drawn]).query(start, distance_upper_bound=margin_cells * box.h)
     keep = np.isfinite(dist)

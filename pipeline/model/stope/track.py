@@ -52,7 +52,8 @@ REFINE, REFINE_RADIUS = 4, 3  # cells within 3 cells of a drawpoint are split 4 
 RESOLVED_CELLS = 0  # judge the mass balance on increments that draw at least this many cells' area (0: all)
 SPLIT_EDGE, SPLIT_MAX = 1.0, 8  # an untouched cell a draw would stretch beyond 1 h a side is split first (<= 8 a side)
 REACH_MARGIN = 0.3  # ... if it lands where ln Q0 of the next sublevel is below its cap's + this
-MAX_INCREMENTS = 20_000  # a sublevel's increments up to its cap, at most (the 4-sublevel example: 100-700)
+MAX_INCREMENTS = 20_000  # a sublevel's increments up to its cap, at most (the 4-sublevel example: 100-700) ...
+TAIL_INCREMENTS = 2_000  # ... the last of them geometric up to the cap
 _SPECK = np.array([[0.0, 1e12], [1.0, 1e12], [0.0, 1e12 + 1.0]])  # a polygon far above: IEZ areas only
 
 
@@ -295,8 +296,8 @@ def _stop(q: np.ndarray, waste: np.ndarray, cutoff: float) -> tuple[float, bool]
     i = int(hit[0])
     if i == 0:
         return float(q[0]), True
-    dq = q[1] - q[0]
-    q0, q1, w0, w1 = q[i - 1] - 0.5 * dq, q[i] - 0.5 * dq, waste[i - 1], waste[i]
+    mid = q - 0.5 * np.diff(q, prepend=0.0)  # the increments' midpoints (they need not be equal)
+    q0, q1, w0, w1 = mid[i - 1], mid[i], waste[i - 1], waste[i]
     return float(q0 + (cutoff - w0) / (w1 - w0) * (q1 - q0)), True
 
 
@@ -480,9 +481,11 @@ def draw_sublevel(pts: Points, layout: StopeLayout, params: TwoZoneParams, k: in
     a, b = _spread_of(g, pts.e[:, idx], pts.h)
     mass, ore, jac = pts.mass[idx], pts.ore[idx], pts.jacobian[idx]
     n = max(2, math.ceil(cap / dq - 1e-9))
-    if n > MAX_INCREMENTS:  # a law whose cap lies far beyond its slice's draw (a wild sample): coarser steps
-        n, dq = MAX_INCREMENTS, cap / MAX_INCREMENTS
-    q = np.minimum(dq * np.arange(1, n + 1), cap)
+    if n <= MAX_INCREMENTS:
+        q = np.minimum(dq * np.arange(1, n + 1), cap)
+    else:  # a cap far beyond the slice's draw (a wild sample): the usual steps first, then geometric ones
+        lin = MAX_INCREMENTS - TAIL_INCREMENTS
+        q = np.concatenate([dq * np.arange(1, lin + 1), np.geomspace(dq * lin, cap, TAIL_INCREMENTS + 1)[1:]])
     lv = np.log(q)
     finite = np.isfinite(g.log_q0)
     mu = np.where(finite, g.log_q0, np.inf)
@@ -555,6 +558,8 @@ def track(layout: StopeLayout, params: TwoZoneParams, box: Box, *, exact: bool =
     them (``_move``): the per-increment mass balance of the lower sublevels then holds to
     0.5 % at the default resolution, at about seven times the points (docs/stope.md).
     """
+    if keep is not None and split:
+        raise ValueError("track: keep and split exclude each other (split cells append children to the fates)")
     pts = lattice(layout, box)
     ore_in_place = float(np.sum(pts.mass[pts.ore]))
     slice_ores = None
