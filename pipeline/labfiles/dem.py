@@ -384,14 +384,14 @@ def _wall_grains(segs) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     return x, y, np.ones(x.size), g
 
 
-def _hex_fill(segs, y_top: float, material: Material, rng: np.random.Generator):
-    """Grain centres on a jittered hexagonal lattice inside the container below y_top, and
+def hex_fill(segs, y_top: float, material: Material, rng: np.random.Generator, y_bottom: float = 0.0):
+    """Grain centres on a jittered hexagonal lattice inside the container from y_bottom to y_top, and
     diameters uniform in [d_min, d_max]; no grain touches another or a wall."""
     a = material.d_max + 0.03
     h = a * math.sqrt(3) / 2
     xs_all = [seg[0] for _, seg in segs] + [seg[2] for _, seg in segs]
     x_lo, x_hi = min(xs_all) - a, max(xs_all) + a
-    rows = np.arange(0.5 * material.d_max + 0.05, y_top, h)
+    rows = np.arange(y_bottom + 0.5 * material.d_max + 0.05, y_top, h)
     pts = []
     for j, yr in enumerate(rows):
         xr = np.arange(x_lo + (0.5 * a if j % 2 else 0.0), x_hi, a)
@@ -533,7 +533,7 @@ def simulate_draw(s: DrawSettings, progress: Progress | None = None) -> DrawResu
     # the loose lattice is ~0.63 solid; a settled bed ~0.82: fill higher by that ratio and a margin
     y_fill = s.fill_height * 1.45 + 3.0
     segs_fill = container(s, y_fill + 2.0)
-    gx, gy, gd = _hex_fill(segs_fill, y_fill, mat, rng)
+    gx, gy, gd = hex_fill(segs_fill, y_fill, mat, rng)
     n_fill = gx.size
 
     top_box = y_fill + 30.0
@@ -730,7 +730,7 @@ def heap_test(p: HeapSettings, progress: Progress | None = None) -> HeapResult:
             ("orifice", (-ho, h0, ho, h0)),
             ("silo floor right", (ho, h0, hw, h0)),
             ("silo right", (hw, h0, hw, h0 + p.silo_fill * 1.5 + 5))]
-    gx, gy, gd = _hex_fill(silo, h0 + 1.45 * p.silo_fill, mat, rng)
+    gx, gy, gd = hex_fill(silo, h0 + 1.45 * p.silo_fill, mat, rng)
     floor = [("heap floor", (-p.floor_half_width, 0.0, p.floor_half_width, 0.0))]
     walls = silo + floor
     wx, wy, wd, wgate = [], [], [], []

@@ -43,7 +43,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from pipeline.labfiles.dem import (Material, Progress, add_atoms, init_box, inside_distance, local_array, run_steps,
+from pipeline.labfiles.dem import (Material, Progress, add_atoms, hex_fill, init_box, local_array, run_steps,
                                    settle, grain_state, wall_grain_line, open_lammps)
 
 MOBILE, FROZEN, WALL = 1, 2, 3  # LAMMPS atom types: free grains, frozen ground, wall grains
@@ -141,21 +141,6 @@ def _wall_atoms(s: StopeDrawSettings):
     return x, y, np.ones(x.size)
 
 
-def _lattice(segs, y_lo: float, y_hi: float, material: Material, rng: np.random.Generator):
-    """Grain centres on a jittered hexagonal lattice inside the container between y_lo and y_hi,
-    diameters uniform in [d_min, d_max]; no grain touches another or a wall (as dem._hex_fill)."""
-    a = material.d_max + 0.03
-    xs = [v for _, seg in segs for v in (seg[0], seg[2])]
-    pts = []
-    for j, yr in enumerate(np.arange(y_lo + 0.5 * material.d_max + 0.05, y_hi, a * math.sqrt(3) / 2)):
-        xr = np.arange(min(xs) - a + (0.5 * a if j % 2 else 0.0), max(xs) + a, a)
-        pts.append(np.column_stack([xr, np.full(xr.size, yr)]))
-    p = np.concatenate(pts)
-    p = p[inside_distance(p[:, 0], p[:, 1], segs) >= 0.5 * material.d_max + 0.05]
-    p = p + rng.uniform(-0.01, 0.01, p.shape)
-    return p[:, 0], p[:, 1], rng.uniform(material.d_min, material.d_max, len(p))
-
-
 def _set_types(lmp, below: float) -> None:
     """Re-type grains (free ones below ``below`` frozen, frozen ones at or above it freed) and regroup."""
     typ = lmp.numpy.extract_atom("type")
@@ -185,7 +170,7 @@ def simulate_stope_draw(s: StopeDrawSettings, progress: Progress | None = None) 
     rng = np.random.default_rng(s.seed)
     segs = s.walls()
     bottom = s.bottom
-    gx, gy, gd = _lattice(segs, bottom, s.pour_top, mat, rng)
+    gx, gy, gd = hex_fill(segs, s.pour_top, mat, rng, y_bottom=bottom)
     wx, wy, wd = _wall_atoms(s)
     xs_all = np.concatenate([wx, [v for _, seg in segs for v in (seg[0], seg[2])]])
     top_box = s.pour_top + 30.0

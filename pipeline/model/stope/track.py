@@ -472,7 +472,6 @@ def draw_sublevel(pts: Points, layout: StopeLayout, params: TwoZoneParams, k: in
     moving append their children).
     """
     dx, dz = (float(v) for v in layout.drawpoints[k])
-    lo, hi = layout.slice_bounds()[k]
     in_slice = _in_slice(pts, layout, k)
     slice_ore = float(np.sum(pts.mass[in_slice]))  # nothing of it drawn yet
     idx = np.flatnonzero((pts.mass > 0) & (pts.z > dz))
