@@ -33,6 +33,7 @@ STYLE = {
     "axes.spines.top": False, "axes.spines.right": False, "axes.grid": True, "grid.color": GRID,
     "grid.linewidth": 0.8, "axes.axisbelow": True, "legend.frameon": False, "legend.fontsize": 8.5,
     "font.family": "DejaVu Sans",
+    "axes.titley": 1.0,  # titles at the axes' top (no tick labels above them): not re-placed at each draw
 }
 
 
@@ -50,12 +51,19 @@ def new_figure(width_in: float, height_in: float) -> Figure:
 def png_bytes(fig: Figure) -> bytes:
     """The figure as PNG (no time stamp in the metadata, so equal input gives equal bytes).
 
-    The constrained layout is computed here, once, and then switched off: with it on,
-    ``savefig`` draws the whole figure twice (a silent draw for the layout, then the real
-    one), and the silent draw was a sixth of a figure's time."""
+    The constrained layout is computed here, once, and then removed (``None``; ``"none"``
+    leaves a placeholder engine, and with any engine ``savefig`` draws the whole figure
+    twice: a silent draw for the layout, then the real one). Axis labels left empty get
+    fixed coordinates, so that neither the layout nor the draw measures every tick label
+    to place a label that shows nothing (the same pixels)."""
+    for ax in fig.axes:
+        if not ax.get_xlabel():
+            ax.xaxis.set_label_coords(0.5, 0.0)
+        if not ax.get_ylabel():
+            ax.yaxis.set_label_coords(0.0, 0.5)
     if (engine := fig.get_layout_engine()) is not None:
         engine.execute(fig)
-        fig.set_layout_engine("none")
+        fig.set_layout_engine(None)
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=DPI, metadata={"Software": None}, facecolor="white")
     return buffer.getvalue()
