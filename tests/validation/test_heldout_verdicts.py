@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
@@ -172,3 +173,48 @@ def test_a_contaminated_predictor_predicts_with_both_shares_in_their_places():
     np.testing.assert_array_equal(pit, randomized_pit(bounds, V)[0])
     np.testing.assert_array_equal(log_prob, log_predictive(mu, pred.sigma, OBS.ln_lo, OBS.ln_hi, OBS.ln_total(),
                                                            OBS.n_steps(), 0.05, 0.2))
+
+
+def test_a_spread_far_too_wide_is_named_too_wide():
+    # drawn markers only, predicted with ten times the spread: every PIT lies near the middle,
+    # so the 90 % intervals cover nearly all of them (censored records could not show this)
+    drawn = OBS.subset(OBS.drawn)
+    v = V[OBS.drawn]
+    check = leave_one_out(drawn, "two_zone", folds(true_predictor(10.0)), v)
+    lo, hi = COVERAGE_90_RANGE
+    assert check.coverage_90 > hi and check.status == "suspect"
+    assert (f"the 90 % predictive intervals cover {check.coverage_90:.3f} of the held-out markers "
+            f"(outside {lo:g}-{hi:g}): the predictive spread is too wide") in check.message.split("; ")
+
+
+def _starved(obs, drawn_per_test=3):
+    """``obs`` with only the first few drawn markers of each test: no fold can fit."""
+    keep = ~obs.drawn
+    for t in np.unique(obs.test_index):
+        keep[np.flatnonzero(obs.drawn & (obs.test_index == t))[:drawn_per_test]] = True
+    return obs.subset(keep)
+
+
+def test_the_scheme_check_names_each_fold_by_its_tests_label_for_every_law():
+    from pipeline.analysis.comparison import LawFit
+    from pipeline.analysis.heldout import validate_scheme
+    from pipeline.model.laws import make_law
+
+    obs = _starved(OBS)
+    estimate = dict(dataclasses.asdict(SPEC.params), sigma=Layout().sigma, p_misread=0.01, p_lost=0.01)
+    pooled = FitResult("robust", "ok", "", "dm", SPEC.dip_deg, estimate=estimate, z_l=SPEC.params.z_l)
+    law = make_law("one_zone")
+    one_zone = LawFit("one_zone", "ok", "", loglik=-100.0, preferred=True,
+                      estimate=dict(zip(law.names, [1.3, 0.8]), sigma=0.25, p_misread=0.02, p_lost=0.01))
+    labels = ["R1", "R2", "R3"]
+    sv = validate_scheme(obs, pooled, [one_zone], lambda _: SPEC.params.z_l, "k", labels=labels)
+    assert [c.model for c in sv.checks] == ["two_zone", "one_zone"]
+    for check in sv.checks:
+        assert check.status == "failed"
+        assert re.findall(r"(?:^|; )(\w+) left out: fit failed: too few drawn markers", check.message) == labels
+    # z_L estimated in each fold while the pooled fit had it given (one test recording it): the
+    # fold profiles cold and fails for want of markers, not with a KeyError for want of warm levels
+    (estimated,) = validate_scheme(obs, pooled, [], lambda _: None, "k", labels=labels).checks
+    assert estimated.status == "failed" and "Error" not in estimated.message
+    assert re.findall(r"(?:^|; )(\w+) left out: fit failed: no z_L in the markers' range gave a fit; too few",
+                      estimated.message) == labels

@@ -173,6 +173,7 @@ def _estimate_on(obs: MarkerObservations, fit: Fitter, grid: np.ndarray, starts:
     ``z_l_profile``.
     """
     results: dict[float, FitResult] = {}
+    warm = warm or None  # no warm levels (a pooled fit whose z_L was given): a cold profile
 
     def attempt(z: float, start: dict | None) -> FitResult:
         z = float(z)
