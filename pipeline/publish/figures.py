@@ -318,22 +318,26 @@ def repeatability_plot(title: str, unit: str, repetitions: list[dict], pooled: d
             points = [row.get(name) for row in rows if row is not None] + [reference]
             intervals = [(row.get(f"{name}_ci_low"), row.get(f"{name}_ci_high")) for row in rows if row is not None]
             bottom, top = robust_limits(points, intervals)
+            shown = {False: ([], [], [], []), True: ([], [], [], [])}  # pooled? -> x, value, below, above
             for i, row in enumerate(rows):
                 if row is None or row.get(name) is None or np.isnan(row[name]):
                     continue
                 value = row[name]
                 is_pooled = i == len(repetitions)
-                colour = OURS if is_pooled else "0.25"
                 if not bottom <= value <= top:
-                    _mark_outside(ax, i, value, bottom, top, colour)
+                    _mark_outside(ax, i, value, bottom, top, OURS if is_pooled else "0.25")
                     continue
                 lo, hi = row.get(f"{name}_ci_low"), row.get(f"{name}_ci_high")
-                lo, hi = (None, None) if lo is None or hi is None else (max(min(lo, value), bottom), min(max(hi, value), top))
-                err = None if lo is None else [[value - lo], [hi - value]]
-                ax.errorbar([i], [value], yerr=err, fmt="D" if is_pooled else "o", ms=6 if is_pooled else 5,
-                            color=colour, capsize=3, lw=1.3)
-                if is_pooled and err is not None:
+                lo, hi = (math.nan, math.nan) if lo is None or hi is None else \
+                    (max(min(lo, value), bottom), min(max(hi, value), top))  # NaN: no bar drawn
+                for column, number in zip(shown[is_pooled], (i, value, value - lo, hi - value)):
+                    column.append(number)
+                if is_pooled and hi > lo:
                     ax.axhspan(lo, hi, color=OURS, alpha=0.10, zorder=0)
+            for is_pooled, (xs, values, below, above) in shown.items():  # one call a style: each costs ms
+                if xs:
+                    ax.errorbar(xs, values, yerr=[below, above], fmt="D" if is_pooled else "o",
+                                ms=6 if is_pooled else 5, color=OURS if is_pooled else "0.25", capsize=3, lw=1.3)
             if reference is not None and bottom <= reference <= top:
                 ax.axhline(reference, color=PAPER, ls="--", lw=1.1, label="paper")
             ax.set_xticks(range(len(labels)), labels)
@@ -381,14 +385,19 @@ def overview_figure(schemes: list[str], ours: list[dict], paper: list[dict | Non
         axes = np.atleast_1d(fig.subplots(1, len(names), sharey=True))
         positions = np.arange(len(schemes))
         for ax, name in zip(axes, names):
+            ys, values, below, above, ref_y, ref_values = [], [], [], [], [], []
             for y, row, ref in zip(positions, ours, paper):
                 value = row.get(name)
                 if value is not None:
                     lo, hi = row.get(f"{name}_ci_low"), row.get(f"{name}_ci_high")
-                    xerr = None if lo is None or hi is None else [[value - lo], [hi - value]]
-                    ax.errorbar([value], [y], xerr=xerr, fmt="o", color=OURS, ms=5, capsize=3, lw=1.3)
+                    lo, hi = (math.nan, math.nan) if lo is None or hi is None else (lo, hi)  # NaN: no bar
+                    ys.append(y), values.append(value), below.append(value - lo), above.append(hi - value)
                 if ref and ref.get(name) is not None:
-                    ax.scatter([ref[name]], [y], marker="*", s=70, color=PAPER, zorder=3)
+                    ref_y.append(y), ref_values.append(ref[name])
+            if values:  # one call an axis (each costs milliseconds)
+                ax.errorbar(values, ys, xerr=[below, above], fmt="o", color=OURS, ms=5, capsize=3, lw=1.3)
+            if ref_values:
+                ax.scatter(ref_values, ref_y, marker="*", s=70, color=PAPER, zorder=3)
             p_unit = parameter_unit(name, unit)
             ax.set_title(SYMBOLS.get(name, name) + (f" [{p_unit}]" if p_unit else ""))
             ax.margins(x=0.15)
