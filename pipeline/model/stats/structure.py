@@ -370,8 +370,9 @@ def _trend(z, r, use, threshold, unit):
     if n < MIN_TREND or np.unique(np.round(z[use], 9)).size < 2:
         return StructureTest("trend", NOT_APPLICABLE, math.nan, math.nan, threshold,
                              f"trend: not applicable ({n} informative markers; needs {MIN_TREND} on 2 levels)")
-    res = spearmanr(z[use], r[use])
-    rho, p = float(res.statistic), float(res.pvalue)
+    constant = np.ptp(r[use]) == 0 or np.ptp(z[use]) == 0  # spearmanr would warn, and give NaN
+    res = None if constant else spearmanr(z[use], r[use])
+    rho, p = (math.nan, math.nan) if res is None else (float(res.statistic), float(res.pvalue))
     if not math.isfinite(p):
         return StructureTest("trend", NOT_APPLICABLE, math.nan, math.nan, threshold,
                              "trend: not applicable (constant residuals or heights)")
