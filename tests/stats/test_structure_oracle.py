@@ -301,3 +301,17 @@ def test_clustering_without_two_suspects_or_anything_to_permute_passes_and_says_
                            spacing=(1.0, 1.0)).clustering
     assert (clus.verdict, clus.statistic, clus.p_value) == (PASS, 0.0, 1.0)
     assert clus.message == "suspect markers scattered: no two of 2 suspects are neighbours (p = 1)"
+
+
+def test_the_trend_applies_from_its_minimum_and_splits_at_the_median_or_below_it():
+    ten = check(trend_markers(1.0)[:10]).trend  # two levels, six and four markers
+    assert ten.verdict != NOT_APPLICABLE
+    # most markers on the top level: the median is the top, so the low part is what lies below it
+    z = np.r_[np.full(6, 1.0), np.full(14, 2.0)]
+    r = np.r_[np.linspace(-2.0, -1.5, 6), np.linspace(0.5, 1.5, 14)]
+    offsets = np.tile([-2.0, -1.0, 1.0, 2.0], 5)
+    trend = check([(float(o), float(h), float(v)) for o, h, v in zip(offsets, z, r)]).trend
+    rho, p = spearmanr(z, r)
+    assert trend.verdict == FAIL and trend.message == (
+        f"trend with height: residuals rise with height (Spearman rho = {rho:.2g}, p = {p:.2g}): median "
+        f"{np.median(r[:6]):+.2f} at 1 dm, {np.median(r[6:]):+.2f} at 2 dm")
