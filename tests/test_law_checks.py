@@ -108,3 +108,50 @@ def test_a_laws_share_beyond_the_walls_matches_a_cell_count_of_its_own_discharge
     assert shares.max() > 0.05 and walls_reason(np.array([2.0, 4.0]), shares) is not None
     far = law_beyond_shares(np.array([2.0]), law, theta, SPEC.dip_deg, Walls(40.0, -40.0))
     assert far[0] == 0.0 and walls_reason(np.array([2.0]), far) is None
+
+
+@pytest.mark.parametrize("p_misread, p_lost", [(0.03, 0.0), (0.0, 0.06), (0.03, 0.06), (0.0, 0.0)])
+def test_a_laws_inputs_value_by_value_with_either_share_alone_or_none(p_misread, p_lost):
+    from pipeline.model.stats.contaminated import marker_posteriors
+    from pipeline.model.stats.structure import (detectable_markers, detection_weights, drawn_probability,
+                                                informative_markers)
+    from pipeline.model.theory import log_discharge
+
+    obs = contaminate_observations(simulated_observations(ZONE_A_ONLY, Layout(), [301, 302]), 0.03, 0.06, seed=4)
+    mu = log_discharge(obs.x, obs.z, ZONE_A_ONLY.params)  # the law that made the markers, with their scatter
+    sigma = Layout().sigma
+    inputs = law_structure_inputs(obs, mu, dict(sigma=sigma, p_misread=p_misread, p_lost=p_lost), 0.5)
+    post_m, post_l = marker_posteriors(mu, sigma, obs.ln_lo, obs.ln_hi, obs.ln_total(), obs.n_steps(), p_misread,
+                                       p_lost)
+    suspect = (post_m >= 0.5) | (post_l >= 0.5)
+    assert inputs.suspect.dtype == bool and inputs.suspect.shape == (obs.x.size,)
+    np.testing.assert_array_equal(inputs.suspect, suspect)
+    assert suspect.any() == (p_misread > 0 or p_lost > 0)  # each share alone calls some markers suspect
+    assert inputs.offset.dtype == float
+    np.testing.assert_array_equal(inputs.offset, obs.x)
+    d = drawn_probability(mu, sigma, obs.ln_total())
+    np.testing.assert_array_equal(inputs.drawn_probability, d)
+    np.testing.assert_array_equal(inputs.informative, informative_markers(mu, sigma, obs.ln_cum, obs.test_index))
+    weight = detection_weights(mu, sigma, obs.ln_cum, obs.test_index, p_misread, p_lost)
+    if p_misread == p_lost == 0:  # no contamination: uniform over where an error could be seen
+        weight = detectable_markers(d, obs.drawn, suspect).astype(float)
+        assert weight.any()
+    np.testing.assert_array_equal(inputs.detection_weight, weight)
+
+
+def test_a_laws_check_draws_from_seed_0_unless_told_and_is_the_check_on_its_inputs():
+    obs = contaminate_observations(simulated_observations(ZONE_A_ONLY, Layout(), [301, 302]), 0.03, 0.06, seed=4)
+    from pipeline.model.theory import log_discharge
+
+    mu = log_discharge(obs.x, obs.z, ZONE_A_ONLY.params)
+    estimate = dict(sigma=Layout().sigma, p_misread=0.03, p_lost=0.06)
+    residual = np.random.default_rng(2).normal(size=obs.x.size)
+    default = check_law_residuals(obs, mu, estimate, residual, suspect_probability=0.5)
+    assert repr(default) == repr(check_law_residuals(obs, mu, estimate, residual, suspect_probability=0.5, rng=0))
+    inputs = law_structure_inputs(obs, mu, estimate, 0.5)
+    direct = check_residuals(obs.x, obs.z, obs.test_index, residual, inputs.offset, inputs.informative,
+                             inputs.suspect, inputs.detection_weight, rng=0, n_permutations=99, level=0.2,
+                             unit=obs.unit)
+    told = check_law_residuals(obs, mu, estimate, residual, suspect_probability=0.5, rng=0, n_permutations=99,
+                               level=0.2)
+    assert repr(told) == repr(direct) and told.level == 0.2
