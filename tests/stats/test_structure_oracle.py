@@ -315,3 +315,16 @@ def test_the_trend_applies_from_its_minimum_and_splits_at_the_median_or_below_it
     assert trend.verdict == FAIL and trend.message == (
         f"trend with height: residuals rise with height (Spearman rho = {rho:.2g}, p = {p:.2g}): median "
         f"{np.median(r[:6]):+.2f} at 1 dm, {np.median(r[6:]):+.2f} at 2 dm")
+
+
+def test_the_row_spacing_is_the_median_gap_within_a_level_of_one_test():
+    from pipeline.model.stats.structure import grid_spacing
+
+    # two markers 0.3 apart on one level: the row spacing is their gap, the level spacing too
+    assert grid_spacing([0.0, 0.3], [1.0, 1.0], [0, 0]) == pytest.approx((0.3, 0.3))
+    # gaps from one level (or test) to the next are not gaps of a row: 1, not 4-5
+    assert grid_spacing([0.0, 1.0, 5.0, 10.0, 15.0, 20.0], [1.0, 1.0, 2.0, 3.0, 4.0, 5.0], [0] * 6) == \
+        pytest.approx((1.0, 1.0))
+    # every level's rows count, not only the first level's (or test's)
+    assert grid_spacing([0.0, 10.0, 0.0, 1.0, 2.0, 3.0], [1.0, 1.0, 2.0, 2.0, 2.0, 2.0], [0] * 6)[0] == 1.0
+    assert grid_spacing([0.0, 10.0, 0.0, 1.0, 2.0, 3.0], [1.0] * 6, [0, 0, 1, 1, 1, 1])[0] == 1.0
