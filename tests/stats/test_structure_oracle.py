@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -153,11 +154,19 @@ def test_no_trend_passes_and_too_few_markers_do_not_apply():
     assert (trend.verdict, trend.statistic, trend.p_value) == (PASS, pytest.approx(rho), pytest.approx(p))
     assert trend.message == f"trend with height: none (rho = {rho:.2g}, p = {p:.2g})"
     nine = check(markers[:9]).trend
-    assert (nine.verdict, nine.threshold) == (NOT_APPLICABLE, THRESHOLD) and math.isnan(nine.p_value)
+    assert (nine.name, nine.verdict, nine.threshold) == ("trend", NOT_APPLICABLE, THRESHOLD)
+    assert math.isnan(nine.p_value) and math.isnan(nine.statistic)
     assert nine.message == "trend: not applicable (9 informative markers; needs 10 on 2 levels)"
     one_level = check([(float(o), 1.0, float(v)) for o, v in zip(np.arange(12.0), MIXED)]).trend
     assert one_level.verdict == NOT_APPLICABLE and one_level.message.startswith("trend: not applicable (12 ")
-    flat = check([(o, h, 0.5) for o, h, _ in markers]).trend
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # said in the result, not as a warning on the user's terminal
+        flat = check([(o, h, 0.5) for o, h, _ in markers]).trend
+    assert (flat.name, flat.threshold) == ("trend", THRESHOLD)
+    assert math.isnan(flat.statistic) and math.isnan(flat.p_value)
+    # heights a tenth of the unit apart are two levels (rounded to 1e-9, not to whole units)
+    tenths = check([(o, h / 10, v) for o, h, v in trend_markers(1.0) if h <= 2]).trend
+    assert tenths.verdict != NOT_APPLICABLE
     assert (flat.verdict, flat.message) == (NOT_APPLICABLE,
                                             "trend: not applicable (constant residuals or heights)")
 
