@@ -228,6 +228,19 @@ def test_the_clustering_p_value_is_the_exact_nulls_tail_within_its_draws_error()
     clus = result.clustering
     assert (clus.name, clus.verdict, clus.statistic, clus.threshold) == ("clustering", PASS, 1.0, THRESHOLD)
     assert abs(clus.p_value - tail) < 4 * math.sqrt(tail * (1 - tail) / draws) + 1 / draws
+    # a suspect where the weights say no error could be seen was seen all the same: its weight
+    # is the smallest positive one (here 0.25, not 1), not 0
+    light = weights / 8.0
+    light[0] = 0.0
+    floored = light.copy()
+    floored[0] = light[light > 0].min()
+    result = check_residuals(x, z, np.zeros(9, int), np.zeros(9), x - 1.0, np.zeros(9, bool), suspect, light,
+                             rng=4, n_permutations=draws, spacing=(1.0, 1.0), unit="dm")
+    floor_tail = sum(p for t, p in exact_null(x, z, floored, 2).items() if t >= 1)
+    assert abs(result.clustering.p_value - floor_tail) < 4 * math.sqrt(floor_tail * (1 - floor_tail) / draws) + 1 / draws
+    unit_floor = light.copy()
+    unit_floor[0] = 1.0
+    assert abs(floor_tail - sum(p for t, p in exact_null(x, z, unit_floor, 2).items() if t >= 1)) > 0.03
     # uniform weights would give another tail: the weights are used, not only the mask
     assert abs(tail - sum(p for t, p in exact_null(x, z, np.ones(9), 2).items() if t >= 1)) > 0.05
     effective = round(weights.sum() ** 2 / (weights ** 2).sum())
@@ -300,15 +313,31 @@ def test_clustering_without_two_suspects_or_anything_to_permute_passes_and_says_
     both = np.zeros(9, bool)
     both[[0, 1]] = True
     only_them = both.astype(float)  # the suspects are the only detectable markers: one possible draw
-    clus = check_residuals(x, z, np.zeros(9, int), np.zeros(9), x - 1.0, np.zeros(9, bool), both, only_them,
+    for weights in (only_them, np.zeros(9)):  # zero weights: the suspects alone are detectable
+        clus = check_residuals(x, z, np.zeros(9, int), np.zeros(9), x - 1.0, np.zeros(9, bool), both, weights,
+                               spacing=(1.0, 1.0)).clustering
+        assert (clus.name, clus.verdict, clus.statistic, clus.p_value, clus.threshold) == (
+            "clustering", PASS, 1.0, 1.0, THRESHOLD)
+        assert clus.message == "suspect markers: 2 of 2 detectable, nothing to permute (p = 1)"
+    # two tests: the first's two suspects are all it has detectable, the second has no suspect
+    # (nothing to redraw in either); one suspect in each of two tests can be redrawn
+    tests = np.r_[np.zeros(9, int), np.ones(9, int)]
+    x2, z2 = np.r_[x, x], np.r_[z, z + 10.0]
+    weights = np.r_[only_them, np.ones(9)]
+    clus = check_residuals(x2, z2, tests, np.zeros(18), x2 - 1.0, np.zeros(18, bool), np.r_[both, np.zeros(9, bool)],
+                           weights, spacing=(1.0, 1.0)).clustering
+    assert clus.message == "suspect markers: 2 of 11 detectable, nothing to permute (p = 1)"
+    single = np.zeros(18, bool)
+    single[[0, 9]] = True  # the same place in both tests: neighbours across repetitions are not counted here
+    clus = check_residuals(x2, z2, tests, np.zeros(18), x2 - 1.0, np.zeros(18, bool), single, np.ones(18),
                            spacing=(1.0, 1.0)).clustering
-    assert (clus.verdict, clus.statistic, clus.p_value) == (PASS, 1.0, 1.0)
-    assert clus.message == "suspect markers: 2 of 2 detectable, nothing to permute (p = 1)"
+    assert clus.message == "suspect markers scattered: no two of 2 suspects are neighbours (p = 1)"
     apart = np.zeros(9, bool)
     apart[[0, 8]] = True
     clus = check_residuals(x, z, np.zeros(9, int), np.zeros(9), x - 1.0, np.zeros(9, bool), apart, np.ones(9),
                            spacing=(1.0, 1.0)).clustering
-    assert (clus.verdict, clus.statistic, clus.p_value) == (PASS, 0.0, 1.0)
+    assert (clus.name, clus.verdict, clus.statistic, clus.p_value, clus.threshold) == (
+        "clustering", PASS, 0.0, 1.0, THRESHOLD)
     assert clus.message == "suspect markers scattered: no two of 2 suspects are neighbours (p = 1)"
 
 
