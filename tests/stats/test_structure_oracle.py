@@ -151,6 +151,7 @@ def test_no_trend_passes_and_too_few_markers_do_not_apply():
     _, z, r = (np.array(v) for v in zip(*markers))
     rho, p = spearmanr(z, r)
     trend = check(markers).trend
+    assert (trend.name, trend.threshold) == ("trend", THRESHOLD)
     assert (trend.verdict, trend.statistic, trend.p_value) == (PASS, pytest.approx(rho), pytest.approx(p))
     assert trend.message == f"trend with height: none (rho = {rho:.2g}, p = {p:.2g})"
     nine = check(markers[:9]).trend
@@ -366,3 +367,71 @@ def test_the_row_spacing_is_the_median_gap_within_a_level_of_one_test():
     # every level's rows count, not only the first level's (or test's)
     assert grid_spacing([0.0, 10.0, 0.0, 1.0, 2.0, 3.0], [1.0, 1.0, 2.0, 2.0, 2.0, 2.0], [0] * 6)[0] == 1.0
     assert grid_spacing([0.0, 10.0, 0.0, 1.0, 2.0, 3.0], [1.0] * 6, [0, 0, 1, 1, 1, 1])[0] == 1.0
+
+
+def test_the_level_spacing_is_the_median_gap_between_levels_and_stands_in_for_a_missing_row_spacing():
+    from pipeline.model.stats.structure import grid_spacing
+
+    assert grid_spacing([0.0, 1.0, 2.0, 0.0, 1.0, 2.0], [1.0, 1.0, 1.0, 1.5, 1.5, 1.5], [0] * 6) == \
+        pytest.approx((1.0, 0.5))  # two levels
+    assert grid_spacing([0.0, 0.0, 0.0], [1.0, 1.5, 2.0], [0] * 3) == pytest.approx((0.5, 0.5))  # no row
+
+
+def test_every_draw_as_clustered_as_the_data_gives_p_one_exactly():
+    # three markers all within one spacing of each other: any two suspects are one neighbouring pair
+    x, z = np.array([0.0, 1.0, 0.5]), np.array([1.0, 1.0, 1.0 + math.sqrt(0.75)])
+    suspect = np.array([True, True, False])
+    clus = check_residuals(x, z, np.zeros(3, int), np.zeros(3), x, np.zeros(3, bool), suspect, np.ones(3),
+                           rng=0, n_permutations=99, spacing=(1.0, 1.0)).clustering
+    assert (clus.verdict, clus.statistic, clus.p_value) == (PASS, 1.0, 1.0)
+
+
+def block_cluster(offsets):
+    """A 20 x 10 grid; a 2 x 3 block of suspects in its lower left corner with the given offsets."""
+    x, z = grid_markers(20, 10)
+    n = x.size
+    block = [i for i in range(n) if x[i] in (0.0, 1.0) and z[i] in (1.0, 2.0, 3.0)]
+    suspect = np.zeros(n, bool)
+    suspect[block] = True
+    offset = np.full(n, 5.0)
+    offset[block] = offsets
+    return x, z, suspect, offset, block
+
+
+@pytest.mark.parametrize("offsets, flank", [([-1, -1, -1, -1, 1, 1], "left"), ([1, 1, 1, 1, -1, -1], "right"),
+                                            ([0, 0, -1, -1, 1, 1], "both")])
+def test_two_thirds_of_a_clusters_members_on_a_side_make_its_flank(offsets, flank):
+    x, z, suspect, offset, block = block_cluster(offsets)
+    result = check_residuals(x, z, np.zeros(x.size, int), np.zeros(x.size), offset, np.zeros(x.size, bool), suspect,
+                             np.ones(x.size), rng=2, n_permutations=2_000, spacing=(1.0, 1.0), unit="dm")
+    (cluster,) = result.clusters
+    assert cluster.members == tuple(sorted(block)) and cluster.flank == flank
+
+
+def test_clusters_are_named_largest_first_and_a_chain_of_common_neighbours_is_no_cluster():
+    x, z = grid_markers(20, 10)
+    n = x.size
+    left = [i for i in range(n) if x[i] in (0.0, 1.0) and z[i] in (1.0, 2.0, 3.0)]  # six, left of the axis
+    right = [i for i in range(n) if x[i] in (18.0, 19.0) and z[i] in (9.0, 10.0)]  # four, right of it
+    suspect = np.zeros(n, bool)
+    suspect[left + right] = True
+    offset = x - 9.5
+    draws = 2_000
+    result = check_residuals(x, z, np.zeros(n, int), np.zeros(n), offset, np.zeros(n, bool), suspect, np.ones(n),
+                             rng=6, n_permutations=draws, spacing=(1.0, 1.0), unit="dm")
+    clus = result.clustering
+    assert [c.members for c in result.clusters] == [tuple(sorted(left)), tuple(sorted(right))]
+    assert (clus.name, clus.threshold, clus.statistic) == ("clustering", THRESHOLD, 7.0 + 4.0)
+    assert clus.message == (
+        f"suspect markers clustered (6 suspects on the left flank at 1-3 dm; 4 suspects on the right flank at "
+        f"9-10 dm): a misfit, not record errors (11 neighbouring pairs of 10 suspects, p = {clus.p_value:.2g}, "
+        f"{draws} draws among 200 detectable markers (effective number))")
+    # two long rows of suspects: far more neighbouring pairs than chance (the family fails), yet
+    # each suspect has only the two neighbours that a fifth of the markers being suspect often gives
+    rows = np.isin(z, (2.0, 6.0))
+    lines = check_residuals(x, z, np.zeros(n, int), np.zeros(n), offset, np.zeros(n, bool), rows, np.ones(n),
+                            rng=6, n_permutations=draws, spacing=(1.0, 1.0), unit="dm")
+    assert lines.clustering.verdict == FAIL and lines.clusters == () and lines.misfit_markers == ()
+    assert lines.clustering.message.startswith(
+        "suspect markers clustered (no suspect stands out alone): a misfit, not record errors (38 neighbouring "
+        "pairs of 40 suspects")
