@@ -155,3 +155,14 @@ def test_a_laws_check_draws_from_seed_0_unless_told_and_is_the_check_on_its_inpu
     told = check_law_residuals(obs, mu, estimate, residual, suspect_probability=0.5, rng=0, n_permutations=99,
                                level=0.2)
     assert repr(told) == repr(direct) and told.level == 0.2
+
+
+def test_a_share_the_fit_left_undefined_counts_as_zero():
+    obs = contaminate_observations(simulated_observations(ZONE_A_ONLY, Layout(), [301, 302]), 0.03, 0.06, seed=4)
+    from pipeline.model.theory import log_discharge
+
+    mu = log_discharge(obs.x, obs.z, ZONE_A_ONLY.params)
+    undefined = law_structure_inputs(obs, mu, dict(sigma=Layout().sigma, p_misread=np.nan, p_lost=0.06), 0.5)
+    zero = law_structure_inputs(obs, mu, dict(sigma=Layout().sigma, p_misread=0.0, p_lost=0.06), 0.5)
+    for a, b in zip(dataclasses.astuple(undefined), dataclasses.astuple(zero)):
+        np.testing.assert_array_equal(a, b)

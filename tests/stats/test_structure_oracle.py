@@ -435,3 +435,55 @@ def test_clusters_are_named_largest_first_and_a_chain_of_common_neighbours_is_no
     assert lines.clustering.message.startswith(
         "suspect markers clustered (no suspect stands out alone): a misfit, not record errors (38 neighbouring "
         "pairs of 40 suspects")
+
+
+def test_the_checks_defaults_empty_inputs_and_unusable_weights():
+    markers = asymmetric_markers() + trend_markers(1.0)
+    offset, z, r = (np.array(v, float) for v in zip(*markers))
+    n = z.size
+    t = np.zeros(n, int)
+    suspect = np.zeros(n, bool)
+    suspect[:4] = True
+    base = dict(rng=0, n_permutations=99)
+    full = check_residuals(offset, z, t, r, offset, np.ones(n, bool), suspect, np.ones(n), **base)
+    # the permutations' seed is 0 unless told; the spacing is grid_spacing's unless given
+    assert repr(check_residuals(offset, z, t, r, offset, np.ones(n, bool), suspect, np.ones(n),
+                                n_permutations=99)) == repr(full)
+    from pipeline.model.stats.structure import grid_spacing
+
+    spacing = grid_spacing(offset, z, t)
+    assert repr(check_residuals(offset, z, t, r, offset, np.ones(n, bool), suspect, np.ones(n), spacing=spacing,
+                                **base)) == repr(full)
+    # an empty mask is all False, empty weights all zero
+    empty = check_residuals(offset, z, t, r, offset, [], [], [], **base)
+    zeros = check_residuals(offset, z, t, r, offset, np.zeros(n, bool), np.zeros(n, bool), np.zeros(n), **base)
+    assert repr(empty) == repr(zeros) and zeros.n_detectable == 0
+    # negative and infinite weights count as zero
+    odd = np.ones(n)
+    odd[[5, 6]] = [-1.0, np.inf]
+    cleaned = odd.copy()
+    cleaned[[5, 6]] = 0.0
+    assert repr(check_residuals(offset, z, t, r, offset, np.ones(n, bool), suspect, odd, **base)) == \
+        repr(check_residuals(offset, z, t, r, offset, np.ones(n, bool), suspect, cleaned, **base))
+    # small weights still count: the effective number of nine weights of 0.1 is nine
+    x9, z9 = grid_markers(3, 3)
+    assert check_residuals(x9, z9, np.zeros(9, int), np.zeros(9), x9, np.zeros(9, bool), np.zeros(9, bool),
+                           np.full(9, 0.1)).n_detectable == 9
+
+
+def test_the_axis_tolerance_is_a_quarter_of_the_row_spacing_not_of_the_level_spacing():
+    # rows 1 apart, levels 4 apart: a marker 0.5 off the axis is on a flank (0.5 > 0.25, < 1)
+    offsets = [-3.0, -2.0, -0.5, 0.5, 2.0, 3.0]
+    markers = [(o, h, v) for h in (4.0, 8.0) for o, v in zip(offsets, [2.0, 2.5, 3.0, -3.0, -2.5, -2.0])]
+    offset, z, r = (np.array(v, float) for v in zip(*markers))
+    result = check_residuals(offset, z, np.zeros(z.size, int), r, offset, np.ones(z.size, bool),
+                             np.zeros(z.size, bool), np.ones(z.size), spacing=(1.0, 4.0))
+    assert [(lv.n_left, lv.n_right) for lv in result.levels] == [(3, 3), (3, 3)]
+
+
+def test_failing_families_are_each_named_in_the_checks_message():
+    markers = asymmetric_markers()
+    steep = [(o, h, v + 3.0 * h) for o, h, v in markers]  # a strong rise with height on top
+    result = check(steep)
+    assert result.asymmetry.verdict == FAIL and result.trend.verdict == FAIL
+    assert result.message == f"{result.asymmetry.message}; {result.trend.message}"
