@@ -458,6 +458,9 @@ def test_the_checks_defaults_empty_inputs_and_unusable_weights():
     empty = check_residuals(offset, z, t, r, offset, [], [], [], **base)
     zeros = check_residuals(offset, z, t, r, offset, np.zeros(n, bool), np.zeros(n, bool), np.zeros(n), **base)
     assert repr(empty) == repr(zeros) and zeros.n_detectable == 0
+    no_weights = check_residuals(offset, z, t, r, offset, np.ones(n, bool), suspect, [], **base)
+    assert repr(no_weights) == repr(check_residuals(offset, z, t, r, offset, np.ones(n, bool), suspect, np.zeros(n),
+                                                    **base))
     # negative and infinite weights count as zero
     odd = np.ones(n)
     odd[[5, 6]] = [-1.0, np.inf]
@@ -479,6 +482,9 @@ def test_the_axis_tolerance_is_a_quarter_of_the_row_spacing_not_of_the_level_spa
     result = check_residuals(offset, z, np.zeros(z.size, int), r, offset, np.ones(z.size, bool),
                              np.zeros(z.size, bool), np.ones(z.size), spacing=(1.0, 4.0))
     assert [(lv.n_left, lv.n_right) for lv in result.levels] == [(3, 3), (3, 3)]
+    found = check_residuals(offset, z, np.zeros(z.size, int), r, offset, np.ones(z.size, bool),
+                            np.zeros(z.size, bool), np.ones(z.size))  # the spacing from the markers: (1, 4)
+    assert [(lv.n_left, lv.n_right) for lv in found.levels] == [(3, 3), (3, 3)]
 
 
 def test_failing_families_are_each_named_in_the_checks_message():
