@@ -147,16 +147,27 @@ def test_a_folds_z_l_comes_from_its_own_tests_never_the_held_out_one(monkeypatch
     real = heldout.fit_scheme
 
     def spy(obs, method, z_l=None, **options):
-        calls.append((obs.x.size, z_l, sorted(options)))
-        return real(obs, method, z_l, **options)
+        calls.append((obs.x.size, z_l, options))
+        res = real(obs, method, z_l, **options)
+        fits.append(res)
+        return res
 
+    fits = []
     monkeypatch.setattr(heldout, "fit_scheme", spy)
     obs = data.observations
     pooled = real(obs, DEFAULT_METHOD, None)
-    heldout.two_zone_folds(pooled, unrecorded.fold_z_l("dm"))(obs.subset(obs.test_index != 0), 0)
+    train = obs.subset(obs.test_index != 0)
+    pred, status, _, _ = heldout.two_zone_folds(pooled, unrecorded.fold_z_l("dm"))(train, 0)
     n_train = int((obs.test_index != 0).sum())
     assert calls and all(size == n_train for size, _, _ in calls)  # the fold's markers only
-    assert calls[0][1] is None and "warm" in calls[0][2]  # z_L profiled in the fold
+    assert calls[0][1] is None  # z_L profiled in the fold, started from the pooled profile (for speed)
+    assert calls[0][2]["warm"] is pooled.z_l_profile_estimates and pooled.z_l_profile_estimates
+    assert calls[0][2]["warm_profile"] is pooled.z_l_profile
+    assert status == fits[0].status != "failed" and pred is not None  # the fold's own fit predicts
+    np.testing.assert_array_equal(pred.mu(obs.x, obs.z), heldout.predictor_of_fit(fits[0]).mu(obs.x, obs.z))
+    calls.clear()  # a recorded z_L: the fold's own mean (2.75 dm leaving T0 out), not the scheme's 2.5
+    heldout.two_zone_folds(pooled, fold_z_l)(train, 0)
+    assert calls[0][1] == 2.75
 
 
 def test_a_folds_profile_started_from_the_pooled_one_finds_the_same_optimum():
