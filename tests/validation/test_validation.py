@@ -179,3 +179,37 @@ def test_a_folds_profile_started_from_the_pooled_one_finds_the_same_optimum():
     warm = fit_scheme(train, DEFAULT_METHOD, None, warm=pooled.z_l_profile_estimates, warm_profile=pooled.z_l_profile)
     assert warm.objective <= fresh.objective + 1e-6 and abs(warm.z_l - fresh.z_l) < 0.01
     assert len(warm.z_l_profile[0]) < len(fresh.z_l_profile[0])  # it profiled near the pooled optimum only
+
+
+def test_a_fold_keeps_the_better_of_its_own_start_and_the_pooled_start(monkeypatch):
+    from pipeline.analysis import heldout
+
+    obs = simulated_observations(SPEC, Layout(), [81, 82, 83])
+    z_l = SPEC.params.z_l
+    pooled = fit_scheme(obs, DEFAULT_METHOD, z_l)
+    train = obs.subset(obs.test_index != 0)
+    fresh = fit_scheme(train, DEFAULT_METHOD, z_l)
+    real = heldout.FITTERS[DEFAULT_METHOD]
+    starts = []
+
+    def carried_fit(o, z, start=None, shift=0.0):
+        # the fold's fit from the pooled start, made to land elsewhere (a 10 % larger alpha) with
+        # an objective ``shift`` away from the fold's own
+        starts.append((o.x.size, z, start))
+        res = real(o, z, start=start)
+        res.estimate = dict(res.estimate, alpha=1.1 * res.estimate["alpha"])
+        res.objective = fresh.objective + shift
+        return res
+
+    x, z = obs.x[:50], obs.z[:50]
+    own = heldout.predictor_of_fit(fresh).mu(x, z)
+    for shift, carried_kept in ((+5.0, False), (-5.0, True)):
+        monkeypatch.setattr(heldout, "FITTERS", {DEFAULT_METHOD: lambda o, z, start=None: carried_fit(o, z, start,
+                                                                                                      shift)})
+        starts.clear()
+        pred, status, _, _ = two_zone_folds(pooled, lambda _: z_l)(train, 0)
+        assert starts == [(train.x.size, z_l, pooled.estimate)]  # the fold's markers, its z_L, the pooled start
+        if carried_kept:  # the carried fit is better: it is kept
+            assert not np.allclose(pred.mu(x, z), own) and status in ("ok", "suspect")
+        else:  # the carried fit is worse: the fold's own start decides
+            np.testing.assert_array_equal(pred.mu(x, z), own)
