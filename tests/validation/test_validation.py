@@ -203,7 +203,7 @@ def test_a_fold_keeps_the_better_of_its_own_start_and_the_pooled_start(monkeypat
 
     x, z = obs.x[:50], obs.z[:50]
     own = heldout.predictor_of_fit(fresh).mu(x, z)
-    for shift, carried_kept in ((+5.0, False), (-5.0, True)):
+    for shift, carried_kept in ((+5.0, False), (-0.5, True)):  # better by half a log-likelihood unit: kept
         monkeypatch.setattr(heldout, "FITTERS", {DEFAULT_METHOD: lambda o, z, start=None: carried_fit(o, z, start,
                                                                                                       shift)})
         starts.clear()
