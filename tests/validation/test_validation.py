@@ -213,3 +213,10 @@ def test_a_fold_keeps_the_better_of_its_own_start_and_the_pooled_start(monkeypat
             assert not np.allclose(pred.mu(x, z), own) and status in ("ok", "suspect")
         else:  # the carried fit is worse: the fold's own start decides
             np.testing.assert_array_equal(pred.mu(x, z), own)
+
+    def unlucky(o, z, start=None):
+        raise np.linalg.LinAlgError("singular matrix")
+
+    monkeypatch.setattr(heldout, "FITTERS", {DEFAULT_METHOD: unlucky})  # a start that raises: the own start decides
+    pred, status, _, _ = two_zone_folds(pooled, lambda _: z_l)(train, 0)
+    np.testing.assert_array_equal(pred.mu(x, z), own)
