@@ -220,3 +220,22 @@ def test_a_fold_keeps_the_better_of_its_own_start_and_the_pooled_start(monkeypat
     monkeypatch.setattr(heldout, "FITTERS", {DEFAULT_METHOD: unlucky})  # a start that raises: the own start decides
     pred, status, _, _ = two_zone_folds(pooled, lambda _: z_l)(train, 0)
     np.testing.assert_array_equal(pred.mu(x, z), own)
+
+
+def test_a_laws_fold_starts_from_the_laws_pooled_estimates(monkeypatch):
+    from pipeline.analysis import heldout
+    from pipeline.analysis.comparison import fit_law
+    from pipeline.analysis.heldout import law_folds
+
+    obs = simulated_observations(SPEC, Layout(), [81, 82, 83])
+    pooled = fit_law(make_law("one_zone"), obs)
+    starts = []
+
+    def spy(law, train, *args, **kw):
+        starts.append((law.name, train.x.size, kw.get("start")))
+        return fit_law(law, train, *args, **kw)
+
+    monkeypatch.setattr(heldout, "fit_law", spy)
+    train = obs.subset(obs.test_index != 2)
+    pred, status, _, _ = law_folds(pooled)(train, 2)
+    assert starts == [("one_zone", train.x.size, pooled.estimate)] and pred is not None and status != "failed"
