@@ -149,3 +149,17 @@ def test_a_unit_slip_is_named_once_on_the_area_warning_or_on_the_reach_warning()
     _, found = warned('length_unit = "m"\nore = [[15, 0], [17, 0], [17, 2], [15, 2], [15, 0]]\n')
     assert len(found) == 1 and found[0].startswith("the ore lies outside the reach of the drawn quantities")
     assert found[0].endswith("at its nearest: length_unit 'm' where 'dm' was meant?")
+
+
+def test_only_a_stop_at_the_first_point_warns_and_a_late_dilution_names_the_cutoff():
+    import dataclasses
+
+    from pipeline.model.forecast.plausibility import stop_at_first_point
+
+    fc, _ = warned(LENS_OFF_THE_FLOOR)
+    assert stop_at_first_point(dataclasses.replace(fc, stop_drawn=float(fc.drawn[1])), "dm") is None
+    late = dataclasses.replace(fc, dilution_entry=dataclasses.replace(fc.dilution_entry, drawn=0.5 * fc.drawn[0]))
+    assert stop_at_first_point(late, "dm") == (
+        f"the stop point is the first point of the curve (Q = {fc.stop_drawn:.4g} dm2, recovery "
+        f"{fc.recovery_at_stop:.3f}): the cutoff {fc.cutoff:g} is reached at the first draw; read the recovery curve "
+        "instead, or give an ore whose base covers the drawpoint")
