@@ -493,3 +493,18 @@ def test_failing_families_are_each_named_in_the_checks_message():
     result = check(steep)
     assert result.asymmetry.verdict == FAIL and result.trend.verdict == FAIL
     assert result.message == f"{result.asymmetry.message}; {result.trend.message}"
+
+
+def test_with_few_draws_a_suspect_no_draw_matches_has_local_p_one_in_b_plus_one():
+    # 19 draws at a 30 % level: the family fails at p = 1/20 when no draw is as clustered, and
+    # each suspect of the square, whose count no draw reaches either, has local p = 1/20 = 5 %:
+    # in the cluster (the cut is inclusive)
+    x, z = grid_markers(20, 10)
+    n = x.size
+    square = [i for i in range(n) if x[i] in (0.0, 1.0) and z[i] in (1.0, 2.0)]
+    suspect = np.zeros(n, bool)
+    suspect[square] = True
+    result = check_residuals(x, z, np.zeros(n, int), np.zeros(n), x - 9.5, np.zeros(n, bool), suspect, np.ones(n),
+                             rng=1, n_permutations=19, level=0.3, spacing=(1.0, 1.0))
+    assert result.clustering.verdict == FAIL and result.clustering.p_value == 1 / 20
+    assert [c.members for c in result.clusters] == [tuple(sorted(square))]
