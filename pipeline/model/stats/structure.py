@@ -370,12 +370,12 @@ def _trend(z, r, use, threshold, unit):
     if n < MIN_TREND or np.unique(np.round(z[use], 9)).size < 2:
         return StructureTest("trend", NOT_APPLICABLE, math.nan, math.nan, threshold,
                              f"trend: not applicable ({n} informative markers; needs {MIN_TREND} on 2 levels)")
-    constant = np.ptp(r[use]) == 0 or np.ptp(z[use]) == 0  # spearmanr would warn, and give NaN
-    res = None if constant else spearmanr(z[use], r[use])
-    rho, p = (math.nan, math.nan) if res is None else (float(res.statistic), float(res.pvalue))
-    if not math.isfinite(p):
+    # constant residuals: spearmanr would warn and give NaN (the heights differ: two levels)
+    res = None if np.ptp(r[use]) == 0 else spearmanr(z[use], r[use])
+    if res is None or not math.isfinite(res.pvalue):
         return StructureTest("trend", NOT_APPLICABLE, math.nan, math.nan, threshold,
                              "trend: not applicable (constant residuals or heights)")
+    rho, p = float(res.statistic), float(res.pvalue)
     if p > threshold:
         return StructureTest("trend", PASS, rho, p, threshold, f"trend with height: none (rho = {rho:.2g}, "
                              f"p = {p:.2g})")
