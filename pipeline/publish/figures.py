@@ -318,7 +318,7 @@ def repeatability_plot(title: str, unit: str, repetitions: list[dict], pooled: d
             points = [row.get(name) for row in rows if row is not None] + [reference]
             intervals = [(row.get(f"{name}_ci_low"), row.get(f"{name}_ci_high")) for row in rows if row is not None]
             bottom, top = robust_limits(points, intervals)
-            shown = {False: ([], [], [], []), True: ([], [], [], [])}  # pooled? -> x, value, below, above
+            shown = {False: [], True: []}  # pooled? -> (x, value, low, high)
             for i, row in enumerate(rows):
                 if row is None or row.get(name) is None or np.isnan(row[name]):
                     continue
@@ -328,16 +328,14 @@ def repeatability_plot(title: str, unit: str, repetitions: list[dict], pooled: d
                     _mark_outside(ax, i, value, bottom, top, OURS if is_pooled else "0.25")
                     continue
                 lo, hi = row.get(f"{name}_ci_low"), row.get(f"{name}_ci_high")
-                lo, hi = (math.nan, math.nan) if lo is None or hi is None else \
-                    (max(min(lo, value), bottom), min(max(hi, value), top))  # NaN: no bar drawn
-                for column, number in zip(shown[is_pooled], (i, value, value - lo, hi - value)):
-                    column.append(number)
-                if is_pooled and hi > lo:
+                lo, hi = (None, None) if lo is None or hi is None else \
+                    (max(min(lo, value), bottom), min(max(hi, value), top))
+                shown[is_pooled].append((i, value, lo, hi))
+                if is_pooled and lo is not None and hi > lo:
                     ax.axhspan(lo, hi, color=OURS, alpha=0.10, zorder=0)
-            for is_pooled, (xs, values, below, above) in shown.items():  # one call a style: each costs ms
-                if xs:
-                    ax.errorbar(xs, values, yerr=[below, above], fmt="D" if is_pooled else "o",
-                                ms=6 if is_pooled else 5, color=OURS if is_pooled else "0.25", capsize=3, lw=1.3)
+            for is_pooled, points in shown.items():
+                _errorbars(ax, points, "y", fmt="D" if is_pooled else "o", ms=6 if is_pooled else 5,
+                           color=OURS if is_pooled else "0.25", capsize=3, lw=1.3)
             if reference is not None and bottom <= reference <= top:
                 ax.axhline(reference, color=PAPER, ls="--", lw=1.1, label="paper")
             ax.set_xticks(range(len(labels)), labels)
@@ -351,6 +349,20 @@ def repeatability_plot(title: str, unit: str, repetitions: list[dict], pooled: d
         fig.suptitle(f"{title}: repeatability, per-repetition fits (95 % intervals) and the pooled fit",
                      fontweight="bold")
         return fig
+
+
+def _errorbars(ax, points: list[tuple], axis: str, **style) -> None:
+    """Points (position, value, low, high) with their intervals (low or high None: no bar) in one
+    ``errorbar`` call (each call costs milliseconds); the values run along ``axis`` ("x" or "y")."""
+    if not points:
+        return
+    at, values, low, high = (np.array([math.nan if v is None else v for v in column], float)
+                             for column in zip(*points))
+    spread = [values - low, high - values]  # NaN: no bar
+    if axis == "y":
+        ax.errorbar(at, values, yerr=spread, **style)
+    else:
+        ax.errorbar(values, at, xerr=spread, **style)
 
 
 def _mark_outside(ax, x: float, value: float, bottom: float, top: float, colour) -> None:
@@ -385,19 +397,12 @@ def overview_figure(schemes: list[str], ours: list[dict], paper: list[dict | Non
         axes = np.atleast_1d(fig.subplots(1, len(names), sharey=True))
         positions = np.arange(len(schemes))
         for ax, name in zip(axes, names):
-            ys, values, below, above, ref_y, ref_values = [], [], [], [], [], []
-            for y, row, ref in zip(positions, ours, paper):
-                value = row.get(name)
-                if value is not None:
-                    lo, hi = row.get(f"{name}_ci_low"), row.get(f"{name}_ci_high")
-                    lo, hi = (math.nan, math.nan) if lo is None or hi is None else (lo, hi)  # NaN: no bar
-                    ys.append(y), values.append(value), below.append(value - lo), above.append(hi - value)
-                if ref and ref.get(name) is not None:
-                    ref_y.append(y), ref_values.append(ref[name])
-            if values:  # one call an axis (each costs milliseconds)
-                ax.errorbar(values, ys, xerr=[below, above], fmt="o", color=OURS, ms=5, capsize=3, lw=1.3)
-            if ref_values:
-                ax.scatter(ref_values, ref_y, marker="*", s=70, color=PAPER, zorder=3)
+            _errorbars(ax, [(y, row[name], row.get(f"{name}_ci_low"), row.get(f"{name}_ci_high"))
+                            for y, row in zip(positions, ours) if row.get(name) is not None], "x",
+                       fmt="o", color=OURS, ms=5, capsize=3, lw=1.3)
+            refs = [(ref[name], y) for y, ref in zip(positions, paper) if ref and ref.get(name) is not None]
+            if refs:
+                ax.scatter(*zip(*refs), marker="*", s=70, color=PAPER, zorder=3)
             p_unit = parameter_unit(name, unit)
             ax.set_title(SYMBOLS.get(name, name) + (f" [{p_unit}]" if p_unit else ""))
             ax.margins(x=0.15)
