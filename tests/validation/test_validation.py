@@ -192,7 +192,7 @@ def test_a_fold_keeps_the_better_of_its_own_start_and_the_pooled_start(monkeypat
     real = heldout.FITTERS[DEFAULT_METHOD]
     starts = []
 
-    def carried_fit(o, z, start=None, shift=0.0):
+    def carried_fit(o, z, start, shift):
         # the fold's fit from the pooled start, made to land elsewhere (a 10 % larger alpha) with
         # an objective ``shift`` away from the fold's own
         starts.append((o.x.size, z, start))
@@ -201,8 +201,8 @@ def test_a_fold_keeps_the_better_of_its_own_start_and_the_pooled_start(monkeypat
         res.objective = fresh.objective + shift
         return res
 
-    x, z = obs.x[:50], obs.z[:50]
-    own = heldout.predictor_of_fit(fresh).mu(x, z)
+    xs, zs = obs.x[:50], obs.z[:50]
+    own = heldout.predictor_of_fit(fresh).mu(xs, zs)
     for shift, carried_kept in ((+5.0, False), (-0.5, True)):  # better by half a log-likelihood unit: kept
         monkeypatch.setattr(heldout, "FITTERS", {DEFAULT_METHOD: lambda o, z, start=None: carried_fit(o, z, start,
                                                                                                       shift)})
@@ -210,16 +210,16 @@ def test_a_fold_keeps_the_better_of_its_own_start_and_the_pooled_start(monkeypat
         pred, status, _, _ = two_zone_folds(pooled, lambda _: z_l)(train, 0)
         assert starts == [(train.x.size, z_l, pooled.estimate)]  # the fold's markers, its z_L, the pooled start
         if carried_kept:  # the carried fit is better: it is kept
-            assert not np.allclose(pred.mu(x, z), own) and status in ("ok", "suspect")
+            assert not np.allclose(pred.mu(xs, zs), own) and status in ("ok", "suspect")
         else:  # the carried fit is worse: the fold's own start decides
-            np.testing.assert_array_equal(pred.mu(x, z), own)
+            np.testing.assert_array_equal(pred.mu(xs, zs), own)
 
     def unlucky(o, z, start=None):
         raise np.linalg.LinAlgError("singular matrix")
 
     monkeypatch.setattr(heldout, "FITTERS", {DEFAULT_METHOD: unlucky})  # a start that raises: the own start decides
     pred, status, _, _ = two_zone_folds(pooled, lambda _: z_l)(train, 0)
-    np.testing.assert_array_equal(pred.mu(x, z), own)
+    np.testing.assert_array_equal(pred.mu(xs, zs), own)
 
 
 def test_a_laws_fold_starts_from_the_laws_pooled_estimates(monkeypatch):
